@@ -1,0 +1,1 @@
+"""Small files shipped with furfit (read with ``importlib.resources.files("furfit.data")``)."""

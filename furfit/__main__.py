@@ -1,0 +1,3 @@
+from furfit._cli import main
+
+raise SystemExit(main())

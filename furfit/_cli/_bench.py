@@ -1,0 +1,23 @@
+"""``furfit bench NAME``: the benchmarks, one per area (never timed tests)."""
+
+from __future__ import annotations
+
+import importlib
+
+from ._common import FurfitArgumentParser
+
+#: benchmark name -> module whose ``add_bench(subparsers)`` registers it.
+BENCHES = (
+    ("generate", "furfit._cli._generate"),
+    ("prepare", "furfit._cli._prepare"),
+    ("soft", "furfit._cli._soft"),
+    ("fit", "furfit._cli._fit"),
+    ("viewer", "furfit._cli._view"),
+)
+
+
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser("bench", help="run a benchmark and print its table")
+    bench_subparsers = parser.add_subparsers(dest="bench", metavar="NAME", parser_class=FurfitArgumentParser, required=True)
+    for _, module_name in BENCHES:
+        importlib.import_module(module_name).add_bench(bench_subparsers)

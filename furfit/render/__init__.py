@@ -1,0 +1,26 @@
+"""Rendering: the shading equations, the flat-patch scene, the JAX soft-shell renderer
+and the ModernGL renderer/viewer."""
+
+from ._context import create_context
+from ._patch import PatchView
+from ._shading import (
+    FIG_5_9_WEIGHTS,
+    LightingWeights,
+    bent_hair_direction,
+    decode_normal,
+    existence_threshold,
+    fur_light,
+    fur_over_fur_shadow,
+    hair_tangent,
+    half_vector,
+    kajiya_diffuse,
+    kajiya_specular,
+    lambert,
+    light_factor,
+    object_over_fur_shadow,
+    project_to_normal_plane,
+    skin_light,
+)
+
+# --- soft renderer (issue 5) ---
+# --- GL renderer and viewer (issue 7) ---
