@@ -4,6 +4,9 @@ Each subcommand lives in its own module ``furfit._cli._<name>`` exposing
 ``add_parser(subparsers)``; the parser's ``run`` default returns a JSON-able dict (printed
 with ``--json``, summarised otherwise). Modules import JAX and GL lazily so that
 ``furfit --help`` stays fast.
+
+Exit codes: 0 done, 1 a bug (unexpected exception; traceback with ``--debug``), 2 bad
+input or environment (one line on stderr), 130 Ctrl-C, 143 SIGTERM (128 + the signal).
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from __future__ import annotations
 import importlib
 import sys
 
-from ._common import FurfitArgumentParser, run_command
+from .._io import terminate_raises
+from ._common import EXIT_INTERRUPTED, EXIT_USER, FurfitArgumentParser, run_command
 
 #: (subcommand, module) in the order ``furfit --help`` lists them.
 COMMANDS = (
@@ -35,16 +39,30 @@ def build_parser() -> FurfitArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=FurfitArgumentParser)
     for name, module_name in COMMANDS:
-        module = importlib.import_module(module_name)
-        module.add_parser(subparsers)
+        try:
+            importlib.import_module(module_name).add_parser(subparsers)
+        except ModuleNotFoundError as error:
+            # A command module (or a bench it lists) absent from this checkout, as while
+            # the commands are written in parallel: leave it out, keep the rest working.
+            if not (error.name or "").startswith("furfit._cli._"):
+                raise
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the process exit code."""
-    parser = build_parser()
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    if getattr(args, "run", None) is None:
-        parser.print_help()
-        return 2
-    return run_command(args)
+    """Run the command line; returns the process exit code (also for argparse errors and
+    ``--help``, which do not raise ``SystemExit`` here, so that tests can call it)."""
+    with terminate_raises():
+        try:
+            parser = build_parser()
+            try:
+                args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+            except SystemExit as exit_:
+                return exit_.code if isinstance(exit_.code, int) else EXIT_USER
+            if getattr(args, "run", None) is None:
+                parser.print_help()
+                return EXIT_USER
+            return run_command(args)
+        except KeyboardInterrupt:  # while importing or parsing, before any output
+            print("furfit: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED

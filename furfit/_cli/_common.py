@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import traceback
 from typing import Any, Callable
 
-from .._errors import FurfitError
+from .._errors import FurfitError, Terminated
 
-EXIT_OK, EXIT_BUG, EXIT_USER = 0, 1, 2
+EXIT_OK, EXIT_BUG, EXIT_USER, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 class FurfitArgumentParser(argparse.ArgumentParser):
@@ -24,23 +26,29 @@ def add_command(subparsers, name: str, run: Callable[[argparse.Namespace], dict 
     """Add subcommand ``name`` whose ``run(args)`` returns the JSON result; adds ``--json``."""
     parser = subparsers.add_parser(name, **kwargs)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    # also accepted after the subcommand; SUPPRESS keeps `furfit --debug NAME` working
+    parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show the traceback of an unexpected error")
     parser.set_defaults(run=run)
     return parser
 
 
 def number(low: float | None = None, high: float | None = None, kind: type = float):
-    """An argparse ``type`` that parses ``kind`` and checks ``low <= x <= high``."""
+    """An argparse ``type`` that parses ``kind`` and checks ``low <= x <= high``; NaN and
+    infinities are always refused. The bounds are kept as ``.low``, ``.high``, ``.kind``
+    on the returned function (the fuzz tests read them)."""
 
     def parse(text: str):
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
-        if value != value or (low is not None and value < low) or (high is not None and value > high):
+        if not math.isfinite(value) or (low is not None and value < low) or (high is not None and value > high):
             bounds = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
-            raise argparse.ArgumentTypeError(f"must be in {bounds}, got {text}")
+            raise argparse.ArgumentTypeError(f"must be a finite number in {bounds}, got {text}")
         return value
 
+    parse.low, parse.high, parse.kind = low, high, kind
+    parse.__name__ = "integer" if kind is int else "number"  # argparse names it in messages
     return parse
 
 
@@ -64,31 +72,44 @@ def _to_jsonable(value: Any):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def _one_line(text: str, limit: int = 400) -> str:
+    """Messages go on one stderr line: newlines joined, very long ones cut."""
+    line = "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+    return line if len(line) <= limit else line[: limit - 3] + "..."
+
+
 def run_command(args: argparse.Namespace) -> int:
-    """Run ``args.run``; map FurfitError to exit 2 and anything else to exit 1."""
+    """Run ``args.run`` and print its result; map FurfitError to exit 2, an interruption
+    (Ctrl-C, SIGTERM, SIGHUP) to 128 + the signal, anything else (a bug) to exit 1."""
     try:
         result = args.run(args)
+        if result is not None:
+            if getattr(args, "json", False):
+                print(json.dumps(result, default=_to_jsonable))
+            else:
+                print_summary(result)
+            sys.stdout.flush()  # a closed pipe shows up here, inside the try
     except FurfitError as error:
         hint = f" ({error.hint})" if error.hint else ""
-        print(f"furfit {args.command}: error: {error}{hint}", file=sys.stderr)
+        print(f"furfit {args.command}: error: {_one_line(str(error) + hint, 1000)}", file=sys.stderr)
         return EXIT_USER
-    except KeyboardInterrupt:
-        print(f"furfit {args.command}: interrupted; no partial output was left", file=sys.stderr)
-        return 130
+    except BrokenPipeError:  # e.g. `furfit inspect x.fts | head -1`: the reader left
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+    except KeyboardInterrupt as error:  # Terminated too; atomic writes have cleaned up
+        signum = error.signum if isinstance(error, Terminated) else 2
+        what = "interrupted" if signum == 2 else f"terminated (signal {signum})"
+        print(f"furfit {args.command}: {what}; no partial output was left", file=sys.stderr)
+        return 128 + signum if signum != 2 else EXIT_INTERRUPTED
     except Exception as error:  # a bug: say so briefly, traceback only with --debug
         if getattr(args, "debug", False):
             traceback.print_exc()
         print(
-            f"furfit {args.command}: internal error: {type(error).__name__}: {error} "
+            f"furfit {args.command}: internal error: {_one_line(f'{type(error).__name__}: {error}')} "
             "(this is a bug; rerun with --debug and report the traceback)",
             file=sys.stderr,
         )
         return EXIT_BUG
-    if result is not None:
-        if getattr(args, "json", False):
-            print(json.dumps(result, default=_to_jsonable))
-        else:
-            print_summary(result)
     return EXIT_OK
 
 
