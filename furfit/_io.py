@@ -257,11 +257,12 @@ def read_zip(path: str | os.PathLike, *, what: str = "file") -> dict[str, bytes]
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             infos = archive.infolist()
+            for info in infos:  # every declared size first: refuse a bomb before inflating
+                check_limit("zip_member_bytes", info.file_size, what=f"{path} member {info.filename!r}")
             check_limit("file_bytes", sum(info.file_size for info in infos), what=f"{path} (all members)")
             for info in infos:
                 if info.filename in members:
                     raise CorruptFile(f"{path}: member {info.filename!r} appears twice")
-                check_limit("zip_member_bytes", info.file_size, what=f"{path} member {info.filename!r}")
                 with archive.open(info) as member:
                     content = member.read(member_limit + 1)  # never trust the declared size alone
                 check_limit("zip_member_bytes", len(content), what=f"{path} member {info.filename!r}")
