@@ -1,0 +1,180 @@
+"""``furfit render``: a headless GL render of a furry model (``MODEL.fo --types …``) or of a
+flat fur patch (``--patch A.fts``), written as PNG (and an animated GIF with ``--frames``)."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import time
+from pathlib import Path
+
+from .._errors import FurfitError, InvalidInput
+from ._common import add_command, number
+
+
+def _vector(text: str, count: int = 3) -> tuple[float, ...]:
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers, got {text!r}") from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected {count} comma-separated finite numbers, got {text!r}")
+    return values
+
+
+def _vector3(text: str) -> tuple[float, ...]:
+    return _vector(text, 3)
+
+
+def _size(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    try:
+        width, height = (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
+    except (ValueError, IndexError):
+        raise argparse.ArgumentTypeError(f"expected PX or WxH, got {text!r}") from None
+    if len(parts) > 2 or not (1 <= width <= 4096 and 1 <= height <= 4096):
+        raise argparse.ArgumentTypeError(f"size must be PX or WxH with 1..4096 pixels a side, got {text!r}")
+    return width, height
+
+
+def add_parser(subparsers) -> None:
+    parser = add_command(
+        subparsers, "render", run, help="render a furry model or a flat fur patch headlessly (PNG, GIF)",
+        description="Render MODEL.fo with up to three type sets, or with --patch a close-up of a flat fur "
+        "patch (the image the fitter compares with photos), through a headless OpenGL context.",
+    )  # fmt: skip
+    parser.add_argument("model", nargs="?", type=Path, help="a .fo furry model (omit with --patch)")
+    parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets for the model's fur types 1..3")
+    parser.add_argument("--patch", type=Path, metavar="FTS", help="render a flat patch of this type set instead of a model")
+    parser.add_argument("--size", type=_size, metavar="WxH", help="image size in pixels (patch: PX or WxH, default 256; model: default 640x480)")
+    parser.add_argument("--view", type=_vector3, metavar="X,Y,Z", help="patch: direction to the eye (z > 0 up from the skin); default elevation 0.6 rad")
+    parser.add_argument("--comb", type=lambda t: _vector(t, 2), metavar="TILT,AZIMUTH", help="patch: hair tilt from the normal and its azimuth, radians (default 1,0)")
+    parser.add_argument("--length", type=number(0.0, 1000.0), metavar="TEXELS", help="patch: fur length in texels (default 40)")
+    parser.add_argument("--scale", type=number(0.01, 64.0), metavar="PX", help="patch: pixels per texel (default 1)")
+    parser.add_argument("--soft", action="store_true", help="patch: render with the differentiable soft renderer instead of GL")
+    parser.add_argument("--camera", type=_vector3, metavar="YAW,PITCH,DIST", help="model: orbit angles in degrees and distance in model radii (default 30,20,3)")
+    parser.add_argument("--light", type=_vector3, metavar="X,Y,Z", help="light: patch direction; model position relative to the centre in model radii (default 10,10,10)")
+    parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="wind force (patch: bends the shells; model: fed to the dynamics)")
+    parser.add_argument("--frames", type=number(1, 10000, int), default=1, metavar="N", help="model: simulate N frames of dynamics (default 1)")
+    parser.add_argument("--fps", type=number(1.0, 1000.0), default=30.0, help="model: simulated frames per second (default 30)")
+    parser.add_argument("--gif", type=Path, metavar="OUT.gif", help="model: also write the N frames as an animated GIF")
+    parser.add_argument("--no-fins", action="store_true", help="model: leave out the fins")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the PNG to write")
+
+
+def _encode(images, *, fps: float = 30.0, gif: bool = False) -> bytes:
+    import numpy as np
+    from PIL import Image
+
+    frames = [Image.fromarray(np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)) for image in images]
+    buffer = io.BytesIO()
+    if gif:
+        frames[0].save(buffer, format="GIF", save_all=True, append_images=frames[1:], duration=round(1000.0 / fps), loop=0)
+    else:
+        frames[0].save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def load_typeset(path: Path):
+    """A ``.fts`` type set through the generator's loader (``furfit.model.load_typeset``)."""
+    try:
+        from ..model import load_typeset as load
+    except ImportError:
+        raise FurfitError("cannot read .fts type sets: furfit.model.load_typeset is not available in this build") from None
+    if not path.exists():
+        raise InvalidInput(f"{path}: no such type set")
+    return load(path)
+
+
+def _patch_view(args):
+    import jax.numpy as jnp
+
+    from ..render import PatchView
+
+    width, height = args.size or (256, 256)
+    fields = {"width": width, "height": height}
+    if args.view is not None:
+        x, y, z = args.view
+        norm = math.sqrt(x * x + y * y + z * z)
+        if norm == 0.0 or z <= 0.0:
+            raise InvalidInput(f"--view must point up from the skin (z > 0), got {args.view}")
+        elevation = math.acos(z / norm)
+        if elevation >= 1.4:
+            raise InvalidInput(f"--view is {elevation:.3f} rad from the normal; the patch needs < 1.4")
+        fields.update(view_elevation=elevation, view_azimuth=math.atan2(y, x))
+    if args.comb is not None:
+        fields.update(comb_tilt=args.comb[0], comb_azimuth=args.comb[1])
+    if args.length is not None:
+        fields["fur_length"] = args.length
+    if args.scale is not None:
+        fields["pixels_per_texel"] = args.scale
+    if args.light is not None:
+        light = jnp.asarray(args.light, dtype=jnp.float32)
+        if float(jnp.linalg.norm(light)) == 0.0:
+            raise InvalidInput("--light must not be the zero vector")
+        fields["light_direction"] = light / jnp.linalg.norm(light)
+    if args.wind is not None:
+        fields["wind"] = jnp.asarray(args.wind, dtype=jnp.float32)
+    return PatchView(**fields)
+
+
+def _soft_patch(typeset, view):
+    import jax
+    import numpy as np
+
+    try:
+        from ..render import soft_render_patch
+    except ImportError:
+        raise FurfitError("--soft needs furfit.render.soft_render_patch (the soft renderer), which this build does not have") from None
+    from ..model import FurParams, GeneratorSettings
+
+    manifest = typeset.manifest
+    try:
+        params = FurParams(**{name: float(manifest["params"][name]) for name in FurParams.NAMES})
+        settings = GeneratorSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["settings"].items()})
+        seed = int(manifest["seed"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise InvalidInput(f"the type set's manifest lacks what --soft needs (params, seed, settings): {error}") from None
+    return np.asarray(soft_render_patch(jax.random.key(seed), params, view, settings=settings), dtype=np.float32)
+
+
+def _run_patch(args) -> dict:
+    from .._io import write_bytes_atomic
+
+    for name in ("model", "types", "camera", "gif"):
+        if getattr(args, name):
+            raise InvalidInput(f"--patch renders a flat patch; {name.replace('_', '-')} does not apply")
+    if args.frames != 1:
+        raise InvalidInput("--patch renders one still; --frames does not apply")
+    view = _patch_view(args)
+    typeset = load_typeset(args.patch)
+    start = time.perf_counter()
+    if args.soft:
+        image, renderer = _soft_patch(typeset, view), "soft (JAX)"
+    else:
+        from ..render import create_context
+        from ..render._gl import render_patch_gl
+
+        ctx = create_context()
+        image, renderer = render_patch_gl(typeset, view, ctx=ctx), ctx.info["GL_RENDERER"]
+    seconds = time.perf_counter() - start
+    write_bytes_atomic(args.output, _encode([image]))
+    return {
+        "output": str(args.output),
+        "width": view.width,
+        "height": view.height,
+        "renderer": renderer,
+        "seconds": seconds,
+        "mean_rgb": [float(c) for c in image.reshape(-1, 3).mean(axis=0)],
+    }
+
+
+def _run_model(args) -> dict:
+    raise FurfitError("rendering a model is not built yet; use --patch")
+
+
+def run(args) -> dict:
+    if args.patch is not None:
+        return _run_patch(args)
+    return _run_model(args)

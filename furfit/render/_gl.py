@@ -1,0 +1,367 @@
+"""The ModernGL fur pipeline's shared parts and the GL render of a flat fur patch.
+
+The GLSL 3.30 programs live in ``glsl/*.glsl``; each includes ``glsl/shading.glsl`` (the
+line-for-line mirror of :mod:`furfit.render._shading`), so no shader writes its own
+lighting formula. One fur program (``fur.vert``/``fur.frag``) draws the shells and fins of
+a model and the shells of the flat patch; ``skin.*`` draws the base mesh.
+"""
+
+from __future__ import annotations
+
+import re
+import weakref
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import InvalidInput
+from ..model._bend import THESIS_BEND, BendCoefficients
+from ._patch import PatchView
+from ._shading import LightingWeights
+
+GLSL_DIR = Path(__file__).with_name("glsl")
+_INCLUDE = re.compile(r'^#include\s+"([^"]+)"\s*$', re.MULTILINE)
+
+#: One vertex of the fur program (shells and fins; see ``glsl/fur.vert`` for each field).
+FUR_VERTEX = np.dtype(
+    [
+        ("position", "f4", 3),
+        ("direction", "f4", 3),
+        ("tangent_u", "f4", 3),
+        ("tangent_v", "f4", 3),
+        ("fur_uv", "f4", 2),
+        ("colour_uv", "f4", 2),
+        ("length", "f4"),
+        ("type", "f4"),
+        ("kind", "f4"),
+        ("vertex", "i4"),
+    ]
+)
+FUR_FORMAT = ("3f 3f 3f 3f 2f 2f 1f 1f 1f 1i", "in_position", "in_direction", "in_tangent_u", "in_tangent_v",
+              "in_fur_uv", "in_colour_uv", "in_length", "in_type", "in_kind", "in_vertex")  # fmt: skip
+#: Values of ``FUR_VERTEX['kind']``.
+SHELL_VERTEX, FIN_TOP, FIN_BOTTOM = 0.0, 1.0, 2.0
+
+#: One vertex of the skin program.
+SKIN_VERTEX = np.dtype([("position", "f4", 3), ("normal", "f4", 3), ("fur_uv", "f4", 2), ("colour_uv", "f4", 2), ("type", "f4")])
+SKIN_FORMAT = ("3f 3f 2f 2f 1f", "in_position", "in_normal", "in_fur_uv", "in_colour_uv", "in_type")
+
+#: Clip-space depth nudge of the fur towards the eye (shell 0 lies on the skin).
+FUR_DEPTH_BIAS = 2e-5
+#: Forces are stored in a texture this many texels wide (``fur.vert`` fetches by index).
+FORCE_TEXTURE_WIDTH = 1024
+
+
+def glsl_source(name: str) -> str:
+    """The text of ``glsl/<name>`` with each ``#include "file"`` line replaced by that file."""
+    path = GLSL_DIR / name
+    text = path.read_text(encoding="utf-8")
+    return _INCLUDE.sub(lambda match: glsl_source(match.group(1)), text)
+
+
+_PROGRAMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def program(ctx, vertex: str, fragment: str):
+    """The program linked from ``glsl/<vertex>`` and ``glsl/<fragment>``, cached per context."""
+    cache = _PROGRAMS.setdefault(ctx, {})
+    key = (vertex, fragment)
+    if key not in cache:
+        cache[key] = ctx.program(vertex_shader=glsl_source(vertex), fragment_shader=glsl_source(fragment))
+    return cache[key]
+
+
+_DEFAULT_CONTEXT = None
+
+
+def default_context():
+    """One headless context per process, created on first use (raises ``NoGLContext``)."""
+    global _DEFAULT_CONTEXT
+    if _DEFAULT_CONTEXT is None:
+        from ._context import create_context
+
+        _DEFAULT_CONTEXT = create_context()
+    return _DEFAULT_CONTEXT
+
+
+def set_uniform(prog, name: str, value) -> None:
+    """Set uniform ``name`` if the linker kept it (unused uniforms are optimised away)."""
+    if name in prog:
+        member = prog[name]
+        array = np.asarray(value)
+        if array.shape == (4, 4):  # row-major M @ x to GL's column-major
+            member.write(np.ascontiguousarray(array.T, dtype="f4").tobytes())
+        elif array.ndim == 0:
+            member.value = array.item()
+        else:
+            member.value = tuple(float(x) for x in array.ravel())
+
+
+def set_weights(prog, weights: LightingWeights) -> None:
+    """The ``LightingWeights`` struct uniform of ``shading.glsl``."""
+    for field in ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening"):
+        set_uniform(prog, f"weights.{field}", float(getattr(weights, field)))
+
+
+def _check_maps(name: str, array, ndim: int) -> np.ndarray:
+    array = np.asarray(array)
+    if array.dtype != np.uint8 or array.ndim != ndim or array.shape[-1] != 3 or 0 in array.shape:
+        raise InvalidInput(f"type set {name} must be a uint8 array of {ndim} axes ending in 3 channels, got {array.dtype} {array.shape}")
+    return array
+
+
+def _stretch_fin(fin: np.ndarray, height: int, width: int) -> np.ndarray:
+    """The (FH, FW, 3) fin map resampled (nearest) to (height, width) so that it can be the
+    last layer of the shell texture array; fin v = height along the hair in [0, 1]."""
+    rows = (np.arange(height) + 0.5) * fin.shape[0] // height
+    cols = (np.arange(width) + 0.5) * fin.shape[1] // width
+    return fin[rows.astype(int)[:, None], cols.astype(int)[None, :]]
+
+
+def typeset_density(typeset) -> float:
+    """The type set's fur density (eq. 3.4's d): ``manifest['density']``."""
+    manifest = getattr(typeset, "manifest", None) or {}
+    if "density" not in manifest:
+        raise InvalidInput("type set manifest has no 'density'")
+    return float(manifest["density"])
+
+
+class TypeSetTextures:
+    """A type set on the GPU: ``shells`` and ``normals``, RGBA8 texture arrays of S + 1
+    layers (the S shell maps, then the fin map resampled to the shell size), bilinear
+    (GL_LINEAR) and repeating (GL_REPEAT), as the patch convention fixes.
+
+    ``typeset`` is a :class:`furfit.model.TypeSet` or any object with its ``shells (S, H, W, 3)``,
+    ``normals (S, H, W, 3)``, ``fin (FH, FW, 3)``, ``fin_normals (FH, FW, 3)`` uint8 arrays and
+    ``manifest['density']``.
+    """
+
+    def __init__(self, ctx, typeset, *, mipmaps: bool = False):
+        shells = _check_maps("shells", typeset.shells, 4)
+        normals = _check_maps("normals", typeset.normals, 4)
+        if normals.shape != shells.shape:
+            raise InvalidInput(f"type set normals {normals.shape} do not match shells {shells.shape}")
+        fin = _check_maps("fin", typeset.fin, 3)
+        fin_normals = _check_maps("fin_normals", typeset.fin_normals, 3)
+        if fin_normals.shape != fin.shape:
+            raise InvalidInput(f"type set fin_normals {fin_normals.shape} do not match fin {fin.shape}")
+        self.shell_count, height, width, _ = shells.shape
+        self.size = (width, height)
+        self.density = typeset_density(typeset)
+        self.shells = self._array(ctx, shells, fin, mipmaps)
+        self.normals = self._array(ctx, normals, fin_normals, mipmaps)
+
+    @staticmethod
+    def _array(ctx, layers: np.ndarray, fin: np.ndarray, mipmaps: bool):
+        import moderngl
+
+        count, height, width, _ = layers.shape
+        data = np.full((count + 1, height, width, 4), 255, np.uint8)
+        data[:count, ..., :3] = layers
+        data[count, ..., :3] = _stretch_fin(fin, height, width)
+        texture = ctx.texture_array((width, height, count + 1), 4, data.tobytes())
+        texture.repeat_x = texture.repeat_y = True
+        if mipmaps:
+            texture.build_mipmaps()
+            texture.filter = (moderngl.LINEAR_MIPMAP_NEAREST, moderngl.LINEAR)
+        else:
+            texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        return texture
+
+    def release(self) -> None:
+        self.shells.release()
+        self.normals.release()
+
+
+def solid_texture(ctx, rgb=(1.0, 1.0, 1.0)):
+    """A 1×1 RGB8 texture of one colour (a plain colour or skin map)."""
+    texel = np.clip(np.round(np.asarray(rgb, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
+    return ctx.texture((1, 1), 3, texel.tobytes())
+
+
+def force_texture(ctx, forces: np.ndarray, texture=None):
+    """Write per-vertex forces ``(V, 3)`` into an RGB32F texture ``fur.vert`` fetches by vertex
+    index (texel (i % 1024, i // 1024)); reuses ``texture`` when its size fits."""
+    forces = np.asarray(forces, dtype=np.float32).reshape(-1, 3)
+    width = min(FORCE_TEXTURE_WIDTH, max(len(forces), 1))
+    height = -(-max(len(forces), 1) // width)
+    data = np.zeros((height * width, 3), np.float32)
+    data[: len(forces)] = forces
+    if texture is None or texture.size != (width, height):
+        if texture is not None:
+            texture.release()
+        texture = ctx.texture((width, height), 3, dtype="f4")
+        texture.filter = (0x2600, 0x2600)  # GL_NEAREST: fetched exactly, never filtered
+    texture.write(data.tobytes())
+    return texture
+
+
+def read_rgb(fbo, *, components: int = 4, dtype: str = "f4") -> np.ndarray:
+    """The framebuffer's colour as (H, W, 3) float32 in [0, 1], row 0 at the top."""
+    width, height = fbo.size
+    raw = np.frombuffer(fbo.read(components=components, dtype=dtype), dtype=np.float32 if dtype == "f4" else np.uint8)
+    image = raw.reshape(height, width, components)[::-1, :, :3]
+    if dtype != "f4":
+        image = image.astype(np.float32) / 255.0
+    return np.clip(image, 0.0, 1.0).astype(np.float32, copy=False)
+
+
+def _patch_extent(view: PatchView, offsets: np.ndarray) -> tuple[float, float, float, float]:
+    """Bounds (x0, y0, x1, y1) in base texel coordinates that every shell must cover so that
+    each pixel's ray meets it (the four corner rays on each shell plane, plus a margin)."""
+    right, up, V = (np.asarray(v, dtype=np.float64) for v in view.camera_basis())
+    ppt = float(view.pixels_per_texel)
+    half_w, half_h = view.width / (2.0 * ppt), view.height / (2.0 * ppt)
+    corners = np.array([sx * half_w * right + sy * half_h * up for sx in (-1, 1) for sy in (-1, 1)])
+    planes = np.concatenate([[0.0], offsets[:, 2]])
+    shifts = np.concatenate([np.zeros((1, 2)), offsets[:, :2]])
+    t = (corners[None, :, 2] - planes[:, None]) / V[2]
+    hits = corners[None, :, :2] - t[..., None] * V[:2] - shifts[:, None, :]
+    low, high = hits.reshape(-1, 2).min(axis=0) - 2.0, hits.reshape(-1, 2).max(axis=0) + 2.0
+    return float(low[0]), float(low[1]), float(high[0]), float(high[1])
+
+
+def _patch_meshes(view: PatchView, size: tuple[int, int], offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The skin quad and the (undisplaced) shell quad of the patch: two CCW triangles."""
+    x0, y0, x1, y1 = _patch_extent(view, offsets)
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float32)
+    uv = corners / np.asarray(size, dtype=np.float32)  # texel (x, y) -> fur uv; row y = texel v
+    skin = np.zeros(4, SKIN_VERTEX)
+    skin["position"][:, :2] = corners
+    skin["normal"] = (0.0, 0.0, 1.0)
+    skin["fur_uv"] = uv
+    skin["type"] = 1.0
+    fur = np.zeros(4, FUR_VERTEX)
+    fur["position"][:, :2] = corners
+    fur["direction"] = np.asarray(view.hair_direction(), dtype=np.float32)
+    fur["tangent_u"] = (1.0, 0.0, 0.0)
+    fur["tangent_v"] = (0.0, 1.0, 0.0)
+    fur["fur_uv"] = uv
+    fur["length"] = float(view.fur_length)
+    fur["type"] = 1.0
+    fur["kind"] = SHELL_VERTEX
+    return skin, fur
+
+
+_QUAD = np.array([0, 1, 2, 0, 2, 3], dtype=np.int32)
+
+
+def render_patch_gl(
+    typeset,
+    view: PatchView,
+    *,
+    weights: LightingWeights = LightingWeights(),
+    bend: BendCoefficients = THESIS_BEND,
+    ctx=None,
+) -> np.ndarray:
+    """A flat fur patch drawn by the GL pipeline (the image the fitter compares with photos).
+
+    Exactly what is drawn (``PatchView``'s conventions, texel units, z up from the skin):
+
+    * The framebuffer is RGBA32F, ``view.height × view.width``, no MSAA, cleared to black;
+      it is composited in float (no 8-bit rounding) and clipped to [0, 1] only when read;
+      row 0 of the result is the top row (glReadPixels flipped).
+    * Camera ``view.view_projection()`` (orthographic). V = ``view.eye_direction()`` and
+      L = ``view.light_direction`` normalised (a directional light, colour 1), T =
+      ``view.hair_direction()``, wind = ``view.wind``, fur length ``view.fur_length``.
+    * Textures: the S shell maps (and normal maps) as texture-array layers, RGBA8,
+      GL_LINEAR (bilinear, no mip-maps) and GL_REPEAT; texel (x, y) is column x, row y,
+      centre (x + ½, y + ½).
+    * First the skin plane z = 0, opaque: ``skin_colour · skin_light(N=(0,0,1), L,
+      root_alpha, weights) · exposure`` with root_alpha the bilinear alpha (channel 2) of
+      shell 0 at the point.
+    * Then shells l = 0 … S−1 innermost to outermost, one instanced draw, blending
+      SRC_ALPHA / ONE_MINUS_SRC_ALPHA, depth writes off. Shell l is the plane at
+      u = l/S translated by ``view.shell_offsets(S, bend)[l]`` (the GLSL ``bend_offset``);
+      a point p on it reads texel coordinate p_xy − offset_xy. Per pixel, with
+      (variance, dominance, alpha) the bilinear shell texel and n = ``decode_normal``
+      of the bilinear normal texel:
+      T_pixel = ``hair_tangent(n, (1,0,0), (0,1,0), bent_hair_direction(T, b, u, Wx, Hx))``
+      where (b, f) = ``local_bend(wind, T)`` and (Wx, Hx) = ``bend.end_point(f)``;
+      colour = ``fur_colour · fur_light(T_pixel, L, V, h=u, density, weights) · variance ·
+      exposure`` with ``density`` = ``typeset.manifest['density']``; alpha = the shell
+      alpha where eq. 3.5 lets the texel exist (u ≤ ``existence_threshold(1, dominance)``,
+      always true on a patch, e = 1), else the fragment is discarded (identical to
+      blending with alpha 0).
+    * No fins: a flat patch has no silhouette edges (eq. 3.1).
+
+    Returns (H, W, 3) float32 in [0, 1]. ``ctx`` defaults to one shared headless context.
+    """
+    import moderngl
+
+    ctx = default_context() if ctx is None else ctx
+    textures = TypeSetTextures(ctx, typeset)
+    S = textures.shell_count
+    offsets = np.asarray(view.shell_offsets(S, bend), dtype=np.float64)
+    skin_vertices, fur_vertices = _patch_meshes(view, textures.size, offsets)
+    L = np.asarray(view.light_direction, dtype=np.float64)
+    L = L / max(np.linalg.norm(L), 1e-12)
+    eye = np.append(np.asarray(view.eye_direction(), dtype=np.float64), 0.0)
+    light = np.append(L, 0.0)
+    matrix = view.view_projection()
+
+    size = (view.width, view.height)
+    previous = ctx.fbo or ctx.detect_framebuffer(0)  # re-bound before ours is released
+    resources = []
+
+    def keep(resource):
+        resources.append(resource)
+        return resource
+
+    try:
+        fbo = keep(ctx.framebuffer([keep(ctx.texture(size, 4, dtype="f4"))], keep(ctx.depth_renderbuffer(size))))
+        white = keep(solid_texture(ctx))
+        forces = keep(force_texture(ctx, np.asarray(view.wind, dtype=np.float32)[None]))
+        indices = keep(ctx.buffer(_QUAD.tobytes()))
+        skin_prog = program(ctx, "skin.vert", "skin.frag")
+        fur_prog = program(ctx, "fur.vert", "fur.frag")
+        skin_vao = keep(ctx.vertex_array(skin_prog, [(keep(ctx.buffer(skin_vertices.tobytes())), *SKIN_FORMAT)], indices))
+        fur_vao = keep(ctx.vertex_array(fur_prog, [(keep(ctx.buffer(fur_vertices.tobytes())), *FUR_FORMAT)], indices))
+
+        fbo.use()
+        ctx.viewport = (0, 0, *size)
+        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
+        ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = "<="
+        ctx.depth_mask = True
+
+        textures.shells.use(0)
+        white.use(1)
+        forces.use(2)
+        textures.normals.use(3)
+        for prog in (skin_prog, fur_prog):
+            set_uniform(prog, "view_projection", matrix)
+            set_uniform(prog, "light", light)
+            set_uniform(prog, "light_colour", (1.0, 1.0, 1.0))
+            set_uniform(prog, "exposure", float(view.exposure))
+            set_weights(prog, weights)
+        for name in ("roots1", "roots2", "roots3"):
+            set_uniform(skin_prog, name, 0)
+        set_uniform(skin_prog, "skin_map", 1)
+        set_uniform(skin_prog, "skin_colour", np.asarray(view.skin_colour))
+        skin_vao.render(moderngl.TRIANGLES)
+
+        set_uniform(fur_prog, "shell_maps", 0)
+        set_uniform(fur_prog, "colour_map", 1)
+        set_uniform(fur_prog, "forces", 2)
+        set_uniform(fur_prog, "normal_maps", 3)
+        set_uniform(fur_prog, "eye", eye)
+        set_uniform(fur_prog, "bend", np.asarray(bend.as_tuple()))
+        set_uniform(fur_prog, "shells", S)
+        set_uniform(fur_prog, "fur_type", 1.0)
+        set_uniform(fur_prog, "depth_bias", FUR_DEPTH_BIAS)
+        set_uniform(fur_prog, "fur_colour", np.asarray(view.fur_colour))
+        set_uniform(fur_prog, "density", textures.density)
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        ctx.depth_mask = False
+        fur_vao.render(moderngl.TRIANGLES, instances=S)
+        ctx.depth_mask = True
+        ctx.disable(moderngl.BLEND)
+        return read_rgb(fbo)
+    finally:
+        previous.use()
+        textures.release()
+        for resource in reversed(resources):
+            resource.release()

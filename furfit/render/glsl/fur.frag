@@ -1,0 +1,38 @@
+#version 330 core
+// Fragment of a shell or fin: colour = colourMap * fur_light(T_pixel) * variance * exposure,
+// alpha = map alpha * fin fade where eq. 3.5 lets the texel exist. Fragments with alpha 0
+// are discarded before the normal map is read or the light computed (the fill-rate cost).
+#include "shading.glsl"
+
+uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
+uniform sampler2DArray normal_maps;  // RGBA8 encoded tangent-space hair direction
+uniform sampler2D colour_map;        // RGB colour of the fur over the colour coordinates
+uniform vec3 fur_colour;
+uniform vec3 light_colour;
+uniform float density;               // the type set's density, eq. 3.4
+uniform float exposure;
+uniform LightingWeights weights;
+
+in vec3 v_tex;
+in vec3 v_tangent_u;
+in vec3 v_tangent_v;
+in vec3 v_hair;
+in vec3 v_to_light;
+in vec3 v_to_eye;
+in vec3 v_state;
+in vec2 v_colour_uv;
+flat in float v_fin;
+
+out vec4 frag_colour;
+
+void main() {
+    vec4 texel = texture(shell_maps, v_tex);
+    float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
+    if (alpha <= 0.0) discard;
+    vec3 T = hair_tangent(decode_normal(texture(normal_maps, v_tex).rgb), v_tangent_u, v_tangent_v, v_hair);
+    vec3 L = safe_normalize(v_to_light);
+    vec3 V = safe_normalize(v_to_eye);
+    vec3 lit = fur_light(T, L, V, v_state.y, density, weights, light_colour, v_fin > 0.5);
+    vec3 colour = fur_colour * texture(colour_map, v_colour_uv).rgb;
+    frag_colour = vec4(colour * lit * texel.r * exposure, alpha);
+}

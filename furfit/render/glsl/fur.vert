@@ -1,0 +1,65 @@
+#version 330 core
+// Shells and fins of one fur type in ONE instanced draw (instance l = layer l of S):
+// the index buffer holds the sub-fins (sorted far to near) first and the shell triangles
+// after them, so GL draws, layer by layer, the sub-fins below shell l and then shell l --
+// the thesis's per-layer order (ch. 5.2.3, fig. 5.7) without per-shell CPU work.
+// Bend: eqs. 2.12, 3.14-3.16 through shading.glsl's bend_offset (coefficients a uniform).
+#include "shading.glsl"
+
+uniform mat4 view_projection;
+uniform vec4 eye;        // w = 1: eye position; w = 0: unit direction to an orthographic eye
+uniform vec4 light;      // w = 1: light position; w = 0: unit direction to the light
+uniform vec4 bend;       // (a, b, c, d): Wx = a f - b f^2, Hx = 1 - c f - d f^2
+uniform int shells;      // S, the number of shell layers
+uniform float fur_type;  // the type drawn by this pass, 1..3
+uniform sampler2D forces;  // RGB32F, the force on model vertex i at texel (i % width, i / width)
+uniform float depth_bias;  // clip-space nudge towards the eye, so shell 0 passes LEQUAL over the skin
+
+in vec3 in_position;    // the skin point
+in vec3 in_direction;   // T, the combed hair direction (unit)
+in vec3 in_tangent_u;   // shells: world direction of fur u; fins: the edge direction
+in vec3 in_tangent_v;   // shells: world direction of fur v; fins: the fin plane's normal
+in vec2 in_fur_uv;      // shells: fur texture coordinates; fins: (x along the fin, unused)
+in vec2 in_colour_uv;   // colour (skin/fur colour map) coordinates
+in float in_length;     // fur length, world units
+in float in_type;       // the model vertex's fur type, 0 = bald
+in float in_kind;       // 0 shell vertex, 1 top of a sub-fin, 2 bottom of a sub-fin
+in int in_vertex;       // model vertex index, for the force
+
+out vec3 v_tex;         // (u, v, array layer): shells layer l, fins layer S (the fin map)
+out vec3 v_tangent_u;
+out vec3 v_tangent_v;
+out vec3 v_hair;        // bent hair direction at this height (eq. 3.16's derivative)
+out vec3 v_to_light;
+out vec3 v_to_eye;
+out vec3 v_state;       // (existence e, height h = layer fraction, fin fade)
+out vec2 v_colour_uv;
+flat out float v_fin;
+
+void main() {
+    int width = textureSize(forces, 0).x;
+    vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
+    float fin = in_kind > 0.5 ? 1.0 : 0.0;
+    // A sub-fin drawn with layer l spans [(l - 1)/S, l/S]: the fin below shell l (ch. 3.4.3).
+    float u = max(float(gl_InstanceID) - (in_kind > 1.5 ? 1.0 : 0.0), 0.0) / float(shells);
+    vec3 p = in_position + bend_offset(in_direction, wind, u, in_length, bend);
+    gl_Position = view_projection * vec4(p, 1.0);
+    gl_Position.z -= depth_bias * gl_Position.w;
+
+    vec3 b; float f;
+    local_bend(wind, in_direction, b, f);
+    vec2 ends = bend_end_point(f, bend);
+    v_hair = bent_hair_direction(in_direction, b, u, ends.x, ends.y);
+    v_tangent_u = in_tangent_u;
+    v_tangent_v = in_tangent_v;
+    v_to_light = light.w > 0.5 ? light.xyz - p : light.xyz;
+    v_to_eye = eye.w > 0.5 ? eye.xyz - p : eye.xyz;
+    vec3 V = safe_normalize(v_to_eye);
+    // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
+    float fade = fin > 0.5 ? clamp(1.0 - abs(3.0 * dot(in_direction, V)), 0.0, 1.0) : 1.0;
+    float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
+    v_state = vec3(existence, u, fade);
+    v_tex = fin > 0.5 ? vec3(in_fur_uv.x, u, float(shells)) : vec3(in_fur_uv, float(gl_InstanceID));
+    v_colour_uv = in_colour_uv;
+    v_fin = fin;
+}

@@ -1,0 +1,28 @@
+#version 330 core
+// Skin: skin_colour * skin texture * skin_light(N, L, root alpha) * exposure, the root
+// alpha (pores, ch. 3.2.3) read from the lowest shell of each type present here.
+#include "shading.glsl"
+
+uniform sampler2DArray roots1;   // the shell maps of fur types 1..3 (layer 0 = lowest shell)
+uniform sampler2DArray roots2;
+uniform sampler2DArray roots3;
+uniform sampler2D skin_map;      // RGB skin texture over the colour coordinates
+uniform vec3 skin_colour;
+uniform vec3 light_colour;
+uniform float exposure;
+uniform LightingWeights weights;
+
+in vec2 v_fur_uv;
+in vec2 v_colour_uv;
+in vec3 v_normal;
+in vec3 v_to_light;
+in vec3 v_existence;
+
+out vec4 frag_colour;
+
+void main() {
+    vec3 uv0 = vec3(v_fur_uv, 0.0);
+    float root = dot(v_existence, vec3(texture(roots1, uv0).b, texture(roots2, uv0).b, texture(roots3, uv0).b));
+    vec3 lit = skin_light(safe_normalize(v_normal), safe_normalize(v_to_light), root, weights, light_colour);
+    frag_colour = vec4(skin_colour * texture(skin_map, v_colour_uv).rgb * lit * exposure, 1.0);
+}
