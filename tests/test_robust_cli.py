@@ -1,0 +1,161 @@
+"""Out-of-range and non-numeric values for every option of every subcommand (issue 9).
+
+The parser is walked (subcommands and bench names alike), so a command added later is
+covered without editing this file. Three layers:
+
+* every option's ``type`` function, called directly on generated junk, either returns or
+  raises one of the errors argparse turns into a message (never anything else);
+* every bounded numeric option (``_common.number``) refuses values out of its range, NaN
+  and infinities; numeric options without bounds are listed;
+* through ``furfit._cli.main`` in-process: a bad value is exit 2 with one line on stderr
+  naming the option, and nothing is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import math
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from furfit._cli import build_parser, main
+
+FUZZ = settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+def _walk(parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()):
+    """(argv prefix, parser) for every leaf command, e.g. (("bench", "generate"), …)."""
+    children = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not children and prefix:
+        yield prefix, parser
+    for action in children:
+        for name, sub in action.choices.items():
+            yield from _walk(sub, prefix + (name,))
+
+
+COMMANDS = list(_walk(build_parser()))
+#: (argv prefix, action) of every option or positional whose type parses text.
+TYPED = [(prefix, action) for prefix, parser in COMMANDS for action in parser._actions if action.type not in (None, str, Path) and callable(action.type)]
+NUMERIC = [(prefix, action) for prefix, action in TYPED if action.option_strings and getattr(action.type, "kind", action.type) in (int, float)]
+BOUNDED = [(p, a) for p, a in NUMERIC if hasattr(a.type, "kind")]
+CHOICES = [(prefix, action) for prefix, parser in COMMANDS for action in parser._actions if action.choices and action.option_strings]
+
+
+def _id(item) -> str:
+    prefix, action = item
+    return " ".join(prefix) + " " + (action.option_strings[-1] if action.option_strings else action.dest)
+
+
+def _positionals(parser: argparse.ArgumentParser, folder: Path) -> list[str]:
+    """Dummy values for the required positionals (never read: parsing fails first)."""
+    values = []
+    for action in parser._actions:
+        if not action.option_strings and not isinstance(action, argparse._SubParsersAction) and action.nargs not in ("?", "*"):
+            values.append(str(folder / f"{action.dest}.in"))
+    return values
+
+
+def _main(argv: list[str]) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+JUNK = st.one_of(
+    st.sampled_from(["", " ", "abc", "nan", "NaN", "-nan", "inf", "-inf", "1e999", "-1e999", "1e-999", "0x10", "1,5", "1.2.3", "--", "½", "١٢", "None", "1_0", "+", "e3", "1e", "9" * 400, "x" * 1000, "\0", "1,2", "1,2,3,4", "2x", "x2", "0x0", "-1x-1", "99999x99999", "nan,0,0", "1,inf,2"]),
+    st.text(max_size=12),
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-(10**30), 10**30).map(str),
+)
+
+
+def test_commands_were_found():
+    names = {prefix[0] for prefix, _ in COMMANDS}
+    assert "inspect" in names  # the foundation's command; the rest join as they land
+
+
+@pytest.mark.skipif(not TYPED, reason="no typed options yet")
+@FUZZ
+@given(st.sampled_from(TYPED), JUNK)
+def test_type_functions_only_raise_argparse_errors(item, text):
+    _, action = item
+    try:
+        value = action.type(text)
+    except (argparse.ArgumentTypeError, ValueError, TypeError):
+        return  # argparse reports these as "argument X: invalid value"
+    for number in value if isinstance(value, tuple) else (value,):
+        if isinstance(number, float):
+            assert math.isfinite(number), f"{_id(item)} accepted {text!r} as {value!r}"
+
+
+def _out_of_range(kind, low, high):
+    options = []
+    if low is not None:
+        options.append(st.floats(low - 1e9, low, exclude_max=True) if kind is float else st.integers(int(low) - 10**9, int(low) - 1))
+    if high is not None:
+        options.append(st.floats(high, high + 1e9, exclude_min=True) if kind is float else st.integers(int(high) + 1, int(high) + 10**9))
+    if kind is int:
+        options.append(st.floats(-1e6, 1e6).filter(lambda x: x != int(x)))  # "2.5" is no integer
+    options.append(st.sampled_from([math.nan, math.inf, -math.inf]))
+    return st.one_of(options)
+
+
+@pytest.mark.skipif(not BOUNDED, reason="no bounded options yet")
+@FUZZ
+@given(st.data())
+def test_bounded_options_refuse_out_of_range(data):
+    prefix, action = data.draw(st.sampled_from(BOUNDED))
+    parse = action.type
+    value = data.draw(_out_of_range(parse.kind, parse.low, parse.high))
+    with pytest.raises(argparse.ArgumentTypeError):
+        parse(repr(value) if isinstance(value, float) else str(value))
+
+
+@pytest.mark.parametrize("item", NUMERIC, ids=[_id(i) for i in NUMERIC])
+def test_numeric_options_are_bounded(item):
+    """A numeric option parsed by plain ``int``/``float`` accepts NaN, inf or any size; it
+    should use ``_common.number(low, high, kind)`` so the parser refuses them."""
+    _, action = item
+    assert hasattr(action.type, "kind"), f"{_id(item)} uses {action.type!r}; use _common.number(low, high)"
+    assert action.type.kind is float or action.type.high is not None or action.type.low is not None
+
+
+@pytest.fixture(scope="module")
+def quiet_folder(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli-fuzz")
+
+
+@pytest.mark.skipif(not NUMERIC + CHOICES, reason="no numeric options yet")
+@settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_bad_values_through_main_exit_2_one_line_nothing_written(quiet_folder, data):
+    prefix, action = data.draw(st.sampled_from(NUMERIC + CHOICES))
+    parser = dict(COMMANDS)[prefix]
+    if action.choices:
+        text = data.draw(st.text(min_size=1, max_size=8))
+        assume(text not in action.choices)
+    else:
+        kind = getattr(action.type, "kind", action.type)
+        text = data.draw(st.one_of(JUNK, _out_of_range(kind, getattr(action.type, "low", None), getattr(action.type, "high", None)).map(str)))
+        try:
+            value = action.type(text)
+            assume(not (isinstance(value, (int, float)) and math.isfinite(value)))  # a good value would run the command
+        except (argparse.ArgumentTypeError, ValueError, TypeError):
+            pass
+    argv = [*prefix, *_positionals(parser, quiet_folder), f"{action.option_strings[-1]}={text}"]
+    if any(a.required and a.option_strings for a in parser._actions) and "-o" not in argv:
+        for a in parser._actions:
+            if a.required and a.option_strings and a is not action:
+                argv.append(f"{a.option_strings[-1]}={quiet_folder / 'out.bin'}")
+    code, out, err = _main(argv)
+    assert code == 2, (argv, code, err)
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert any(option in err for option in action.option_strings), err  # names the option
+    assert os.listdir(quiet_folder) == []
