@@ -123,7 +123,7 @@ def skin_light(N: Vec, L: Vec, root_alpha: Scalar, weights: LightingWeights = Li
     """Light on the bald skin (RGB): ambient plus the sum of the direct weights times
     max(N·L, 0), darkened by ``pore_darkening`` under the lowest shell's hairs."""
     direct = (weights.diffuse + weights.lambert + weights.specular) * jnp.maximum(_dot(N, L), 0.0)
-    pores = 1.0 - weights.pore_darkening * root_alpha
+    pores = 1.0 - weights.pore_darkening * jnp.asarray(root_alpha)  # also for a Python float
     return (weights.ambient + direct[..., None] * light_colour) * pores[..., None]
 
 
@@ -144,6 +144,7 @@ def hair_tangent(normal_map: Vec, tangent_u: Vec, tangent_v: Vec, hair_direction
 def bent_hair_direction(hair_direction: Vec, bend: Vec, u: Scalar, wind_factor: Scalar, hair_factor: Scalar) -> Vec:
     """Direction of a hair bent by eq. 3.16 at layer fraction ``u``: the derivative of
     T·hf(u) + b·wf(u) with hf = Hx·u² + u(1 − u), wf = Wx·u²."""
+    u = jnp.asarray(u)  # also for a Python float
     dhf = 2.0 * hair_factor * u + 1.0 - 2.0 * u
     dwf = 2.0 * wind_factor * u
     return normalize(hair_direction * dhf[..., None] + bend * dwf[..., None])
