@@ -21,4 +21,22 @@ from ._params import (
 
 # --- generator (issue 2) ---
 # --- furry models (issue 3) ---
+from ._creature import demo_creature
+from ._fo import load_fo, read_fo, save_fo
+from ._mesh import (
+    BALD,
+    WHISKER_DTYPE,
+    ByDistance,
+    ByHeight,
+    ByRegion,
+    FurModel,
+    MeshInput,
+    Painted,
+    PrepareReport,
+    build_edges,
+    load_mesh,
+    prepare_mesh,
+    vertex_values,
+    with_fur,
+)
 # --- dynamics and summation curves (issue 4) ---

@@ -1,0 +1,190 @@
+"""The demo creature: a procedural rabbit-like furry model, so that the demo needs no
+download (the thesis's own demo was a 1,506-polygon bunny with three fur types and bald
+eyes and nose, ch. 6.3).
+
+Metaballs (ellipsoidal Gaussian blobs) for body, haunches, head, snout, ears, feet and
+tail are summed on a grid and polygonised with ``skimage.measure.marching_cubes`` (about
+1,500 triangles), then prepared by :func:`~furfit.model.prepare_mesh`. World units: the
+creature is about 1.5 long (z, nose towards +z), y up, feet on y = 0.
+
+Fur (documented contract, tested):
+
+==========  ==========================================  ==============  ==========
+fur_type    where                                       length          colour
+==========  ==========================================  ==============  ==========
+1           body, head, outer ears, feet                0.06            brown, light belly
+2           tail                                        0.10            white
+3           inner ears (the ear side facing +z)         0.025           pink
+0 (bald)    eyes (:data:`EYES`) and nose (:data:`NOSE`)  0               dark / pink
+==========  ==========================================  ==============  ==========
+
+Hair is combed 0.6 rad towards the tail and down; six whiskers grow beside the nose.
+The skin texture is baked from per-vertex colours into the 3×2 cube atlas that
+:func:`prepare_mesh` makes for a mesh without texture coordinates.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from ._mesh import BALD, FurModel, comb_directions, prepare_mesh
+
+#: Blobs: name -> (centre, radii, rotation about x in radians (+ tips the top towards −z)).
+BLOBS = {
+    "body": ((0.0, 0.42, -0.05), (0.34, 0.33, 0.46), 0.25),
+    "haunch": ((0.0, 0.36, -0.30), (0.36, 0.32, 0.32), 0.0),
+    "head": ((0.0, 0.80, 0.42), (0.22, 0.21, 0.24), 0.0),
+    "snout": ((0.0, 0.74, 0.60), (0.12, 0.11, 0.10), 0.0),
+    "ear_left": ((0.09, 1.12, 0.32), (0.065, 0.27, 0.042), 0.3),
+    "ear_right": ((-0.09, 1.12, 0.32), (0.065, 0.27, 0.042), 0.3),
+    "foot_left": ((0.14, 0.07, 0.28), (0.08, 0.07, 0.12), 0.0),
+    "foot_right": ((-0.14, 0.07, 0.28), (0.08, 0.07, 0.12), 0.0),
+    "hind_left": ((0.2, 0.07, -0.22), (0.09, 0.07, 0.2), 0.0),
+    "hind_right": ((-0.2, 0.07, -0.22), (0.09, 0.07, 0.2), 0.0),
+    "tail": ((0.0, 0.45, -0.66), (0.11, 0.11, 0.1), 0.0),
+}
+#: Eye centres (bald within :data:`EYE_RADIUS`) and the nose tip (bald within NOSE_RADIUS).
+EYES = ((0.155, 0.86, 0.55), (-0.155, 0.86, 0.55))
+EYE_RADIUS = 0.055
+NOSE = (0.0, 0.76, 0.70)
+NOSE_RADIUS = 0.05
+#: Fur length per type (world units) and the comb.
+LENGTHS = {1: 0.06, 2: 0.10, 3: 0.025}
+COMB_TILT = 0.6
+WHISKER_LENGTH = 0.35
+#: Grid cell of the marching cubes (world units); sets the triangle count (~1,500).
+CELL = 0.08
+#: Skin texture: 3×2 atlas cells of this many pixels.
+ATLAS_CELL = 128
+_SHARPNESS = 2.5  # Gaussian fall-off of each blob in units of its radii
+
+
+def _rotation_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _blob_fields(points: np.ndarray) -> np.ndarray:
+    """(len(BLOBS), N) field of each blob at points (N, 3)."""
+    fields = []
+    for centre, radii, tilt in BLOBS.values():
+        local = (points - np.asarray(centre)) @ _rotation_x(tilt) / np.asarray(radii)
+        fields.append(np.exp(-_SHARPNESS * ((local * local).sum(axis=1) - 1.0)))
+    return np.stack(fields)
+
+
+def creature_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """The creature's surface: (positions (V, 3) float64, faces (F, 3) int64), the
+    iso-surface field = 1 of the summed blobs, outward-facing triangles."""
+    from skimage.measure import marching_cubes
+
+    low, high = np.array([-0.45, -0.1, -0.85]), np.array([0.45, 1.5, 0.85])
+    axes = [np.arange(low[k], high[k] + CELL, CELL) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    field = _blob_fields(grid.reshape(-1, 3)).sum(axis=0).reshape(grid.shape[:3])
+    field[:, 0, :] = 0.0  # the feet stand on a flat sole, not cut open at the grid's edge
+    verts, faces, _, _ = marching_cubes(field, level=1.0, spacing=(CELL, CELL, CELL))
+    positions = verts + low
+    # marching_cubes orients triangles towards decreasing field (outwards) by its
+    # gradient convention; flip if the volume-weighted orientation says inward.
+    a, b, c = positions[faces[:, 0]], positions[faces[:, 1]], positions[faces[:, 2]]
+    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
+        faces = faces[:, ::-1]
+    return positions, faces.astype(np.int64)
+
+
+def _regions(positions: np.ndarray) -> np.ndarray:
+    """Each vertex's strongest blob, as an index into ``BLOBS``."""
+    return np.argmax(_blob_fields(positions), axis=0)
+
+
+def _near(positions: np.ndarray, point, radius: float) -> np.ndarray:
+    offset = positions - np.asarray(point)
+    return (offset * offset).sum(axis=1) <= radius * radius
+
+
+def _bake(colour_uv: np.ndarray, colours: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Rasterise per-corner colours (F, 3, 3) at colour coordinates (F, 3, 2) into an
+    (H, W, 3) uint8 image (row 0 at the top, v = 0 at the bottom), vectorised over every
+    (triangle, texel-in-its-box) pair; texels no triangle covers take the nearest
+    covered texel's colour so that bilinear sampling at seams stays clean."""
+    from scipy.ndimage import distance_transform_edt
+
+    xy = np.stack([colour_uv[..., 0] * width - 0.5, (1.0 - colour_uv[..., 1]) * height - 0.5], axis=-1)
+    low = np.clip(np.floor(xy.min(axis=1)).astype(np.int64), 0, [width - 1, height - 1])
+    high = np.clip(np.ceil(xy.max(axis=1)).astype(np.int64), 0, [width - 1, height - 1])
+    size = high - low + 1
+    count = size[:, 0] * size[:, 1]
+    face = np.repeat(np.arange(len(xy)), count)
+    local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    px = low[face, 0] + local % size[face, 0]
+    py = low[face, 1] + local // size[face, 0]
+    a, b, c = xy[face, 0], xy[face, 1], xy[face, 2]
+    p = np.stack([px, py], axis=1).astype(np.float64)
+
+    def edge(u, v, w):
+        return (v[:, 0] - u[:, 0]) * (w[:, 1] - u[:, 1]) - (v[:, 1] - u[:, 1]) * (w[:, 0] - u[:, 0])
+
+    area = edge(a, b, c)
+    safe = np.where(np.abs(area) > 1e-12, area, 1.0)
+    weights = np.stack([edge(b, c, p), edge(c, a, p), edge(a, b, p)], axis=1) / safe[:, None]
+    inside = (np.abs(area) > 1e-12) & (weights >= -1e-6).all(axis=1)
+    image = np.zeros((height, width, 3))
+    covered = np.zeros((height, width), bool)
+    colour = (weights[inside, :, None] * colours[face[inside]]).sum(axis=1)
+    image[py[inside], px[inside]] = colour
+    covered[py[inside], px[inside]] = True
+    _, (rows, cols) = distance_transform_edt(~covered, return_indices=True)
+    image = image[rows, cols]
+    return np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=1)
+def demo_creature() -> FurModel:
+    """The demo creature (see the module docstring), deterministic; the model is
+    read-only, so the cached one is shared."""
+    positions, faces = creature_mesh()
+    names = list(BLOBS)
+    model, _ = prepare_mesh((positions, faces), sfact=6.0)
+    region = _regions(model.positions.astype(np.float64))
+    normals = model.normals.astype(np.float64)
+    points = model.positions.astype(np.float64)
+    ear = np.isin(region, [names.index("ear_left"), names.index("ear_right")])
+    # The inner ear faces forward: +z rotated with the ear's tilt.
+    forward = _rotation_x(BLOBS["ear_left"][2]).T @ np.array([0.0, 0.0, 1.0])
+    inner_ear = ear & (normals @ forward > 0.35)
+    tail = region == names.index("tail")
+    eyes = _near(points, EYES[0], EYE_RADIUS) | _near(points, EYES[1], EYE_RADIUS)
+    nose = _near(points, NOSE, NOSE_RADIUS)
+    fur_type = np.ones(len(points), np.int8)
+    fur_type[tail], fur_type[inner_ear] = 2, 3
+    fur_type[eyes | nose] = BALD
+    length = np.zeros(len(points))
+    for kind, value in LENGTHS.items():
+        length[fur_type == kind] = value
+    # Comb towards the tail and down (thesis ch. 6.3's bunny fur lies back).
+    toward = np.array([0.0, -0.5, -1.0])
+    # Whiskers: the vertices nearest to three points on each side of the snout.
+    targets = np.array([(side * 0.1, y, 0.62) for side in (1.0, -1.0) for y in (0.70, 0.74, 0.78)])
+    whiskers = np.argmin(((points[None] - targets[:, None]) ** 2).sum(axis=2), axis=1)
+
+    # Per-vertex skin colours, baked into the cube atlas through the corners' colour uv.
+    height = np.clip((points[:, 1] - 0.1) / 0.9, 0.0, 1.0)[:, None]
+    colours = np.array([0.88, 0.80, 0.70]) * (1 - height) + np.array([0.50, 0.38, 0.28]) * height
+    colours[tail] = (0.95, 0.94, 0.91)
+    colours[inner_ear] = (0.93, 0.68, 0.66)
+    colours[nose] = (0.85, 0.50, 0.55)
+    colours[eyes] = (0.05, 0.04, 0.04)
+    corner_colours = colours[model.faces]
+    corner_uv = model.tex_coords[model.face_tex][..., :2].astype(np.float64)
+    skin = _bake(corner_uv, corner_colours, 2 * ATLAS_CELL, 3 * ATLAS_CELL)
+    return model.replace(
+        fur_type=fur_type,
+        length=length,
+        direction=comb_directions(normals, np.full(len(points), COMB_TILT), toward),
+        whiskers=np.stack([whiskers, np.full(len(whiskers), WHISKER_LENGTH)], axis=1),
+        skin_texture="creature_skin.png",
+        skin_image=skin,
+    )
