@@ -31,46 +31,53 @@ import numpy as np
 
 from ._mesh import BALD, FurModel, comb_directions, prepare_mesh
 
-#: Blobs: name -> (centre, radii, rotation about x in radians (+ tips the top towards −z)).
+#: Blobs: name -> (centre, radii, (tilt about x, splay about z) in radians); a positive
+#: tilt leans the blob's top backwards (towards −z), a positive splay towards +x.
 BLOBS = {
-    "body": ((0.0, 0.42, -0.05), (0.34, 0.33, 0.46), 0.25),
-    "haunch": ((0.0, 0.36, -0.30), (0.36, 0.32, 0.32), 0.0),
-    "head": ((0.0, 0.80, 0.42), (0.22, 0.21, 0.24), 0.0),
-    "snout": ((0.0, 0.74, 0.60), (0.12, 0.11, 0.10), 0.0),
-    "ear_left": ((0.09, 1.12, 0.32), (0.065, 0.27, 0.042), 0.3),
-    "ear_right": ((-0.09, 1.12, 0.32), (0.065, 0.27, 0.042), 0.3),
-    "foot_left": ((0.14, 0.07, 0.28), (0.08, 0.07, 0.12), 0.0),
-    "foot_right": ((-0.14, 0.07, 0.28), (0.08, 0.07, 0.12), 0.0),
-    "hind_left": ((0.2, 0.07, -0.22), (0.09, 0.07, 0.2), 0.0),
-    "hind_right": ((-0.2, 0.07, -0.22), (0.09, 0.07, 0.2), 0.0),
-    "tail": ((0.0, 0.45, -0.66), (0.11, 0.11, 0.1), 0.0),
+    "body": ((0.0, 0.42, -0.05), (0.34, 0.33, 0.46), (0.25, 0.0)),
+    "haunch": ((0.0, 0.36, -0.30), (0.36, 0.32, 0.32), (0.0, 0.0)),
+    "head": ((0.0, 0.80, 0.42), (0.22, 0.21, 0.24), (0.0, 0.0)),
+    "snout": ((0.0, 0.74, 0.60), (0.12, 0.11, 0.10), (0.0, 0.0)),
+    "ear_left": ((0.11, 1.12, 0.30), (0.08, 0.27, 0.055), (0.3, 0.25)),
+    "ear_right": ((-0.11, 1.12, 0.30), (0.08, 0.27, 0.055), (0.3, -0.25)),
+    "chest": ((0.0, 0.30, 0.22), (0.22, 0.24, 0.18), (0.0, 0.0)),
+    "foot_left": ((0.12, 0.09, 0.28), (0.08, 0.09, 0.13), (0.0, 0.0)),
+    "foot_right": ((-0.12, 0.09, 0.28), (0.08, 0.09, 0.13), (0.0, 0.0)),
+    "hind_left": ((0.2, 0.07, -0.22), (0.09, 0.07, 0.2), (0.0, 0.0)),
+    "hind_right": ((-0.2, 0.07, -0.22), (0.09, 0.07, 0.2), (0.0, 0.0)),
+    "tail": ((0.0, 0.45, -0.66), (0.11, 0.11, 0.1), (0.0, 0.0)),
 }
 #: Eye centres (bald within :data:`EYE_RADIUS`) and the nose tip (bald within NOSE_RADIUS).
 EYES = ((0.155, 0.86, 0.55), (-0.155, 0.86, 0.55))
-EYE_RADIUS = 0.055
+EYE_RADIUS = 0.07
 NOSE = (0.0, 0.76, 0.70)
-NOSE_RADIUS = 0.05
+NOSE_RADIUS = 0.06
 #: Fur length per type (world units) and the comb.
 LENGTHS = {1: 0.06, 2: 0.10, 3: 0.025}
 COMB_TILT = 0.6
 WHISKER_LENGTH = 0.35
-#: Grid cell of the marching cubes (world units); sets the triangle count (~1,500).
-CELL = 0.08
+#: Grid cell (x, y, z) of the marching cubes (world units): sets the triangle count
+#: (1,512 triangles, the thesis's rabbit had 1,506).
+CELL = (0.08, 0.08, 0.08)
 #: Skin texture: 3×2 atlas cells of this many pixels.
 ATLAS_CELL = 128
 _SHARPNESS = 2.5  # Gaussian fall-off of each blob in units of its radii
 
 
-def _rotation_x(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+def _rotation(tilt: float, splay: float) -> np.ndarray:
+    """Blob frame -> world: lean the top back by ``tilt`` (about x), then out by ``splay``."""
+    c, s = np.cos(tilt), np.sin(tilt)
+    lean = np.array([[1.0, 0.0, 0.0], [0.0, c, s], [0.0, -s, c]])
+    c, s = np.cos(splay), np.sin(splay)
+    out = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return out @ lean
 
 
 def _blob_fields(points: np.ndarray) -> np.ndarray:
     """(len(BLOBS), N) field of each blob at points (N, 3)."""
     fields = []
-    for centre, radii, tilt in BLOBS.values():
-        local = (points - np.asarray(centre)) @ _rotation_x(tilt) / np.asarray(radii)
+    for centre, radii, angles in BLOBS.values():
+        local = (points - np.asarray(centre)) @ _rotation(*angles) / np.asarray(radii)
         fields.append(np.exp(-_SHARPNESS * ((local * local).sum(axis=1) - 1.0)))
     return np.stack(fields)
 
@@ -81,11 +88,11 @@ def creature_mesh() -> tuple[np.ndarray, np.ndarray]:
     from skimage.measure import marching_cubes
 
     low, high = np.array([-0.45, -0.1, -0.85]), np.array([0.45, 1.5, 0.85])
-    axes = [np.arange(low[k], high[k] + CELL, CELL) for k in range(3)]
+    axes = [np.arange(low[k], high[k] + CELL[k], CELL[k]) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     field = _blob_fields(grid.reshape(-1, 3)).sum(axis=0).reshape(grid.shape[:3])
     field[:, 0, :] = 0.0  # the feet stand on a flat sole, not cut open at the grid's edge
-    verts, faces, _, _ = marching_cubes(field, level=1.0, spacing=(CELL, CELL, CELL))
+    verts, faces, _, _ = marching_cubes(field, level=1.0, spacing=CELL)
     positions = verts + low
     # marching_cubes orients triangles towards decreasing field (outwards) by its
     # gradient convention; flip if the volume-weighted orientation says inward.
@@ -153,8 +160,8 @@ def demo_creature() -> FurModel:
     points = model.positions.astype(np.float64)
     ear = np.isin(region, [names.index("ear_left"), names.index("ear_right")])
     # The inner ear faces forward: +z rotated with the ear's tilt.
-    forward = _rotation_x(BLOBS["ear_left"][2]).T @ np.array([0.0, 0.0, 1.0])
-    inner_ear = ear & (normals @ forward > 0.35)
+    forward = np.where(points[:, :1] > 0, _rotation(*BLOBS["ear_left"][2])[:, 2], _rotation(*BLOBS["ear_right"][2])[:, 2])
+    inner_ear = ear & ((normals * forward).sum(axis=1) > 0.35)
     tail = region == names.index("tail")
     eyes = _near(points, EYES[0], EYE_RADIUS) | _near(points, EYES[1], EYE_RADIUS)
     nose = _near(points, NOSE, NOSE_RADIUS)
@@ -166,9 +173,9 @@ def demo_creature() -> FurModel:
         length[fur_type == kind] = value
     # Comb towards the tail and down (thesis ch. 6.3's bunny fur lies back).
     toward = np.array([0.0, -0.5, -1.0])
-    # Whiskers: the vertices nearest to three points on each side of the snout.
-    targets = np.array([(side * 0.1, y, 0.62) for side in (1.0, -1.0) for y in (0.70, 0.74, 0.78)])
-    whiskers = np.argmin(((points[None] - targets[:, None]) ** 2).sum(axis=2), axis=1)
+    # Whiskers: on each side of the snout, the three vertices nearest to its cheek point.
+    cheeks = [np.array([side * 0.1, 0.74, 0.62]) for side in (1.0, -1.0)]
+    whiskers = np.concatenate([np.argsort(((points - cheek) ** 2).sum(axis=1), kind="stable")[:3] for cheek in cheeks])
 
     # Per-vertex skin colours, baked into the cube atlas through the corners' colour uv.
     height = np.clip((points[:, 1] - 0.1) / 0.9, 0.0, 1.0)[:, None]

@@ -4,8 +4,11 @@ FurMak's second job (thesis ch. 3.3.4 and 4.3) turns a triangle mesh into a furr
 
 * a second set of texture coordinates for the repeating fur maps, by cube S-mapping with
   intermediate-surface O-mapping: each vertex casts a ray along its normal to the
-  bounding cube (eq. 4.2 ``t = −(P0·N + d)/(V·N)``, eq. 4.3 ``P = P0 + t·V``), takes the
-  face hit first and maps the hit point by eq. 4.4 ``T = (T0 − minDim)/(maxDim −
+  bounding cube (eq. 4.2 ``t = −(P0·N + d)/(V·N)``) and takes the face hit first; the
+  point on that face is eq. 4.3's hit ``P = P0 + t·V`` (the thesis's listing, mapping
+  "normal") or the vertex projected straight onto the face (the intermediate-surface-
+  normal O-mapping of ch. 2.4.1, mapping "projection": even texel density, no
+  amplification of noisy scan normals), mapped by eq. 4.4 ``T = (T0 − minDim)/(maxDim −
   minDim)·sfact``; then the per-polygon correction of ch. 4.3.3: a triangle whose three
   vertices chose different faces is mapped as a whole to the cube face best aligned with
   its normal, which adds new texture coordinates;
@@ -30,8 +33,8 @@ Furfit's choices where the thesis is loose (documented in docs/fo-format.md):
 * New texture coordinates are shared by every corrected triangle that re-maps the same
   vertex to the same face (the thesis added one per triangle), so corrected regions
   stay continuous.
-* A mesh without texture coordinates gets colour coordinates from the same cube
-  mapping laid out as a 3×2 atlas (+x, −x, +y on the top row of the image, −y, +z, −z
+* A mesh without texture coordinates gets colour coordinates from the cube projection
+  laid out as a 3×2 atlas (+x, −x, +y on the top row of the image, −y, +z, −z
   below), each cell with a small margin.
 
 Colour coordinates follow the OBJ/GL convention: v = 0 is the bottom row of an image.
@@ -399,6 +402,12 @@ class FurCoordinates:
     corrected: int  # triangles re-mapped by the ch. 4.3.3 correction
 
 
+#: O-mappings from the cube to the mesh (module docstring): "normal" is the thesis's
+#: listing (eq. 4.3's hit point along the vertex normal), "projection" the
+#: intermediate-surface-normal mapping (the vertex projected straight onto its face).
+O_MAPPINGS = ("normal", "projection")
+
+
 def fur_coordinates(
     positions: np.ndarray,
     normals: np.ndarray,
@@ -406,14 +415,21 @@ def fur_coordinates(
     face_normals: np.ndarray,
     *,
     sfact: float,
+    mapping: str = "projection",
     corner_uv: np.ndarray | None = None,
 ) -> FurCoordinates:
     """Cube S-mapping with intermediate-surface O-mapping (eqs. 4.2–4.4) and the
     per-polygon correction (ch. 4.3.3), vectorised over vertices and faces.
 
-    ``corner_uv (F, 3, 2)``: the mesh's own colour coordinates per corner; without them
-    the colour coordinates are the cube mapping laid out as a 3×2 atlas.
+    Each vertex picks the cube face its normal ray leaves through (eq. 4.2); a triangle
+    whose corners disagree takes the face best aligned with its normal. ``mapping``
+    (:data:`O_MAPPINGS`) gives the point on that face: eq. 4.3's ray hit ("normal") or
+    the vertex's straight projection ("projection"). ``corner_uv (F, 3, 2)``: the mesh's
+    own colour coordinates per corner; without them the colour coordinates are the
+    projection laid out as a 3×2 atlas (:func:`atlas_coordinates`).
     """
+    if mapping not in O_MAPPINGS:
+        raise InvalidInput(f"mapping must be one of {O_MAPPINGS}, got {mapping!r}")
     cube = CubeFrame.around(positions)
     V, F = len(positions), len(faces)
     vertex_face, vertex_hit = cube_exit_faces(positions, normals, cube)
@@ -424,10 +440,7 @@ def fur_coordinates(
     best = 2 * axis + (face_normals[np.arange(F), axis] < 0)
     face_cube = np.where(uniform, corner_face[:, 0], best)
     # One texture coordinate per distinct (vertex, cube face) pair used by a corner.
-    corner_vertex = faces.ravel().astype(np.int64)
-    corner_cube = np.repeat(face_cube, 3).astype(np.int64)
-    key = corner_vertex * 6 + corner_cube
-    colour_index = None
+    key = faces.ravel().astype(np.int64) * 6 + np.repeat(face_cube, 3)
     if corner_uv is not None:
         flat_uv = np.ascontiguousarray(corner_uv.reshape(-1, 2), dtype=np.float32)
         colour_values, colour_index = np.unique(flat_uv.view(np.uint64).ravel(), return_inverse=True)
@@ -435,23 +448,27 @@ def fur_coordinates(
     unique_key, inverse = np.unique(key, return_inverse=True)
     pair = unique_key % (6 * V)
     vertex, cube_face = pair // 6, pair % 6
-    own = cube_face == vertex_face[vertex]
-    hit = np.where(own[:, None], vertex_hit[vertex], 0.0)
-    if not own.all():
-        hit[~own] = remap_to_face(positions[vertex[~own]], normals[vertex[~own]], cube_face[~own], cube)
-    face_uv = _face_coordinates((hit - cube.origin) / cube.side, cube_face)
+    projected = _face_coordinates((positions[vertex] - cube.origin) / cube.side, cube_face)
+    if mapping == "projection":
+        fur_uv = projected
+    else:
+        own = cube_face == vertex_face[vertex]
+        hit = vertex_hit[vertex]
+        if not own.all():
+            hit[~own] = remap_to_face(positions[vertex[~own]], normals[vertex[~own]], cube_face[~own], cube)
+        fur_uv = _face_coordinates((hit - cube.origin) / cube.side, cube_face)
     tex = np.empty((len(unique_key), 4), np.float32)
-    tex[:, 2:] = face_uv * sfact  # eq. 4.4
+    tex[:, 2:] = fur_uv * sfact  # eq. 4.4
     if corner_uv is None:
-        tex[:, :2] = atlas_coordinates(face_uv, cube_face)
+        tex[:, :2] = atlas_coordinates(projected, cube_face)
     else:
         tex[:, :2] = colour_values.view(np.float32).reshape(-1, 2)[unique_key // (6 * V)]
     return FurCoordinates(tex, inverse.reshape(F, 3).astype(np.int32), face_cube.astype(np.int8), int((~uniform).sum()))
 
 
 def atlas_coordinates(face_uv: np.ndarray, cube_face: np.ndarray) -> np.ndarray:
-    """Colour coordinates of cube-face coordinates ``face_uv`` (N, 2) in the 3×2 atlas:
-    faces +x, −x, +y in the top row of the image, −y, +z, −z in the bottom row."""
+    """Colour coordinates of cube-face coordinates ``face_uv`` (N, 2) in [0, 1]² in the 3×2
+    atlas: faces +x, −x, +y in the top row of the image, −y, +z, −z in the bottom row."""
     column = cube_face % 3
     top = cube_face < 3
     inner = np.clip(face_uv, 0.0, 1.0) * (1.0 - 2.0 * ATLAS_MARGIN) + ATLAS_MARGIN
@@ -855,6 +872,7 @@ def prepare_mesh(
     mesh,
     *,
     sfact: float = 4.0,
+    mapping: str = "projection",
     length: VertexSpec | None = None,
     fur_type: VertexSpec = 1,
     type_rule: Sequence = (),
@@ -869,7 +887,8 @@ def prepare_mesh(
 
     ``mesh``: a path (any format trimesh reads), a ``trimesh.Trimesh``/``Scene``, a
     :class:`MeshInput` or a tuple (positions (N, 3), faces (F, 3)[, corner uv (F, 3, 2)]).
-    ``sfact``: fur-map repeats across the model's largest extent (eq. 4.4). ``length``
+    ``sfact``: fur-map repeats across the model's largest extent (eq. 4.4); ``mapping``
+    the O-mapping (:data:`O_MAPPINGS`; "normal" is the thesis's listing). ``length``
     (world units; default 3 % of the largest extent), ``fur_type`` and its ``type_rule``
     list (applied after it), ``comb`` (tilt in radians towards ``comb_toward``) and
     ``mass``: per-vertex specs (:data:`VertexSpec`). ``skin_texture``/``skin_image``
@@ -919,7 +938,7 @@ def prepare_mesh(
         positions, faces = positions[used], remap[faces]
     normals, zero_normals = _vertex_normals(positions, faces, cross)
     face_normals = cross / np.sqrt((cross * cross).sum(axis=1))[:, None]
-    mapping = fur_coordinates(positions, normals, faces, face_normals, sfact=sfact, corner_uv=corner_uv)
+    coords = fur_coordinates(positions, normals, faces, face_normals, sfact=sfact, mapping=mapping, corner_uv=corner_uv)
     edge_table = build_edges(faces, len(positions))
     V = len(positions)
     base = FurModel(
@@ -927,9 +946,9 @@ def prepare_mesh(
         normals=normals,
         length=np.zeros(V),
         fur_type=np.ones(V, np.int8),
-        tex_coords=mapping.tex,
+        tex_coords=coords.tex,
         faces=faces,
-        face_tex=mapping.face_tex,
+        face_tex=coords.face_tex,
         edges=edge_table.edges,
         skin_texture=skin_texture,
         skin_image=source.image if skin_image is None else skin_image,
@@ -949,7 +968,7 @@ def prepare_mesh(
         input_faces=input_faces,
         vertices=V,
         faces=len(faces),
-        tex_coords=len(mapping.tex),
+        tex_coords=len(coords.tex),
         fin_edges=len(model.fin_edges),
         welded_vertices=welded,
         degenerate_faces=degenerate,
@@ -959,7 +978,7 @@ def prepare_mesh(
         boundary_edges=edge_table.boundary,
         non_manifold_edges=edge_table.non_manifold,
         inconsistent_edges=edge_table.inconsistent,
-        corrected_faces=mapping.corrected,
+        corrected_faces=coords.corrected,
         has_colour_uv=corner_uv is not None,
         seconds=seconds,
     )
