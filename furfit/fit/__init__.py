@@ -2,4 +2,5 @@
 the bend-curve coefficients to the summation curves."""
 
 # --- bend-curve refit (issue 4) ---
+from ._bend_fit import BendErrors, BendFit, ThesisMatch, bend_curves, bend_error_report, fit_bend_coefficients, match_thesis
 # --- photo fitting (issue 6) ---

@@ -40,3 +40,5 @@ from ._mesh import (
     with_fur,
 )
 # --- dynamics and summation curves (issue 4) ---
+from ._bend import BendFamily, ControlPointBend, ExactBend, PolynomialBend
+from ._dynamics import DynamicsConstants, DynamicsState, dynamics_step, summation_curve
