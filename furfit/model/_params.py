@@ -85,6 +85,7 @@ class GeneratorSettings:
     thin_hairs: bool = False  # keep sub-texel coverage below thickness 0.3 (beyond the thesis)
     clumping: float = 0.0  # 0 = independent hairs (thesis); 1 = hairs follow guide paths
     clump_guides: int = 12  # number of guide paths when clumping > 0
+    stack_height: float = 40.0  # texels; the shell-stack height the normal maps assume (PatchView.fur_length's default)
 
     def __post_init__(self):
         def need(condition: bool, message: str):
@@ -103,6 +104,7 @@ class GeneratorSettings:
         need(0.0 < self.fin_strip <= 1.0, f"fin_strip must be in (0, 1], got {self.fin_strip!r}")
         need(0.0 <= self.clumping <= 1.0, f"clumping must be in [0, 1], got {self.clumping!r}")
         need(isinstance(self.clump_guides, int) and self.clump_guides >= 1, f"clump_guides must be an integer >= 1, got {self.clump_guides!r}")
+        need(0.0 < self.stack_height <= 1e4, f"stack_height must be in (0, 10000] texels, got {self.stack_height!r}")
 
 
 def hair_count(params: FurParams, max_hairs: int = 1500) -> Float[Array, ""]:
@@ -150,8 +152,22 @@ def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSet
     All randomness is drawn from ``key`` independently of ``params`` and then scaled by
     them (reparameterisation), so the result is differentiable in thickness and
     curliness and the same ``key`` gives the same hairs in both generators.
+
+    With ``settings.clumping = k > 0`` (beyond the thesis, its proposed extension for
+    synthetic and matted fur, ch. 6.2.2) ``settings.clump_guides`` guide hairs are drawn
+    from ``fold_in(key, 1)``; every hair's root is pulled towards its nearest guide's
+    root (toroidal offset scaled by 1 − k/2) and its phases and magnitudes are blended
+    towards the guide's ((1 − k)·own + k·guide), so the hairs of a clump curl together.
+    ``clumping = 0`` leaves the draw exactly as above.
     """
-    shape = (attempts, settings.max_hairs)
+    hairs = _draw(key, params, settings, (attempts, settings.max_hairs))
+    if settings.clumping > 0.0:
+        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings)
+    return hairs
+
+
+def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings, shape: tuple[int, ...]) -> Hairs:
+    """Table 4.1's independent draw of hairs of the given leading ``shape``."""
     keys = jax.random.split(key, 8)
     radius = params.thickness * settings.max_radius * jnp.ones(shape)
     curl = params.curliness * radius
@@ -169,6 +185,31 @@ def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSet
         magnitude2=sign2 * (curl[..., None] - jax.random.uniform(jax.random.fold_in(keys[5], 2), shape + (2,))),
     )
     return hairs
+
+
+def _clump(key: PRNGKeyArray, params: FurParams, hairs: Hairs, settings: GeneratorSettings) -> Hairs:
+    """Gather ``hairs`` around guide paths (see :func:`sample_hairs`)."""
+    guides = _draw(key, params, settings, (settings.clump_guides,))
+    k, size = settings.clumping, settings.size
+    offset = hairs.root[..., None, :] - guides.root  # (..., n, guides, 2)
+    offset = offset - size * jnp.round(offset / size)  # toroidal: the nearest image
+    nearest = jnp.argmin(jnp.sum(offset**2, axis=-1), axis=-1)  # (..., n)
+    own_offset = jnp.take_along_axis(offset, nearest[..., None, None], axis=-2)[..., 0, :]
+
+    def blend(own, guide):
+        return (1.0 - k) * own + k * guide[nearest]
+
+    return eqx.tree_at(
+        lambda h: (h.root, h.phase1, h.phase2, h.magnitude1, h.magnitude2),
+        hairs,
+        (
+            jnp.mod(guides.root[nearest] + (1.0 - 0.5 * k) * own_offset, size),
+            blend(hairs.phase1, guides.phase1),
+            blend(hairs.phase2, guides.phase2),
+            blend(hairs.magnitude1, guides.magnitude1),
+            blend(hairs.magnitude2, guides.magnitude2),
+        ),
+    )
 
 
 def dominance(count: Float[Array, ""] | float, n: int, bounds: tuple[float, float] = (0.2, 1.0)) -> Float[Array, "n"]:

@@ -1,0 +1,255 @@
+"""``furfit generate``, ``furfit inspect FILE.fts`` (via :func:`inspect_typeset`) and
+``furfit bench generate``: the FurMak type-set generator (thesis ch. 4.2)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from .._errors import InvalidInput
+from ._common import add_command, number
+
+#: The thesis's test rows (tables 4.2 and 4.3): (d, t, c) -> (fast s, complete s).
+THESIS_ROWS = (
+    ((0.0, 0.0, 0.0), (0.659, 0.67)),
+    ((0.3, 0.8, 0.5), (0.806, 67.0)),
+    ((0.8, 0.2, 0.2), (1.987, 378.0)),
+    ((1.0, 1.0, 1.0), (13.0, 91.0)),
+)
+
+
+def add_parser(subparsers) -> None:
+    from ..model._params import PRESETS
+
+    parser = add_command(
+        subparsers,
+        "generate",
+        run,
+        help="generate a fur type set (.fts) from density, thickness and curliness",
+        description="Generate a FurMak type set (thesis ch. 4.2): shell, fin and normal maps in one .fts file.",
+    )
+    parser.add_argument("--preset", choices=sorted(PRESETS), help="a fur the thesis fitted (ch. 6.2.1)")
+    parser.add_argument("--density", type=number(0.0, 1.0), metavar="D", help="hair density in [0, 1]")
+    parser.add_argument("--thickness", type=number(0.0, 1.0), metavar="T", help="hair thickness in [0, 1]")
+    parser.add_argument("--curliness", type=number(0.0, 1.0), metavar="C", help="hair curliness in [0, 1]")
+    parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="random seed: jax.random.key(S) (default 0)")
+    _add_size_arguments(parser)
+    parser.add_argument("--fin-height", type=number(2, 4096, int), default=64, metavar="PX", help="fin map height (default 64)")
+    parser.add_argument("--max-hairs", type=number(1, 100_000, int), default=1500, metavar="M", help="mh of eq. 4.1 (default 1500)")
+    parser.add_argument("--no-fill", action="store_true", help="skip the 'complete' fill of empty texels (the thesis's fast texturing)")
+    parser.add_argument("--thin-hairs", action="store_true", help="keep sub-texel hairs (antialiased) instead of truncating radii (beyond the thesis)")
+    parser.add_argument("--clumping", type=number(0.0, 1.0), default=0.0, metavar="K", help="gather hairs around guide paths, 0..1 (beyond the thesis; default 0)")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.fts", help="the type set file to write")
+
+
+def _add_size_arguments(parser) -> None:
+    parser.add_argument("--shells", type=number(2, 256, int), default=16, metavar="N", help="number of shells (default 16)")
+    parser.add_argument("--size", type=number(16, 4096, int), default=256, metavar="PX", help="shell map size, a power of two (default 256)")
+
+
+def _params(args):
+    from ..model._params import FurParams, preset
+
+    explicit = {name: getattr(args, name) for name in FurParams.NAMES}
+    given = [name for name, value in explicit.items() if value is not None]
+    if args.preset is not None:
+        if given:
+            raise InvalidInput(f"give either --preset or --density/--thickness/--curliness, not both (got --preset and --{given[0]})")
+        return preset(args.preset)
+    missing = [name for name, value in explicit.items() if value is None]
+    if missing:
+        raise InvalidInput("give --preset NAME or all of --density, --thickness and --curliness (missing " + ", ".join(f"--{name}" for name in missing) + ")")
+    return FurParams(**explicit)
+
+
+def _check_output(path: Path) -> None:
+    from .._io import _check_parent
+
+    if path.suffix.lower() != ".fts":
+        raise InvalidInput(f"output {path} must end in .fts")
+    _check_parent(path)
+
+
+def run(args) -> dict:
+    from ..model._params import GeneratorSettings
+
+    params = _params(args)
+    settings = GeneratorSettings(
+        shells=args.shells,
+        size=args.size,
+        fin_height=args.fin_height,
+        max_hairs=args.max_hairs,
+        fill=not args.no_fill,
+        thin_hairs=args.thin_hairs,
+        clumping=args.clumping,
+    )
+    _check_output(args.output)  # before the work, so that bad paths cost nothing
+
+    from ..model._generator import generate_typeset
+    from ..model._typeset import save_typeset
+
+    start = time.perf_counter()
+    typeset = generate_typeset(args.seed, params, settings=settings, progress=not args.json)
+    save_typeset(typeset, args.output)
+    manifest = typeset.manifest
+    return {
+        "path": str(args.output),
+        "hairs_requested": manifest["hairs_requested"],
+        "hairs_placed": manifest["hairs_placed"],
+        "hairs_dropped": manifest["hairs_dropped"],
+        "seconds": time.perf_counter() - start,
+        "params": manifest["params"],
+        "seed": manifest["seed"],
+        "density": manifest["density"],
+        "weight": manifest["weight"],
+        "coverage": manifest["coverage"],
+    }
+
+
+# ----------------------------------------------------------------------------------------
+# furfit inspect FILE.fts
+
+
+def _flatten(mapping: dict, prefix: str = "") -> dict:
+    """Nested manifest entries as ``a.b`` keys, so that each prints on its own line."""
+    flat = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def inspect_typeset(path: Path, *, sheet: Path | None = None) -> dict:
+    """The manifest of the type set at ``path`` (flattened to ``a.b`` keys, layer
+    lists omitted) and, with ``sheet``, a PNG contact sheet of every shell, the fin
+    and the normal maps, written atomically."""
+    import numpy as np
+
+    from ..model._typeset import load_typeset
+
+    if sheet is not None and sheet.suffix.lower() != ".png":
+        raise InvalidInput(f"--sheet {sheet} must end in .png")
+    typeset = load_typeset(path)
+    manifest = {key: value for key, value in typeset.manifest.items() if key != "layers"}
+    result = {"path": str(path), **_flatten(manifest)}
+    alpha = typeset.shells[..., 2]
+    result["shell_coverage"] = [round(float(np.count_nonzero(layer)) / layer.size, 4) for layer in alpha]
+    if sheet is not None:
+        from .._io import write_bytes_atomic
+
+        write_bytes_atomic(sheet, contact_sheet(typeset))
+        result["sheet"] = str(sheet)
+    return result
+
+
+def contact_sheet(typeset) -> bytes:
+    """A PNG of every layer as stored (shells and fin: R variance, G dominance, B alpha,
+    with texels of alpha 0 dimmed to 40 % so that the hairs stand out from the fill;
+    normal maps as encoded), labelled, eight to a row, then the fin maps."""
+    import io
+
+    import numpy as np
+    from PIL import Image, ImageDraw
+
+    shells, normals = typeset.shells, typeset.normals
+    S, H, W, _ = shells.shape
+    scale = max(1, W // 128)  # tiles of at most 128 texels across
+    tile_w, tile_h, label, gap, per_row = W // scale, H // scale, 12, 4, 8
+    fin_h = max(1, typeset.fin.shape[0] // scale)
+    rows = 2 * -(-S // per_row)
+    width = per_row * (tile_w + gap) + gap
+    height = rows * (tile_h + label + gap) + 2 * (fin_h + label + gap) + gap
+    canvas = Image.new("RGB", (width, height), (40, 40, 40))
+    draw = ImageDraw.Draw(canvas)
+
+    def dimmed(layer):
+        return np.where(layer[..., 2:3] > 0, layer, (layer * 0.4).astype(np.uint8))
+
+    def paste(array, x, y, text):
+        small = array[::scale, ::scale]
+        draw.text((x, y), text, fill=(230, 230, 230))
+        canvas.paste(Image.fromarray(np.ascontiguousarray(small), "RGB"), (x, y + label))
+
+    y = gap
+    for name, stack in (("shell", dimmed(shells)), ("normals", normals)):
+        for index in range(S):
+            column = index % per_row
+            if index and column == 0:
+                y += tile_h + label + gap
+            paste(stack[index], gap + column * (tile_w + gap), y, f"{name} {index}")
+        y += tile_h + label + gap
+    paste(dimmed(typeset.fin), gap, y, "fin")
+    paste(typeset.fin_normals, gap, y + fin_h + label + gap, "fin normals")
+    buffer = io.BytesIO()
+    canvas.save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+# ----------------------------------------------------------------------------------------
+# furfit bench generate
+
+
+def add_bench(bench_subparsers) -> None:
+    parser = add_command(
+        bench_subparsers,
+        "generate",
+        run_bench,
+        help="time the type-set generator on the thesis's four test rows (tables 4.2, 4.3)",
+    )
+    parser.add_argument("--repeats", type=number(1, 100, int), default=5, metavar="N", help="timed runs per row; the median is reported (default 5)")
+    _add_size_arguments(parser)
+
+
+def run_bench(args: argparse.Namespace) -> dict:
+    import statistics
+
+    from ..model._generator import _generate
+    from ..model._params import FurParams, GeneratorSettings
+    from ..model._typeset import typeset_bytes
+    from ._common import progress
+
+    complete = GeneratorSettings(shells=args.shells, size=args.size)
+    modes = {"seconds": complete, "fast_seconds": GeneratorSettings(shells=args.shells, size=args.size, fill=False), "thin_seconds": GeneratorSettings(shells=args.shells, size=args.size, thin_hairs=True)}
+
+    start = time.perf_counter()
+    _generate(0, FurParams(1.0, 1.0, 1.0), settings=complete, progress=False, timings={})
+    first_call = time.perf_counter() - start
+
+    rows = []
+    bar = progress(total=len(THESIS_ROWS) * len(modes) * args.repeats, desc="bench generate", enabled=not args.json)
+    for (d, t, c), (thesis_fast, thesis_complete) in THESIS_ROWS:
+        params = FurParams(d, t, c)
+        row = {"density": d, "thickness": t, "curliness": c}
+        for field, settings in modes.items():
+            runs, stages = [], []
+            for _ in range(args.repeats):
+                timings = {}
+                clock = time.perf_counter()
+                typeset = _generate(0, params, settings=settings, progress=False, timings=timings)
+                runs.append(time.perf_counter() - clock)
+                stages.append(timings)
+                bar.update()
+            row[field] = statistics.median(runs)
+            if field == "seconds":
+                row["stages"] = {name: statistics.median(s[name] for s in stages) for name in stages[0]}
+                row["hairs_placed"] = typeset.manifest["hairs_placed"]
+                row["hairs_dropped"] = typeset.manifest["hairs_dropped"]
+                clock = time.perf_counter()
+                typeset_bytes(typeset)
+                row["encode_seconds"] = time.perf_counter() - clock
+        row["thesis_fast_seconds"] = thesis_fast
+        row["thesis_complete_seconds"] = thesis_complete
+        rows.append(row)
+    bar.close()
+    slowest = max(rows, key=lambda row: row["seconds"])
+    stage, share = max(slowest["stages"].items(), key=lambda item: item[1])
+    note = (
+        f"complete type set ({args.shells} shells, {args.size}^2, fin, normals, fill), median of {args.repeats} warm runs; "
+        f"first call incl. JAX compile {first_call:.2f} s. Slowest row ({slowest['density']:g}, {slowest['thickness']:g}, "
+        f"{slowest['curliness']:g}) spends most in '{stage}' ({share:.3f} of {slowest['seconds']:.3f} s). "
+        "encode_seconds (PNG + zip, not part of 'seconds') is what saving adds."
+    )
+    return {"first_call_seconds": first_call, "repeats": args.repeats, "rows": rows, "note": note}
