@@ -86,3 +86,41 @@ def reference_patch(typeset, view, *, weights=sh.LightingWeights(), bend=THESIS_
         alpha = np.where(exists, texel[..., 2], 0.0)[..., None]
         image = alpha * colour + (1.0 - alpha) * image
     return np.clip(image, 0.0, 1.0).astype(np.float32)
+
+
+def synthetic_model(subdivisions=2, length=0.15, types=(1, 2, 3), whiskers=True):
+    """A FurModel look-alike: an icosphere of radius 1, fur types banded by height
+    (``types`` bottom to top, 0 = bald), hair along the normal, fur uv from a planar
+    projection (4 repeats), colour uv from longitude/latitude, edges with their faces."""
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
+    positions = mesh.vertices.astype(np.float32)
+    normals = positions / np.linalg.norm(positions, axis=1, keepdims=True)
+    bands = np.clip(((positions[:, 1] + 1.0) / 2.0 * len(types)).astype(int), 0, len(types) - 1)
+    fur_type = np.asarray(types, dtype=np.int8)[bands]
+    colour_uv = np.stack([np.arctan2(positions[:, 0], positions[:, 2]) / (2 * np.pi) + 0.5, np.arccos(np.clip(positions[:, 1], -1, 1)) / np.pi], 1)
+    fur_uv = np.stack([positions[:, 0] + 0.5 * positions[:, 1], positions[:, 2] + 0.3 * positions[:, 1]], 1) * 2.0
+    faces = mesh.faces.astype(np.int64)
+    face_edges = mesh.faces_unique_edges  # (F, 3) into edges_unique
+    edges = np.full((len(mesh.edges_unique), 4), -1, np.int64)
+    edges[:, :2] = mesh.edges_unique
+    flat_edges, flat_faces = face_edges.reshape(-1), np.repeat(np.arange(len(faces)), 3)
+    order = np.argsort(flat_edges, kind="stable")
+    flat_edges, flat_faces = flat_edges[order], flat_faces[order]
+    first = np.r_[True, flat_edges[1:] != flat_edges[:-1]]
+    edges[flat_edges[first], 2] = flat_faces[first]
+    edges[flat_edges[~first], 3] = flat_faces[~first]
+    model = types_ns(
+        positions=positions, normals=normals.astype(np.float32), length=np.full(len(positions), length, np.float32),
+        fur_type=fur_type, direction=normals.astype(np.float32), mass=np.ones(len(positions), np.float32),
+        tex_coords=np.concatenate([colour_uv, fur_uv], axis=1).astype(np.float32), faces=faces, face_tex=faces.copy(), edges=edges,
+    )  # fmt: skip
+    if whiskers:
+        front = np.argsort(-positions[:, 2])[:4]
+        model.whiskers = {"vertex": front, "direction": normals[front] + np.array([0.6, 0.1, 0.0]), "length": np.full(4, 0.8), "width": 2.0}
+    return model
+
+
+def types_ns(**fields):
+    return types.SimpleNamespace(**fields)

@@ -60,6 +60,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--fps", type=number(1.0, 1000.0), default=30.0, help="model: simulated frames per second (default 30)")
     parser.add_argument("--gif", type=Path, metavar="OUT.gif", help="model: also write the N frames as an animated GIF")
     parser.add_argument("--no-fins", action="store_true", help="model: leave out the fins")
+    parser.add_argument("--exposure", type=number(0.0, 100.0), default=1.0, help="model: multiply the rendered light (default 1)")
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the PNG to write")
 
 
@@ -133,16 +134,19 @@ def _soft_patch(typeset, view):
     try:
         params = FurParams(**{name: float(manifest["params"][name]) for name in FurParams.NAMES})
         settings = GeneratorSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in manifest["settings"].items()})
-        seed = int(manifest["seed"])
+        if manifest.get("seed") is not None:
+            key = jax.random.key(int(manifest["seed"]))
+        else:  # generated from an explicit key: its recorded data
+            key = jax.random.wrap_key_data(np.asarray(manifest["key_data"], dtype=np.uint32))
     except (KeyError, TypeError, ValueError) as error:
-        raise InvalidInput(f"the type set's manifest lacks what --soft needs (params, seed, settings): {error}") from None
-    return np.asarray(soft_render_patch(jax.random.key(seed), params, view, settings=settings), dtype=np.float32)
+        raise InvalidInput(f"the type set's manifest lacks what --soft needs (params, seed or key_data, settings): {error}") from None
+    return np.asarray(soft_render_patch(key, params, view, settings=settings), dtype=np.float32)
 
 
 def _run_patch(args) -> dict:
     from .._io import write_bytes_atomic
 
-    for name in ("model", "types", "camera", "gif"):
+    for name in ("model", "types", "camera", "gif", "no_fins"):
         if getattr(args, name):
             raise InvalidInput(f"--patch renders a flat patch; {name.replace('_', '-')} does not apply")
     if args.frames != 1:
@@ -170,8 +174,77 @@ def _run_patch(args) -> dict:
     }
 
 
+def load_model(path: Path):
+    """A ``.fo`` furry model (``furfit.model.load_fo``)."""
+    from ..model import load_fo
+
+    return load_fo(path)
+
+
 def _run_model(args) -> dict:
-    raise FurfitError("rendering a model is not built yet; use --patch")
+    import numpy as np
+
+    from .._io import write_bytes_atomic
+    from ..render import create_context
+    from ..render._gl_model import ModelRenderer, OrbitCamera
+    from ._common import progress
+
+    if args.model is None:
+        raise InvalidInput("give a MODEL.fo to render (or --patch A.fts for a flat patch)")
+    if not args.types or len(args.types) > 3:
+        raise InvalidInput("--types needs one to three .fts type sets (fur types 1, 2, 3)")
+    for name in ("view", "comb", "length", "scale"):
+        if getattr(args, name) is not None:
+            raise InvalidInput(f"--{name} applies to --patch renders only")
+    if args.soft:
+        raise InvalidInput("--soft applies to --patch renders only")
+    if args.gif is not None and args.gif.suffix.lower() != ".gif":
+        raise InvalidInput(f"--gif must name a .gif file, got {args.gif}")
+    model = load_model(args.model)
+    typesets = [load_typeset(path) for path in args.types]
+    width, height = args.size or (640, 480)
+    ctx = create_context()
+    start = time.perf_counter()
+    renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0))
+    try:
+        geometry = renderer.geometry
+        yaw, pitch, distance = args.camera or (30.0, 20.0, 3.0)
+        if not distance > 0.0:
+            raise InvalidInput(f"--camera distance must be > 0 model radii, got {distance:g}")
+        renderer.camera = OrbitCamera.framing(geometry.center, geometry.radius, yaw=math.radians(yaw), pitch=math.radians(pitch), distance=distance)
+        if args.light is not None:
+            renderer.light = np.array([*(geometry.center + np.asarray(args.light) * geometry.radius), 1.0])
+        renderer.exposure = args.exposure
+        renderer.show_fins = not args.no_fins
+        frames, dt = [], 1.0 / args.fps
+        render_seconds = 0.0
+        for index in progress(range(args.frames), desc="frames", enabled=args.frames > 30):
+            renderer.step(dt)
+            if args.gif is not None or index == args.frames - 1:
+                clock = time.perf_counter()
+                frames.append(renderer.render_image((width, height)))
+                render_seconds += time.perf_counter() - clock
+        fins = renderer.last_fin_count
+    finally:
+        renderer.release()
+    write_bytes_atomic(args.output, _encode(frames[-1:]))
+    if args.gif is not None:
+        write_bytes_atomic(args.gif, _encode(frames, fps=args.fps, gif=True))
+    return {
+        "output": str(args.output),
+        "gif": None if args.gif is None else str(args.gif),
+        "width": width,
+        "height": height,
+        "frames": args.frames,
+        "renderer": ctx.info["GL_RENDERER"],
+        "vertices": int(len(geometry.positions)),
+        "faces": int(geometry.face_count),
+        "fins": int(fins),
+        "types": len(typesets),
+        "dynamics": renderer.dynamics,
+        "seconds": time.perf_counter() - start,
+        "render_seconds_per_frame": render_seconds / len(frames),
+    }
 
 
 def run(args) -> dict:

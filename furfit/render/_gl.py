@@ -118,6 +118,37 @@ def _stretch_fin(fin: np.ndarray, height: int, width: int) -> np.ndarray:
     return fin[rows.astype(int)[:, None], cols.astype(int)[None, :]]
 
 
+def _layers_in_use(shells: np.ndarray, fin: np.ndarray) -> int:
+    """Layers 0 … n−1 hold every texel with alpha > 0: the shells with hair, and the
+    sub-fins (layer l spans heights [(l − 1)/S, l/S]) up to the fin map's highest hair
+    row plus one row of bilinear spread."""
+    count, fin_rows = shells.shape[0], fin.shape[0]
+    filled = np.flatnonzero(shells[..., 2].reshape(count, -1).any(axis=1))
+    rows = np.flatnonzero(fin[..., 2].any(axis=1))
+    need = int(filled[-1]) + 1 if len(filled) else 0
+    if len(rows):
+        need = max(need, int(np.ceil(count * (rows[-1] + 2) / fin_rows)) + 1)
+    return int(min(max(need, 1), count))
+
+
+def roots_texture(ctx, root_alphas: list[np.ndarray]):
+    """The skin's pore mask: the lowest shell's alpha of fur types 1, 2, 3 in R, G, B of one
+    RGBA8 texture (bilinear, repeating), so the skin reads all types in one fetch; maps of
+    other sizes are resampled (nearest) to the first's."""
+    import moderngl
+
+    height, width = root_alphas[0].shape
+    data = np.zeros((height, width, 4), np.uint8)
+    for channel, alpha in enumerate(root_alphas[:3]):
+        rows = (np.arange(height) * alpha.shape[0]) // height
+        cols = (np.arange(width) * alpha.shape[1]) // width
+        data[..., channel] = alpha[rows[:, None], cols[None, :]]
+    texture = ctx.texture((width, height), 4, data.tobytes())
+    texture.repeat_x = texture.repeat_y = True
+    texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+    return texture
+
+
 def typeset_density(typeset) -> float:
     """The type set's fur density (eq. 3.4's d): ``manifest['density']``."""
     manifest = getattr(typeset, "manifest", None) or {}
@@ -134,6 +165,11 @@ class TypeSetTextures:
     ``typeset`` is a :class:`furfit.model.TypeSet` or any object with its ``shells (S, H, W, 3)``,
     ``normals (S, H, W, 3)``, ``fin (FH, FW, 3)``, ``fin_normals (FH, FW, 3)`` uint8 arrays and
     ``manifest['density']``.
+
+    ``layers`` is how many layers a frame must draw: above the highest shell (and the fin
+    map's highest row) with any alpha every layer is empty, and drawing it would change no
+    pixel (FurMak's hairs reach at most half the stack, table 4.1). ``root_alpha`` (H, W)
+    is shell 0's alpha, the skin's pores.
     """
 
     def __init__(self, ctx, typeset, *, mipmaps: bool = False):
@@ -148,6 +184,8 @@ class TypeSetTextures:
         self.shell_count, height, width, _ = shells.shape
         self.size = (width, height)
         self.density = typeset_density(typeset)
+        self.layers = _layers_in_use(shells, fin)
+        self.root_alpha = shells[0, ..., 2]
         self.shells = self._array(ctx, shells, fin, mipmaps)
         self.normals = self._array(ctx, normals, fin_normals, mipmaps)
 
@@ -270,7 +308,8 @@ def render_patch_gl(
     * First the skin plane z = 0, opaque: ``skin_colour · skin_light(N=(0,0,1), L,
       root_alpha, weights) · exposure`` with root_alpha the bilinear alpha (channel 2) of
       shell 0 at the point.
-    * Then shells l = 0 … S−1 innermost to outermost, one instanced draw, blending
+    * Then shells l = 0 … S−1 innermost to outermost (those above the last with any alpha
+      are skipped: they change no pixel), one instanced draw, blending
       SRC_ALPHA / ONE_MINUS_SRC_ALPHA, depth writes off. Shell l is the plane at
       u = l/S translated by ``view.shell_offsets(S, bend)[l]`` (the GLSL ``bend_offset``);
       a point p on it reads texel coordinate p_xy − offset_xy. Per pixel, with
@@ -311,6 +350,7 @@ def render_patch_gl(
     try:
         fbo = keep(ctx.framebuffer([keep(ctx.texture(size, 4, dtype="f4"))], keep(ctx.depth_renderbuffer(size))))
         white = keep(solid_texture(ctx))
+        roots = keep(roots_texture(ctx, [textures.root_alpha]))
         forces = keep(force_texture(ctx, np.asarray(view.wind, dtype=np.float32)[None]))
         indices = keep(ctx.buffer(_QUAD.tobytes()))
         skin_prog = program(ctx, "skin.vert", "skin.frag")
@@ -330,14 +370,14 @@ def render_patch_gl(
         white.use(1)
         forces.use(2)
         textures.normals.use(3)
+        roots.use(4)
         for prog in (skin_prog, fur_prog):
             set_uniform(prog, "view_projection", matrix)
             set_uniform(prog, "light", light)
             set_uniform(prog, "light_colour", (1.0, 1.0, 1.0))
             set_uniform(prog, "exposure", float(view.exposure))
             set_weights(prog, weights)
-        for name in ("roots1", "roots2", "roots3"):
-            set_uniform(skin_prog, name, 0)
+        set_uniform(skin_prog, "roots", 4)
         set_uniform(skin_prog, "skin_map", 1)
         set_uniform(skin_prog, "skin_colour", np.asarray(view.skin_colour))
         skin_vao.render(moderngl.TRIANGLES)
@@ -356,7 +396,7 @@ def render_patch_gl(
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.depth_mask = False
-        fur_vao.render(moderngl.TRIANGLES, instances=S)
+        fur_vao.render(moderngl.TRIANGLES, instances=textures.layers)
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
         return read_rgb(fbo)

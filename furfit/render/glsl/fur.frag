@@ -6,8 +6,6 @@
 
 uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
 uniform sampler2DArray normal_maps;  // RGBA8 encoded tangent-space hair direction
-uniform sampler2D colour_map;        // RGB colour of the fur over the colour coordinates
-uniform vec3 fur_colour;
 uniform vec3 light_colour;
 uniform float density;               // the type set's density, eq. 3.4
 uniform float exposure;
@@ -20,12 +18,14 @@ in vec3 v_hair;
 in vec3 v_to_light;
 in vec3 v_to_eye;
 in vec3 v_state;
-in vec2 v_colour_uv;
+in vec3 v_colour;
 flat in float v_fin;
 
 out vec4 frag_colour;
 
 void main() {
+    // Eq. 3.5 cannot pass for any dominance d <= 1 above u = 2e: skip the texture read.
+    if (v_state.y > 2.0 * v_state.x) discard;
     vec4 texel = texture(shell_maps, v_tex);
     float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
     if (alpha <= 0.0) discard;
@@ -33,6 +33,5 @@ void main() {
     vec3 L = safe_normalize(v_to_light);
     vec3 V = safe_normalize(v_to_eye);
     vec3 lit = fur_light(T, L, V, v_state.y, density, weights, light_colour, v_fin > 0.5);
-    vec3 colour = fur_colour * texture(colour_map, v_colour_uv).rgb;
-    frag_colour = vec4(colour * lit * texel.r * exposure, alpha);
+    frag_colour = vec4(v_colour * lit * texel.r * exposure, alpha);
 }

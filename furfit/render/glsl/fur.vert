@@ -14,6 +14,8 @@ uniform int shells;      // S, the number of shell layers
 uniform float fur_type;  // the type drawn by this pass, 1..3
 uniform sampler2D forces;  // RGB32F, the force on model vertex i at texel (i % width, i / width)
 uniform float depth_bias;  // clip-space nudge towards the eye, so shell 0 passes LEQUAL over the skin
+uniform sampler2D colour_map;  // RGB fur colour over the colour coordinates
+uniform vec3 fur_colour;
 
 in vec3 in_position;    // the skin point
 in vec3 in_direction;   // T, the combed hair direction (unit)
@@ -33,7 +35,7 @@ out vec3 v_hair;        // bent hair direction at this height (eq. 3.16's deriva
 out vec3 v_to_light;
 out vec3 v_to_eye;
 out vec3 v_state;       // (existence e, height h = layer fraction, fin fade)
-out vec2 v_colour_uv;
+out vec3 v_colour;      // fur colour: colour map (read per vertex, ch. 3.2.3) * fur_colour
 flat out float v_fin;
 
 void main() {
@@ -60,6 +62,8 @@ void main() {
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
     v_state = vec3(existence, u, fade);
     v_tex = fin > 0.5 ? vec3(in_fur_uv.x, u, float(shells)) : vec3(in_fur_uv, float(gl_InstanceID));
-    v_colour_uv = in_colour_uv;
+    // Per vertex: fur colour maps are smooth (the thesis even dropped exact colour mapping,
+    // ch. 3.2.3), and a per-fragment read would cost a texture fetch on every shell fragment.
+    v_colour = fur_colour * textureLod(colour_map, in_colour_uv, 0.0).rgb;
     v_fin = fin;
 }

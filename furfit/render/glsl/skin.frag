@@ -3,9 +3,7 @@
 // alpha (pores, ch. 3.2.3) read from the lowest shell of each type present here.
 #include "shading.glsl"
 
-uniform sampler2DArray roots1;   // the shell maps of fur types 1..3 (layer 0 = lowest shell)
-uniform sampler2DArray roots2;
-uniform sampler2DArray roots3;
+uniform sampler2D roots;         // lowest-shell alpha of fur types 1, 2, 3 in R, G, B
 uniform sampler2D skin_map;      // RGB skin texture over the colour coordinates
 uniform vec3 skin_colour;
 uniform vec3 light_colour;
@@ -21,8 +19,7 @@ in vec3 v_existence;
 out vec4 frag_colour;
 
 void main() {
-    vec3 uv0 = vec3(v_fur_uv, 0.0);
-    float root = dot(v_existence, vec3(texture(roots1, uv0).b, texture(roots2, uv0).b, texture(roots3, uv0).b));
+    float root = dot(v_existence, texture(roots, v_fur_uv).rgb);
     vec3 lit = skin_light(safe_normalize(v_normal), safe_normalize(v_to_light), root, weights, light_colour);
     frag_colour = vec4(skin_colour * texture(skin_map, v_colour_uv).rgb * lit * exposure, 1.0);
 }

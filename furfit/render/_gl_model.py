@@ -1,0 +1,697 @@
+"""The real-time renderer of a furry model (thesis ch. 5, FurGLe, ported to ModernGL):
+skin, whiskers, and per fur type one instanced draw of its sub-fins and shells.
+
+:class:`ModelRenderer` holds the scene (model, type sets, camera, light, wind and
+dynamics, toggles) and draws a frame into any framebuffer with :meth:`ModelRenderer.render`;
+the interactive window and ``furfit render``/``furfit bench viewer`` are built on it.
+
+Frame order (ch. 5.2.3, fig. 5.7): clear; the skin, opaque, back faces culled, depth
+writes on; the whiskers (depth writes on, so fur in front of them blends over them); then
+for fur types 1, 2, 3 in turn, blending SRC_ALPHA/ONE_MINUS_SRC_ALPHA, depth test LEQUAL
+against the skin and depth writes off (the thesis turned the depth test off entirely,
+which lets far-side fur show through; fur writing no depth keeps its reason, no z-fighting
+between the coincident passes of two types), one instanced draw of S instances whose
+index buffer holds that type's selected sub-fins, sorted far to near, followed by its
+shell triangles: instance l draws the sub-fins between shells l−1 and l and then shell l,
+the thesis's "per layer, fins then shells" without per-shell CPU work.
+
+Fins (ch. 3.2.1): each frame every mesh edge is tested with eq. 3.1,
+(N1·V)(N2·V) < 0.3 with V from the eye to the midpoint of the edge's hair tips (the
+listing of fig. 5.5; boundary edges use their one face twice), in one numpy pass, and the
+selected edges are sorted far to near. Alpha fades by the listing's form of eq. 3.2,
+1 − |3 T·V| with T the vertex hair direction: it is 1 where the hair is perpendicular to
+the view (a silhouette) and reaches 0 at |T·V| = 1/3, well inside eq. 3.1's cut-off, so
+fins fade out before they are dropped and never pop, which is why the thesis added the
+fade; the text's 3(N·V) with N the fin polygon's normal does not vanish at the cut-off.
+Every fin is stored with both windings so that back-face culling, needed for the shells,
+keeps exactly one side of each fin (the thesis disabled culling for fins).
+
+Fur types (ch. 3.3, eq. 3.5): a type's pass draws every face and edge with a vertex of
+that type; existence e is 1 at the type's vertices and 0 elsewhere, interpolated over the
+face, and a texel at layer fraction u is drawn where u ≤ max(2 − 2(1 − e)/d, 0).
+
+Conventions shared with the flat patch (``render_patch_gl``): shell l at u = l/S (the
+thesis's loop drew map l at (l + 1)/S; furfit keeps shell 0 on the skin so that the model
+and the patch the fitter uses agree), the fin below shell l spans [(l − 1)/S, l/S].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+
+from .._errors import InvalidInput
+from ..model._bend import THESIS_BEND, BendCoefficients
+from ._gl import (
+    FIN_BOTTOM,
+    FIN_TOP,
+    FUR_DEPTH_BIAS,
+    FUR_FORMAT,
+    FUR_VERTEX,
+    SHELL_VERTEX,
+    SKIN_FORMAT,
+    SKIN_VERTEX,
+    TypeSetTextures,
+    force_texture,
+    program,
+    read_rgb,
+    roots_texture,
+    set_uniform,
+    set_weights,
+    solid_texture,
+)
+from ._shading import LightingWeights
+
+#: Eq. 3.1's threshold: an edge gets a fin when (N1·V)(N2·V) is below it.
+SILHOUETTE_THRESHOLD = 0.3
+MAX_TYPES = 3
+#: Default fur colours of types 1, 2, 3 (multiplied by the colour map, if any).
+DEFAULT_FUR_COLOURS = ((0.85, 0.70, 0.55), (0.95, 0.93, 0.90), (0.90, 0.70, 0.70))
+DEFAULT_SKIN_COLOUR = (0.80, 0.62, 0.58)
+#: The skin's multiplier of the model's colour map (skin darker than the fur over it).
+MAPPED_SKIN_COLOUR = (0.75, 0.68, 0.68)
+
+
+def _unit(v: np.ndarray, axis: int = -1) -> np.ndarray:
+    norm = np.linalg.norm(v, axis=axis, keepdims=True)
+    return v / np.maximum(norm, 1e-12)
+
+
+@dataclasses.dataclass
+class OrbitCamera:
+    """A camera orbiting ``target`` (world units, radians): ``yaw`` about world +y,
+    ``pitch`` above the horizon, ``roll`` about the view axis (the thesis's spin),
+    ``distance`` from the target. Matrices are row-major for ``M @ [x, y, z, 1]``."""
+
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    distance: float = 3.0
+    yaw: float = 0.5
+    pitch: float = 0.35
+    roll: float = 0.0
+    fov_y: float = math.radians(40.0)
+    near: float = 0.05
+    far: float = 100.0
+    orthographic: bool = False
+
+    @classmethod
+    def framing(cls, center, radius: float, *, yaw: float = 0.5, pitch: float = 0.35, distance: float = 3.2, **kwargs) -> "OrbitCamera":
+        """A camera ``distance`` model radii from ``center``, clip planes around the model."""
+        d = distance * radius
+        return cls(target=tuple(float(c) for c in center), distance=d, yaw=yaw, pitch=pitch,
+                   near=max(d - 2.0 * radius, 0.01 * d), far=d + 3.0 * radius, **kwargs)  # fmt: skip
+
+    def rotation(self) -> np.ndarray:
+        """3×3 world-to-view rotation: rows right, up, back (the eye looks along −back)."""
+        cp, sp, cy, sy = math.cos(self.pitch), math.sin(self.pitch), math.cos(self.yaw), math.sin(self.yaw)
+        back = np.array([cp * sy, sp, cp * cy])
+        right = np.array([cy, 0.0, -sy])
+        up = np.cross(back, right)
+        cr, sr = math.cos(self.roll), math.sin(self.roll)
+        return np.stack([cr * right + sr * up, -sr * right + cr * up, back])
+
+    def eye_position(self) -> np.ndarray:
+        return np.asarray(self.target, dtype=np.float64) + self.distance * self.rotation()[2]
+
+    def eye_uniform(self) -> np.ndarray:
+        """The shaders' ``eye``: (position, 1), or (direction to the eye, 0) when orthographic."""
+        return np.append(self.rotation()[2], 0.0) if self.orthographic else np.append(self.eye_position(), 1.0)
+
+    def view_matrix(self) -> np.ndarray:
+        R = self.rotation()
+        view = np.eye(4)
+        view[:3, :3] = R
+        view[:3, 3] = -R @ self.eye_position()
+        return view
+
+    def projection(self, aspect: float) -> np.ndarray:
+        n, f = self.near, self.far
+        if self.orthographic:
+            half = self.distance * math.tan(self.fov_y / 2.0)
+            return np.array([[1.0 / (half * aspect), 0, 0, 0], [0, 1.0 / half, 0, 0], [0, 0, -2.0 / (f - n), -(f + n) / (f - n)], [0, 0, 0, 1.0]])
+        t = 1.0 / math.tan(self.fov_y / 2.0)
+        return np.array([[t / aspect, 0, 0, 0], [0, t, 0, 0], [0, 0, (f + n) / (n - f), 2 * f * n / (n - f)], [0, 0, -1.0, 0]])
+
+    def view_projection(self, aspect: float) -> np.ndarray:
+        return (self.projection(aspect) @ self.view_matrix()).astype(np.float32)
+
+    # The thesis's view controls (ch. 5.4.1), for the window.
+    def rotate(self, d_yaw: float, d_pitch: float) -> None:
+        self.yaw += d_yaw
+        self.pitch = float(np.clip(self.pitch + d_pitch, -1.55, 1.55))
+
+    def zoom(self, factor: float) -> None:
+        self.near, self.far = self.near * factor, self.far * factor
+        self.distance *= factor
+
+    def spin(self, d_roll: float) -> None:
+        self.roll += d_roll
+
+
+@dataclasses.dataclass
+class Whiskers:
+    """Rogue hairs (ch. 3.2.2): ``vertex (K,)`` root model vertex, ``direction (K, 3)`` unit,
+    ``length (K,)`` world units, ``colour (K, 3)`` RGB in [0, 1], ``width (K,)`` pixels."""
+
+    vertex: np.ndarray
+    direction: np.ndarray
+    length: np.ndarray
+    colour: np.ndarray
+    width: np.ndarray
+
+    INSTANCE = np.dtype([("root", "f4", 3), ("direction", "f4", 3), ("length", "f4"), ("colour", "f4", 3), ("width", "f4"), ("vertex", "i4")])
+    FORMAT = ("3f 3f 1f 3f 1f 1i/i", "in_root", "in_direction", "in_length", "in_colour", "in_width", "in_vertex")
+
+    @classmethod
+    def from_model(cls, model) -> "Whiskers | None":
+        """The model's ``whiskers`` extension: a structured array (or mapping) with
+        ``vertex`` and ``length`` (``FurModel``'s :data:`~furfit.model.WHISKER_DTYPE`, the
+        thesis's ``fWhisker``) and optionally ``direction``, ``colour``, ``width``; the
+        direction defaults to the root vertex's hair direction, the colour to dark grey
+        and the width to 1.5 pixels. None when the model has no whiskers."""
+        data = getattr(model, "whiskers", None)
+        if data is None:
+            return None
+        names = data.keys() if isinstance(data, dict) else (getattr(getattr(data, "dtype", None), "names", None) or ())
+        get = (lambda k: data[k] if k in names else None)
+        vertex = np.asarray(get("vertex"), dtype=np.int64).reshape(-1)
+        if vertex.size == 0:
+            return None
+        count = vertex.size
+        positions = np.asarray(model.positions)
+        if vertex.min() < 0 or vertex.max() >= len(positions):
+            raise InvalidInput(f"whisker vertices must index the model's {len(positions)} vertices")
+        direction = get("direction")
+        if direction is None:
+            direction = np.asarray(getattr(model, "direction", None) if getattr(model, "direction", None) is not None else model.normals)[vertex]
+        colour, width = get("colour"), get("width")
+        return cls(
+            vertex=vertex,
+            direction=np.broadcast_to(np.asarray(direction, np.float32), (count, 3)),
+            length=np.broadcast_to(np.asarray(get("length"), np.float32), (count,)),
+            colour=np.broadcast_to(np.asarray((0.15, 0.13, 0.12) if colour is None else colour, np.float32), (count, 3)),
+            width=np.broadcast_to(np.asarray(1.5 if width is None else width, np.float32), (count,)),
+        )
+
+    def instances(self, positions: np.ndarray) -> np.ndarray:
+        if self.vertex.min() < 0 or self.vertex.max() >= len(positions):
+            raise InvalidInput(f"whisker vertices must index the model's {len(positions)} vertices")
+        data = np.zeros(len(self.vertex), self.INSTANCE)
+        data["root"] = positions[self.vertex]
+        data["direction"] = _unit(np.asarray(self.direction, np.float64))
+        data["length"] = self.length
+        data["colour"] = self.colour
+        data["width"] = self.width
+        data["vertex"] = self.vertex
+        return data
+
+
+def _model_array(model, name: str, dtype, shape_tail: tuple, *, rows: int | None = None) -> np.ndarray:
+    value = getattr(model, name, None)
+    if value is None:
+        raise InvalidInput(f"model has no {name}")
+    array = np.asarray(value)
+    if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail or (rows is not None and len(array) != rows):
+        want = ("N" if rows is None else str(rows),) + tuple(str(s) for s in shape_tail)
+        raise InvalidInput(f"model {name} must have shape ({', '.join(want)}), got {array.shape}")
+    array = array.astype(dtype, copy=False)
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise InvalidInput(f"model {name} has NaN or infinite values")
+    return array
+
+
+class ModelGeometry:
+    """A furry model turned into GL vertex and index arrays (numpy, vectorised).
+
+    ``model`` is a :class:`furfit.model.FurModel` or any object with its arrays:
+    positions (V, 3), normals (V, 3), length (V,), fur_type (V,) in 0..3, direction (V, 3),
+    tex_coords (T, 4) = (colour u, colour v, fur u, fur v), faces (F, 3), face_tex (F, 3),
+    edges (E, 4) = (v0, v1, face0, face1 or −1).
+
+    One GL vertex per distinct (vertex, tex coord) corner. The shells' tangent frame per GL
+    vertex is the world direction of fur u and fur v on the surface (from the fur
+    coordinates' gradient, orthogonalised against the normal). Fin texture x runs from
+    x0 = |fur uv of v0| (ch. 5.2.2, so that fins do not all start at the same texel) to
+    x0 + |uv1 − uv0|: the edge's length measured in fur-texture units, so that the fin map's
+    hairs are as far apart as the shells' (the thesis added the world length at the skin).
+    """
+
+    def __init__(self, model):
+        self.positions = _model_array(model, "positions", np.float32, (3,))
+        count = len(self.positions)
+        if count == 0:
+            raise InvalidInput("model has no vertices")
+        self.normals = _unit(_model_array(model, "normals", np.float64, (3,), rows=count)).astype(np.float32)
+        self.direction = _unit(_model_array(model, "direction", np.float64, (3,), rows=count)).astype(np.float32)
+        self.length = _model_array(model, "length", np.float32, (), rows=count)
+        self.fur_type = _model_array(model, "fur_type", np.int64, (), rows=count)
+        if self.fur_type.min() < 0 or self.fur_type.max() > MAX_TYPES:
+            raise InvalidInput(f"model fur_type must be in 0..{MAX_TYPES} (0 = bald)")
+        tex = _model_array(model, "tex_coords", np.float32, (4,))
+        faces = _model_array(model, "faces", np.int64, (3,))
+        face_tex = _model_array(model, "face_tex", np.int64, (3,), rows=len(faces))
+        if len(faces) == 0:
+            raise InvalidInput("model has no faces")
+        if faces.min() < 0 or faces.max() >= count or face_tex.min() < 0 or face_tex.max() >= len(tex):
+            raise InvalidInput("model faces reference missing vertices or texture coordinates")
+        edges = getattr(model, "edges", None)
+        edges = np.zeros((0, 4), np.int64) if edges is None else _model_array(model, "edges", np.int64, (4,))
+        self.face_count = len(faces)
+
+        pairs = np.stack([faces, face_tex], axis=-1).reshape(-1, 2)
+        corners, inverse = np.unique(pairs, axis=0, return_inverse=True)
+        self.triangles = inverse.reshape(-1, 3).astype(np.uint32)  # into GL vertices
+        gl_vertex, gl_tex = corners[:, 0], corners[:, 1]
+        fur_uv, colour_uv = tex[gl_tex, 2:4], tex[gl_tex, 0:2]
+        tangent_u, tangent_v = surface_tangents(self.positions[gl_vertex], fur_uv, self.normals[gl_vertex], self.triangles)
+
+        shells = np.zeros(len(corners), FUR_VERTEX)
+        shells["position"] = self.positions[gl_vertex]
+        shells["direction"] = self.direction[gl_vertex]
+        shells["tangent_u"], shells["tangent_v"] = tangent_u, tangent_v
+        shells["fur_uv"], shells["colour_uv"] = fur_uv, colour_uv
+        shells["length"] = self.length[gl_vertex]
+        shells["type"] = self.fur_type[gl_vertex]
+        shells["kind"] = SHELL_VERTEX
+        shells["vertex"] = gl_vertex
+        skin = np.zeros(len(corners), SKIN_VERTEX)
+        skin["position"], skin["normal"] = shells["position"], self.normals[gl_vertex]
+        skin["fur_uv"], skin["colour_uv"], skin["type"] = fur_uv, colour_uv, shells["type"]
+        self.skin_vertices = skin
+
+        corner_types = self.fur_type[faces]
+        self.type_faces = [np.flatnonzero((corner_types == k).any(axis=1)) for k in range(1, MAX_TYPES + 1)]
+        p = self.positions[faces].astype(np.float64)
+        face_normals = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+        flip = np.einsum("fi,fi->f", face_normals, self.normals[faces].sum(axis=1)) < 0
+        face_normals[flip] *= -1.0
+        self.face_normals = face_normals
+        self.triangles[flip] = self.triangles[flip][:, ::-1]  # wind every face counter-clockwise seen from outside
+
+        fins, self.fin_indices, self.edges = self._fins(edges, faces, face_tex, tex, shells, inverse.reshape(-1, 3), len(corners))
+        self.fur_vertices = np.concatenate([shells, fins])
+        tips = self.positions + self.direction * self.length[:, None]
+        self.edge_tips = 0.5 * (tips[self.edges[:, 0]] + tips[self.edges[:, 1]]).astype(np.float64)
+        f1 = np.where(self.edges[:, 3] >= 0, self.edges[:, 3], self.edges[:, 2])
+        self.edge_normals = (face_normals[self.edges[:, 2]], face_normals[f1])
+        edge_types = self.fur_type[self.edges[:, :2]]
+        self.type_edges = [(edge_types == k).any(axis=1) for k in range(1, MAX_TYPES + 1)]
+        self.center = 0.5 * (self.positions.min(axis=0) + self.positions.max(axis=0)).astype(np.float64)
+        self.radius = float(np.linalg.norm(self.positions - self.center, axis=1).max() + self.length.max()) or 1.0
+
+    def _fins(self, edges, faces, face_tex, tex, shells, corner_of_face, gl_count):
+        """Four fin vertices per usable edge (bottom v0, bottom v1, top v0, top v1) and the
+        edge's 12 indices: two triangles, each with both windings."""
+        valid = (edges[:, 2] >= 0) & (edges[:, 2] < len(faces)) & (edges[:, 3] < len(faces))
+        valid &= (edges[:, 0] >= 0) & (edges[:, 1] >= 0) & (edges[:, 0] < len(self.positions)) & (edges[:, 1] < len(self.positions))
+        edges = edges[valid]
+        face = edges[:, 2]
+        # The GL corner (in face0) of each edge vertex: its tangent frame and coordinates.
+        match0 = faces[face] == edges[:, :1]
+        match1 = faces[face] == edges[:, 1:2]
+        ok = match0.any(axis=1) & match1.any(axis=1)
+        edges, face, match0, match1 = edges[ok], face[ok], match0[ok], match1[ok]
+        c0 = corner_of_face[face, match0.argmax(axis=1)]
+        c1 = corner_of_face[face, match1.argmax(axis=1)]
+        uv0, uv1 = shells["fur_uv"][c0], shells["fur_uv"][c1]
+        x0 = np.linalg.norm(uv0, axis=1)
+        x1 = x0 + np.linalg.norm(uv1 - uv0, axis=1)
+        count = len(edges)
+        fins = np.zeros((count, 4), FUR_VERTEX)
+        for slot, (corner, x, kind) in enumerate(((c0, x0, FIN_BOTTOM), (c1, x1, FIN_BOTTOM), (c0, x0, FIN_TOP), (c1, x1, FIN_TOP))):
+            fins[:, slot] = shells[corner]
+            fins[:, slot]["fur_uv"] = np.stack([x, np.zeros_like(x)], axis=1)
+            fins[:, slot]["kind"] = kind
+        base = gl_count + 4 * np.arange(count, dtype=np.uint32)[:, None]
+        b0, b1, t0, t1 = 0, 1, 2, 3
+        pattern = np.array([b0, b1, t1, b0, t1, t0, b0, t1, b1, b0, t0, t1], dtype=np.uint32)
+        return fins.reshape(-1), (base + pattern).astype(np.uint32), edges
+
+
+def surface_tangents(positions: np.ndarray, uv: np.ndarray, normals: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex, the unit world directions of increasing u and of increasing v (dP/du,
+    dP/dv summed over the vertex's faces, weighted by their area in uv, then projected to
+    the tangent plane of ``normals``); any perpendicular frame where uv is degenerate.
+
+    positions (G, 3), uv (G, 2), normals (G, 3) unit, triangles (F, 3) -> two (G, 3) float32.
+    """
+    p = positions.astype(np.float64)[triangles]
+    t = uv.astype(np.float64)[triangles]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    sign = np.sign(d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1])[:, None]
+    du = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) * sign  # dP/du times the face's uv area
+    dv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) * sign
+    acc_u = np.zeros((len(positions), 3))
+    acc_v = np.zeros((len(positions), 3))
+    for corner in range(3):
+        np.add.at(acc_u, triangles[:, corner], du)
+        np.add.at(acc_v, triangles[:, corner], dv)
+    n = normals.astype(np.float64)
+    acc_u -= np.einsum("gi,gi->g", acc_u, n)[:, None] * n
+    # Where uv gives no direction, any tangent: the axis least aligned with the normal.
+    axis = np.eye(3)[np.argmin(np.abs(n), axis=1)]
+    fallback = axis - np.einsum("gi,gi->g", axis, n)[:, None] * n
+    small = np.linalg.norm(acc_u, axis=1) < 1e-12 * max(np.abs(acc_u).max(), 1e-30) + 1e-30
+    acc_u[small] = fallback[small]
+    tangent_u = _unit(acc_u)
+    acc_v -= np.einsum("gi,gi->g", acc_v, n)[:, None] * n
+    small = np.linalg.norm(acc_v, axis=1) < 1e-12 * max(np.abs(acc_v).max(), 1e-30) + 1e-30
+    acc_v[small] = np.cross(n, tangent_u)[small]
+    return tangent_u.astype(np.float32), _unit(acc_v).astype(np.float32)
+
+
+def select_fins(geometry: ModelGeometry, camera: OrbitCamera) -> np.ndarray:
+    """Indices of the edges that get a fin this frame (eq. 3.1), sorted far to near."""
+    tips = geometry.edge_tips
+    if camera.orthographic:
+        back = camera.rotation()[2]
+        to_eye = np.broadcast_to(back, tips.shape)
+        distance = -(tips @ back)
+    else:
+        offset = tips - camera.eye_position()
+        distance = np.linalg.norm(offset, axis=1)
+        to_eye = -offset / np.maximum(distance, 1e-12)[:, None]
+    n1, n2 = geometry.edge_normals
+    silhouette = np.einsum("ei,ei->e", n1, to_eye) * np.einsum("ei,ei->e", n2, to_eye) < SILHOUETTE_THRESHOLD
+    chosen = np.flatnonzero(silhouette)
+    return chosen[np.argsort(-distance[chosen], kind="stable")]
+
+
+class FurDynamics:
+    """The per-vertex force that bends the fur, stepped every frame for all vertices in one
+    call of ``furfit.model.dynamics_step`` (eqs. 2.12, 3.7–3.13).
+
+    As in the thesis (ch. 5.2.1) the step runs in view space: positions, normals and wind
+    are rotated by the camera, so orbiting the camera moves the fur like moving the model,
+    and gravity pulls towards the bottom of the screen; the force is rotated back to world
+    space for the shaders. ``mass`` per vertex is the weight of its type set (eq. 3.7).
+    """
+
+    def __init__(self, geometry: ModelGeometry, weights: Sequence[float], *, constants=None):
+        from ..model import DynamicsConstants, DynamicsState
+
+        self.geometry = geometry
+        table = np.zeros(MAX_TYPES + 1, np.float32)
+        table[1 : 1 + len(weights)] = weights
+        self.mass = table[geometry.fur_type]
+        self.constants = DynamicsConstants() if constants is None else constants
+        self._state_class = DynamicsState
+        self.state = None
+
+    def step(self, camera: OrbitCamera, dt: float, wind: np.ndarray) -> np.ndarray:
+        """Advance by ``dt`` seconds under the world-space ``wind``; the world force (V, 3)."""
+        from ..model import dynamics_step
+
+        R = camera.rotation()
+        positions = (self.geometry.positions - camera.eye_position()) @ R.T
+        if self.state is None:
+            self.state = self._state_class.at_rest(positions)
+        self.state = dynamics_step(self.state, positions, self.geometry.normals @ R.T, self.mass, dt, self.constants, wind=R @ wind)
+        return np.asarray(self.state.force, dtype=np.float64) @ R
+
+
+def _dynamics_available() -> bool:
+    try:
+        from ..model import DynamicsState, dynamics_step  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _colour_map(ctx, image, default=(1.0, 1.0, 1.0)):
+    """An RGB texture from ``image`` (H, W, 3) uint8 or float in [0, 1], row 0 at the top
+    (colour v = 0 at the image's bottom, as ``FurModel`` has it)."""
+    import moderngl
+
+    if image is None:
+        return solid_texture(ctx, default)
+    data = np.asarray(image)
+    if data.ndim != 3 or data.shape[2] not in (3, 4) or 0 in data.shape:
+        raise InvalidInput(f"colour map must be an (H, W, 3) image, got shape {data.shape}")
+    if data.dtype != np.uint8:
+        data = np.round(np.clip(np.asarray(data, np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
+    texture = ctx.texture((data.shape[1], data.shape[0]), 3, np.ascontiguousarray(data[::-1, :, :3]).tobytes())
+    texture.build_mipmaps()
+    texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+    return texture
+
+
+class ModelRenderer:
+    """A furry model and its scene, drawn with ModernGL (see the module docstring).
+
+    ``model``: a ``FurModel`` (or look-alike, see :class:`ModelGeometry`); ``typesets``: one
+    to three type sets for fur types 1, 2, 3 (``TypeSet`` or look-alikes with the same
+    shell count). The scene state is public and may be changed between frames:
+    ``camera`` (:class:`OrbitCamera`), ``light`` (4,) (xyz, w = 1 position / 0 direction),
+    ``light_colour``, ``wind`` (3,) world force, ``weights``, ``bend`` (vec4 uniform of
+    eqs. 3.14/3.15), ``fur_colours`` (per type) and ``skin_colour``, multipliers of the
+    colour map (``colour_map``, default the model's ``skin_image``: the fur's colour, read
+    per vertex, and the skin's), ``exposure``, ``background``, the
+    toggles ``show_skin``, ``show_shells``, ``show_fins``, ``show_whiskers`` (the thesis's B,
+    S, F keys), ``dynamics`` (step the forces in :meth:`step`; with ``False`` the force is
+    the wind alone) and ``floor`` (the same draws with a constant-colour fragment shader:
+    the fill-rate floor of ``furfit bench viewer``).
+
+    Call :meth:`step` once per frame to advance the dynamics, then :meth:`render` with a
+    framebuffer (the window's screen) or :meth:`render_image` for a numpy image.
+    After editing the model's per-vertex data call :meth:`set_model`.
+    """
+
+    def __init__(
+        self,
+        ctx,
+        model,
+        typesets: Sequence,
+        *,
+        camera: OrbitCamera | None = None,
+        light=None,
+        wind=(0.0, 0.0, 0.0),
+        weights: LightingWeights = LightingWeights(),
+        bend: BendCoefficients = THESIS_BEND,
+        fur_colours=None,
+        skin_colour=None,
+        colour_map=None,
+        whiskers: Whiskers | None = None,
+        dynamics: bool = True,
+        mipmaps: bool = False,
+        background=(1.0, 1.0, 1.0),
+    ):
+        typesets = list(typesets)
+        if not 1 <= len(typesets) <= MAX_TYPES:
+            raise InvalidInput(f"typesets must be one to three type sets, got {len(typesets)}")
+        self.ctx = ctx
+        self.textures = [TypeSetTextures(ctx, t, mipmaps=mipmaps) for t in typesets]
+        counts = {t.shell_count for t in self.textures}
+        if len(counts) != 1:
+            raise InvalidInput(f"all type sets must have the same number of shells, got {sorted(counts)}")
+        self.shell_count = counts.pop()
+        self.type_weights = [float((getattr(t, "manifest", None) or {}).get("weight", 0.0)) for t in typesets]
+        if colour_map is None:
+            colour_map = getattr(model, "skin_image", None)
+        mapped = colour_map is not None
+        self.fur_colours = [tuple(c) for c in (fur_colours or ([(1.0, 1.0, 1.0)] * MAX_TYPES if mapped else DEFAULT_FUR_COLOURS))]
+        self.skin_colour = tuple(skin_colour or (MAPPED_SKIN_COLOUR if mapped else DEFAULT_SKIN_COLOUR))
+        self.weights = weights
+        self.bend = bend
+        self.wind = np.asarray(wind, dtype=np.float64)
+        self.light_colour = (1.0, 1.0, 1.0)
+        self.exposure = 1.0
+        self.background = tuple(background)
+        self.show_skin = self.show_shells = self.show_fins = self.show_whiskers = True
+        self.dynamics = bool(dynamics) and _dynamics_available()
+        self.floor = False
+        self.last_fin_count = 0
+        self._colour_map = _colour_map(ctx, colour_map)
+        self._roots = roots_texture(ctx, [t.root_alpha for t in self.textures])
+        self._forces = None
+        self._own_fbo = None
+        self._buffers: list = []
+        self._vaos: dict = {}
+        self._whiskers_given = whiskers
+        self.set_model(model)
+        self.camera = camera or OrbitCamera.framing(self.geometry.center, self.geometry.radius)
+        self.light = np.asarray(light if light is not None else (*(self.geometry.center + 10.0 * self.geometry.radius), 1.0), dtype=np.float64)
+
+    # --- model and GPU buffers ---------------------------------------------------
+    def set_model(self, model) -> None:
+        """(Re)build the GL buffers from ``model`` (after an edit of lengths, combing or types)."""
+        geometry = ModelGeometry(model)
+        for thing in self._buffers + list(self._vaos.values()):
+            thing.release()
+        self._buffers, self._vaos = [], {}
+        self.geometry = geometry
+        self.whiskers = self._whiskers_given if self._whiskers_given is not None else Whiskers.from_model(model)
+        ctx = self.ctx
+        self._fur_vbo = self._keep(ctx.buffer(geometry.fur_vertices.tobytes()))
+        self._skin_vbo = self._keep(ctx.buffer(geometry.skin_vertices.tobytes()))
+        self._skin_ibo = self._keep(ctx.buffer(geometry.triangles.tobytes()))
+        # Per type: [room for every fin of the type | its shell triangles]; the frame's fins
+        # are written right-aligned against the shells so that one draw covers both.
+        self._type_ibos = []
+        for k in range(MAX_TYPES):
+            fin_room = int(geometry.type_edges[k].sum()) * 12
+            shells = geometry.triangles[geometry.type_faces[k]].reshape(-1)
+            buffer = self._keep(ctx.buffer(reserve=max((fin_room + len(shells)) * 4, 4)))
+            if len(shells):
+                buffer.write(shells.tobytes(), offset=fin_room * 4)
+            self._type_ibos.append((buffer, fin_room, len(shells)))
+        self._whisker_vbo = None
+        if self.whiskers is not None:
+            self._whisker_vbo = self._keep(ctx.buffer(self.whiskers.instances(geometry.positions).tobytes()))
+        self._dynamics = FurDynamics(geometry, self.type_weights) if _dynamics_available() else None
+        self.forces = np.broadcast_to(self.wind, geometry.positions.shape).copy()
+
+    def _keep(self, thing):
+        self._buffers.append(thing)
+        return thing
+
+    def _vao(self, kind: str, k: int = 0):
+        """The vertex array of ``kind`` (skin, fur per type, whiskers) for the current
+        program set (full or floor)."""
+        fragment = "floor.frag" if self.floor else None
+        key = (kind, k, self.floor)
+        if key not in self._vaos:
+            ctx = self.ctx
+            if kind == "skin":
+                prog = program(ctx, "skin.vert", fragment or "skin.frag")
+                vao = ctx.vertex_array(prog, [(self._skin_vbo, *SKIN_FORMAT)], self._skin_ibo, skip_errors=True)
+            elif kind == "fur":
+                prog = program(ctx, "fur.vert", fragment or "fur.frag")
+                vao = ctx.vertex_array(prog, [(self._fur_vbo, *FUR_FORMAT)], self._type_ibos[k][0], index_element_size=4, skip_errors=True)
+            else:
+                prog = program(ctx, "whisker.vert", fragment or "whisker.frag")
+                vao = ctx.vertex_array(prog, [(self._whisker_vbo, *Whiskers.FORMAT)], skip_errors=True)
+            self._vaos[key] = vao
+        return self._vaos[key]
+
+    # --- per frame ---------------------------------------------------------------
+    def step(self, dt: float = 1.0 / 30.0) -> None:
+        """Advance the fur's forces by one frame of ``dt`` seconds (the wind alone when
+        dynamics are off or unavailable)."""
+        if self.dynamics and self._dynamics is not None:
+            self.forces = self._dynamics.step(self.camera, dt, self.wind)
+        else:
+            self.forces = np.broadcast_to(self.wind, self.geometry.positions.shape).copy()
+
+    def _common_uniforms(self, prog, view_projection, eye) -> None:
+        set_uniform(prog, "view_projection", view_projection)
+        set_uniform(prog, "eye", eye)
+        set_uniform(prog, "light", self.light)
+        set_uniform(prog, "light_colour", self.light_colour)
+        set_uniform(prog, "exposure", self.exposure)
+        set_uniform(prog, "bend", np.asarray(self.bend.as_tuple()))
+        set_uniform(prog, "forces", 2)
+        set_weights(prog, self.weights)
+
+    def render(self, target=None) -> None:
+        """Draw one frame into framebuffer ``target`` (default: this renderer's own, see
+        :meth:`render_image`), over its whole size."""
+        import moderngl
+
+        ctx = self.ctx
+        fbo = target if target is not None else self._own_fbo
+        if fbo is None:
+            raise InvalidInput("render() needs a target framebuffer (or use render_image)")
+        width, height = fbo.size
+        fbo.use()
+        ctx.viewport = (0, 0, width, height)
+        fbo.clear(*self.background, 1.0, depth=1.0)
+        view_projection = self.camera.view_projection(width / max(height, 1))
+        eye = self.camera.eye_uniform()
+        self._forces = force_texture(ctx, self.forces, self._forces)
+        self._forces.use(2)
+        ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        ctx.disable(moderngl.BLEND)
+        ctx.depth_func = "<="
+        ctx.depth_mask = True
+        ctx.front_face = "ccw"
+
+        if self.show_skin:
+            vao = self._vao("skin")
+            self._common_uniforms(vao.program, view_projection, eye)
+            self._roots.use(4)
+            set_uniform(vao.program, "roots", 4)
+            self._colour_map.use(1)
+            set_uniform(vao.program, "skin_map", 1)
+            set_uniform(vao.program, "skin_colour", self.skin_colour)
+            vao.render(moderngl.TRIANGLES)
+
+        if self.show_whiskers and self._whisker_vbo is not None:
+            vao = self._vao("whiskers")
+            self._common_uniforms(vao.program, view_projection, eye)
+            set_uniform(vao.program, "viewport", (float(width), float(height)))
+            ctx.disable(moderngl.CULL_FACE)
+            vao.render(moderngl.TRIANGLE_STRIP, vertices=16, instances=len(self.whiskers.vertex))
+            ctx.enable(moderngl.CULL_FACE)
+
+        fins = select_fins(self.geometry, self.camera) if self.show_fins else np.zeros(0, np.int64)
+        self.last_fin_count = 0
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        ctx.depth_mask = False
+        for k, textures in enumerate(self.textures):
+            buffer, fin_room, shell_count = self._type_ibos[k]
+            type_fins = fins[self.geometry.type_edges[k][fins]]
+            fin_indices = self.geometry.fin_indices[type_fins].reshape(-1)
+            self.last_fin_count += len(type_fins)
+            if len(fin_indices):
+                buffer.write(fin_indices.tobytes(), offset=(fin_room - len(fin_indices)) * 4)
+            first = fin_room - len(fin_indices)
+            count = len(fin_indices) + (shell_count if self.show_shells else 0)
+            if count == 0:
+                continue
+            vao = self._vao("fur", k)
+            prog = vao.program
+            self._common_uniforms(prog, view_projection, eye)
+            textures.shells.use(0)
+            textures.normals.use(3)
+            self._colour_map.use(1)
+            set_uniform(prog, "shell_maps", 0)
+            set_uniform(prog, "normal_maps", 3)
+            set_uniform(prog, "colour_map", 1)
+            set_uniform(prog, "shells", self.shell_count)
+            set_uniform(prog, "fur_type", float(k + 1))
+            set_uniform(prog, "depth_bias", FUR_DEPTH_BIAS)
+            set_uniform(prog, "fur_colour", self.fur_colours[k])
+            set_uniform(prog, "density", textures.density)
+            vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=textures.layers)
+        ctx.depth_mask = True
+        ctx.disable(moderngl.BLEND)
+
+    def framebuffer(self, size: tuple[int, int]):
+        """This renderer's own RGBA8 + depth framebuffer of ``size`` = (width, height)."""
+        if self._own_fbo is None or self._own_fbo.size != tuple(size):
+            self._release_fbo()
+            ctx = self.ctx
+            self._own_fbo = ctx.framebuffer([ctx.renderbuffer(tuple(size), 4)], ctx.depth_renderbuffer(tuple(size)))
+        return self._own_fbo
+
+    def render_image(self, size: tuple[int, int] = (640, 480)) -> np.ndarray:
+        """Render into an RGBA8 framebuffer of ``size`` (width, height); returns
+        (H, W, 3) float32 in [0, 1], row 0 at the top."""
+        fbo = self.framebuffer(size)
+        previous = self.ctx.fbo or self.ctx.detect_framebuffer(0)
+        self.render(fbo)
+        image = read_rgb(fbo, components=4, dtype="f1")
+        previous.use()
+        return image
+
+    def _release_fbo(self) -> None:
+        if self._own_fbo is not None:
+            for attachment in (*self._own_fbo.color_attachments, self._own_fbo.depth_attachment):
+                attachment.release()
+            self._own_fbo.release()
+            self._own_fbo = None
+
+    def release(self) -> None:
+        """Free every GL object this renderer made (programs stay cached per context)."""
+        self._release_fbo()
+        for thing in self._buffers + list(self._vaos.values()):
+            thing.release()
+        self._buffers, self._vaos = [], {}
+        for thing in (*self.textures, self._colour_map, self._roots, self._forces):
+            if thing is not None:
+                thing.release()
