@@ -83,7 +83,7 @@ def _unit_rows(name: str, array, count: int, *, owner: str = "FurModel") -> np.n
         raise InvalidInput(f"{owner}.{name} must have shape ({count}, 3), got {data.shape}")
     if not np.isfinite(data).all():
         raise InvalidInput(f"{owner}.{name} has NaN or infinite values (row {int(np.argwhere(~np.isfinite(data))[0, 0])})")
-    norm = np.sqrt((data * data).sum(axis=1))
+    norm = _row_norms(data)
     if (norm < 1e-12).any():
         raise InvalidInput(f"{owner}.{name} has a zero vector (row {int(np.argmax(norm < 1e-12))})")
     off = np.abs(norm - 1.0) > 1e-5
@@ -250,14 +250,15 @@ class FurModel:
             changes["edges"] = None
         return dataclasses.replace(self, **changes)
 
-    def vertex_colour_uv(self) -> Float[np.ndarray, "V 2"]:
-        """Each vertex's colour coordinates, the mean over its corners (a vertex on a
-        colour seam has several)."""
-        corners = self.faces.ravel()
-        uv = self.tex_coords[self.face_tex.ravel(), :2].astype(np.float64)
-        count = np.bincount(corners, minlength=self.vertex_count)
-        mean = np.stack([np.bincount(corners, uv[:, k], self.vertex_count) for k in range(2)], axis=1)
-        return mean / np.maximum(count, 1)[:, None]
+    def colour_corners(self) -> tuple[Int[np.ndarray, " C"], Float[np.ndarray, "C 2"]]:
+        """(vertex, colour uv) of every distinct corner: a vertex on a colour seam has
+        one entry per side of the seam."""
+        return _colour_corners(self.faces, self.face_tex, self.tex_coords)
+
+
+def _colour_corners(faces: np.ndarray, face_tex: np.ndarray, tex: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    pairs = _unique_sorted(faces.astype(np.int64).ravel() * len(tex) + face_tex.ravel())
+    return pairs // len(tex), tex[pairs % len(tex), :2].astype(np.float64)
 
 
 def _whiskers(whiskers, V: int) -> np.ndarray:
@@ -294,35 +295,62 @@ class EdgeTable:
     inconsistent: int  # two-face edges whose faces run the same way (a winding flip)
 
 
+def _stable_sort(key: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndarray]:
+    """(order, key[order]) of non-negative int64 ``key`` < ``bound``, ties in index order.
+
+    When key and index fit in 63 bits together this is one ``np.sort`` of the packed
+    values, several times faster than a stable ``argsort``."""
+    index_bits = max(int(len(key) - 1).bit_length(), 1)
+    if int(max(bound - 1, 1)).bit_length() + index_bits <= 63:
+        packed = np.sort((key << index_bits) | np.arange(len(key), dtype=np.int64))
+        return packed & ((1 << index_bits) - 1), packed >> index_bits
+    order = np.argsort(key, kind="stable")
+    return order, key[order]
+
+
 def build_edges(faces: Int[np.ndarray, "F 3"], vertex_count: int) -> EdgeTable:
     """Each undirected edge once, with face0 the first face (in face order) that has it
     and face1 the second or −1; v0 → v1 runs as in face0. Vectorised (one sort)."""
     faces = np.asarray(faces, dtype=np.int64)
+    V = max(int(vertex_count), 1)
     v0 = faces.reshape(-1)
     v1 = faces[:, [1, 2, 0]].reshape(-1)
-    lo, hi = np.minimum(v0, v1), np.maximum(v0, v1)
-    order = np.argsort(lo * max(vertex_count, 1) + hi, kind="stable")
-    key = (lo * max(vertex_count, 1) + hi)[order]
+    order, key = _stable_sort(np.minimum(v0, v1) * V + np.maximum(v0, v1), V * V)
     start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     count = np.diff(np.r_[start, len(key)])
     first = order[start]
     paired = count >= 2
-    second = np.full(len(start), -1, np.int64)
-    second[paired] = order[start[paired] + 1]
-    face_of = np.arange(len(v0)) // 3
-    edges = np.stack(
-        [v0[first], v1[first], face_of[first], np.where(paired, face_of[np.maximum(second, 0)], -1)],
-        axis=1,
-    ).astype(np.int32)
-    inconsistent = int((paired & (v0[np.maximum(second, 0)] == v0[first])).sum())
+    second = np.where(paired, order[np.minimum(start + 1, len(order) - 1)], first)
+    edges = np.empty((len(start), 4), np.int32)
+    edges[:, 0], edges[:, 1], edges[:, 2] = v0[first], v1[first], first // 3
+    edges[:, 3] = np.where(paired, second // 3, -1)
+    inconsistent = int((paired & (v0[second] == v0[first])).sum())
     return EdgeTable(edges, int((count == 1).sum()), int((count > 2).sum()), inconsistent)
+
+
+def _unique_sorted(values: np.ndarray) -> np.ndarray:
+    """The distinct values, sorted (one ``np.sort``; ``np.unique`` without ``return_*``
+    is pathologically slow for millions of values in numpy 2.4)."""
+    ordered = np.sort(values)
+    return ordered[np.r_[True, ordered[1:] != ordered[:-1]]]
+
+
+def _cross_edges(positions: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """(b − a) × (c − a) per face, gathered column by column (faster than np.cross)."""
+    x, y, z = (np.ascontiguousarray(positions[:, k]) for k in range(3))
+    ux, uy, uz = x[b] - x[a], y[b] - y[a], z[b] - z[a]
+    vx, vy, vz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
+    return np.stack([uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx], axis=1)
+
+
+def _row_norms(vectors: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
 
 
 def _face_normals(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(unit face normals, twice the face areas) in float64."""
-    a, b, c = positions[faces[:, 0]], positions[faces[:, 1]], positions[faces[:, 2]]
-    cross = np.cross(b - a, c - a)
-    double_area = np.sqrt((cross * cross).sum(axis=1))
+    cross = _cross_edges(positions, faces[:, 0], faces[:, 1], faces[:, 2])
+    double_area = _row_norms(cross)
     return cross / np.maximum(double_area, 1e-300)[:, None], double_area
 
 
@@ -332,12 +360,12 @@ def _vertex_normals(positions: np.ndarray, faces: np.ndarray, face_cross: np.nda
     V = len(positions)
     corners = faces.ravel()
     sums = np.stack([np.bincount(corners, np.repeat(face_cross[:, k], 3), V) for k in range(3)], axis=1)
-    norm = np.sqrt((sums * sums).sum(axis=1))
-    scale = np.sqrt((face_cross * face_cross).sum(axis=1)).max(initial=0.0)
+    norm = _row_norms(sums)
+    scale = _row_norms(face_cross).max(initial=0.0)
     zero = norm <= 1e-9 * max(scale, 1e-300)
     if zero.any():
         outward = positions[zero] - 0.5 * (positions.min(axis=0) + positions.max(axis=0))
-        length = np.sqrt((outward * outward).sum(axis=1))
+        length = _row_norms(outward)
         outward = np.where(length[:, None] > 0, outward, [0.0, 0.0, 1.0])
         sums[zero], norm[zero] = outward, np.where(length > 0, length, 1.0)
     return sums / norm[:, None], int(zero.sum())
@@ -372,7 +400,8 @@ def cube_exit_faces(positions: np.ndarray, normals: np.ndarray, cube: CubeFrame)
     low, high = cube.origin, cube.origin + cube.side
     with np.errstate(divide="ignore", invalid="ignore"):
         # Eq. 4.2 for the plane of each axis that the ray runs towards.
-        t = np.where(normals > 0, (high - positions) / normals, np.where(normals < 0, (low - positions) / normals, np.inf))
+        t = (np.where(normals > 0, high, low) - positions) / normals
+    t[normals == 0] = np.inf
     axis = np.argmin(t, axis=1)
     rows = np.arange(len(positions))
     t_hit = np.maximum(t[rows, axis], 0.0)
@@ -441,11 +470,23 @@ def fur_coordinates(
     face_cube = np.where(uniform, corner_face[:, 0], best)
     # One texture coordinate per distinct (vertex, cube face) pair used by a corner.
     key = faces.ravel().astype(np.int64) * 6 + np.repeat(face_cube, 3)
-    if corner_uv is not None:
+    if corner_uv is None:
+        # Dense (vertex, face) table: no sort needed.
+        present = np.zeros(6 * V, bool)
+        present[key] = True
+        unique_key = np.flatnonzero(present)
+        inverse = (np.cumsum(present) - 1)[key]
+    else:
         flat_uv = np.ascontiguousarray(corner_uv.reshape(-1, 2), dtype=np.float32)
-        colour_values, colour_index = np.unique(flat_uv.view(np.uint64).ravel(), return_inverse=True)
+        uv_bits = flat_uv.view(np.uint64).ravel()
+        colour_values = _unique_sorted(uv_bits)
+        colour_index = np.searchsorted(colour_values, uv_bits)
         key = colour_index.astype(np.int64) * (6 * V) + key
-    unique_key, inverse = np.unique(key, return_inverse=True)
+        order, sorted_key = _stable_sort(key, len(colour_values) * 6 * V)
+        new = np.r_[True, sorted_key[1:] != sorted_key[:-1]]
+        unique_key = sorted_key[new]
+        inverse = np.empty(len(key), np.int64)
+        inverse[order] = np.cumsum(new) - 1
     pair = unique_key % (6 * V)
     vertex, cube_face = pair // 6, pair % 6
     projected = _face_coordinates((positions[vertex] - cube.origin) / cube.side, cube_face)
@@ -563,12 +604,18 @@ def sample_image(image: np.ndarray, uv: np.ndarray, *, nearest: bool = False) ->
     return top * (1 - fy) + bottom * fy
 
 
-@dataclasses.dataclass(frozen=True)
 class _Surface:
-    """What the rules look at: positions, and colour coordinates for painted images."""
+    """What the rules look at: positions, and (computed on first use) the colour corners
+    (vertex (C,), uv (C, 2)) that painted images are looked up at."""
 
-    positions: np.ndarray
-    colour_uv: np.ndarray | None
+    def __init__(self, positions: np.ndarray, colour_corners):
+        self.positions = positions
+        self._corners = colour_corners
+
+    def colour_corners(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if callable(self._corners):
+            self._corners = self._corners()
+        return self._corners
 
 
 def _axis_index(axis) -> int:
@@ -596,10 +643,18 @@ def _apply_rule(spec, surface: _Surface, values: np.ndarray, name: str, integer:
             _apply_rule(item, surface, values, name, integer)
         return
     if isinstance(spec, Painted):
-        if surface.colour_uv is None:
+        corners = surface.colour_corners()
+        if corners is None:
             raise InvalidInput(f"{name}: a painted image needs colour coordinates")
-        grey = sample_image(_grey_image(spec.image), surface.colour_uv, nearest=integer)
-        values[:] = spec.low + grey * (spec.high - spec.low)
+        vertex, uv = corners
+        grey = sample_image(_grey_image(spec.image), uv, nearest=integer)
+        if integer:  # a whole type per vertex: its first corner's texel
+            painted = np.full(V, np.nan)
+            painted[vertex[::-1]] = grey[::-1]
+        else:  # the mean over the vertex's corners (both sides of a colour seam)
+            painted = np.bincount(vertex, grey, V) / np.maximum(np.bincount(vertex, minlength=V), 1)
+        covered = np.bincount(vertex, minlength=V) > 0
+        values[covered] = (spec.low + painted * (spec.high - spec.low))[covered]
         return
     if isinstance(spec, ByHeight):
         axis = _axis_index(spec.axis)
@@ -608,7 +663,7 @@ def _apply_rule(spec, surface: _Surface, values: np.ndarray, name: str, integer:
     elif isinstance(spec, ByDistance):
         radius = check_range(f"{name} ByDistance radius", spec.radius, 0.0, np.inf)
         offset = surface.positions - _vector3(f"{name} ByDistance point", spec.point)
-        mask = (offset * offset).sum(axis=1) <= radius * radius
+        mask = np.einsum("ij,ij->i", offset, offset) <= radius * radius
     elif isinstance(spec, ByRegion):
         if spec.vertices is not None:
             selection = np.asarray(spec.vertices)
@@ -640,12 +695,24 @@ def _apply_rule(spec, surface: _Surface, values: np.ndarray, name: str, integer:
     values[mask] = float(spec.value)
 
 
-def vertex_values(spec: VertexSpec, positions: np.ndarray, *, colour_uv: np.ndarray | None = None, name: str = "value", start: np.ndarray | None = None, integer: bool = False) -> np.ndarray:
+def vertex_values(spec: VertexSpec, positions: np.ndarray, *, colour_uv=None, name: str = "value", start: np.ndarray | None = None, integer: bool = False) -> np.ndarray:
     """Evaluate a per-vertex attribute ``spec`` (see :data:`VertexSpec`) on ``positions``
-    (V, 3); rules that apply to some vertices only override ``start`` (default zeros)."""
+    (V, 3); rules that apply to some vertices only override ``start`` (default zeros).
+    ``colour_uv``, for :class:`Painted` images: per-vertex (V, 2) coordinates, or
+    (vertex (C,), uv (C, 2)) corners as :meth:`FurModel.colour_corners` gives; images are
+    averaged over a vertex's corners, or (``integer``) read at its first corner."""
     positions = np.asarray(positions, dtype=np.float64)
     values = np.zeros(len(positions)) if start is None else np.array(start, dtype=np.float64)
-    _apply_rule(spec, _Surface(positions, colour_uv), values, name, integer)
+    if isinstance(colour_uv, _Surface):
+        surface = colour_uv
+    elif colour_uv is None or isinstance(colour_uv, tuple):
+        surface = _Surface(positions, colour_uv)
+    else:
+        uv = np.asarray(colour_uv, dtype=np.float64)
+        if uv.shape != (len(positions), 2):
+            raise InvalidInput(f"colour_uv must have shape ({len(positions)}, 2), got {uv.shape}")
+        surface = _Surface(positions, (np.arange(len(positions)), uv))
+    _apply_rule(spec, surface, values, name, integer)
     if not np.isfinite(values).all():
         raise InvalidInput(f"{name} has NaN or infinite values")
     return values
@@ -657,8 +724,8 @@ def comb_directions(normals: np.ndarray, tilt, toward) -> np.ndarray:
     (eq. 2.12's projection); where that projection vanishes the hair stays on the normal."""
     normals = np.asarray(normals, dtype=np.float64)
     toward = np.broadcast_to(np.asarray(toward, dtype=np.float64), normals.shape)
-    tangent = toward - (toward * normals).sum(axis=1, keepdims=True) * normals
-    size = np.sqrt((tangent * tangent).sum(axis=1, keepdims=True))
+    tangent = toward - np.einsum("ij,ij->i", toward, normals)[:, None] * normals
+    size = _row_norms(tangent)[:, None]
     tangent = np.where(size > 1e-9, tangent / np.maximum(size, 1e-300), 0.0)
     tilt = np.where(size[:, 0] > 1e-9, tilt, 0.0)[:, None]
     return np.cos(tilt) * normals + np.sin(tilt) * tangent
@@ -683,39 +750,51 @@ def with_fur(
     ``mass`` ≥ 0; ``whiskers`` (vertex, length) pairs or a :data:`WHISKER_DTYPE` array.
     Each spec may be a number, a (V,) array, a rule or a list (see :data:`VertexSpec`).
     """
+    changes = _fur_fields(
+        _Surface(model.positions, model.colour_corners),
+        model.normals,
+        {"length": model.length, "fur_type": model.fur_type, "mass": model.mass},
+        length=length, fur_type=fur_type, comb=comb, comb_toward=comb_toward,
+        direction=direction, mass=mass, whiskers=whiskers,
+    )  # fmt: skip
+    return model.replace(**changes) if changes else model
+
+
+def _fur_fields(surface: _Surface, normals: np.ndarray, current: dict, *, length, fur_type, comb, comb_toward, direction, mass, whiskers) -> dict:
+    """The FurModel fields that the given specs set (see :func:`with_fur`)."""
     changes: dict[str, Any] = {}
-    uv = model.vertex_colour_uv()
-    positions = model.positions
+    positions = surface.positions
+    V = len(positions)
     if length is not None:
-        values = vertex_values(length, positions, colour_uv=uv, name="length", start=model.length)
+        values = vertex_values(length, positions, colour_uv=surface, name="length", start=current["length"])
         if values.min() < 0:
             raise InvalidInput(f"length must be >= 0 world units, got {values.min():g}")
         changes["length"] = values
     if fur_type is not None:
-        values = np.round(vertex_values(fur_type, positions, colour_uv=uv, name="fur_type", start=model.fur_type, integer=True))
+        values = np.round(vertex_values(fur_type, positions, colour_uv=surface, name="fur_type", start=current["fur_type"], integer=True))
         if values.min() < 0 or values.max() > FUR_TYPES:
             raise InvalidInput(f"fur_type must be in 0..{FUR_TYPES} (0 = bald), got {values.min():g}..{values.max():g}")
         changes["fur_type"] = values.astype(np.int8)
     if comb is not None and direction is not None:
         raise InvalidInput("give comb (a tilt) or direction (explicit vectors), not both")
     if comb is not None:
-        tilt = vertex_values(comb, positions, colour_uv=uv, name="comb")
+        tilt = vertex_values(comb, positions, colour_uv=surface, name="comb")
         if tilt.min() < 0 or tilt.max() > np.pi / 2 + 1e-9:
             raise InvalidInput(f"comb tilt must be in [0, pi/2] radians, got {tilt.min():g}..{tilt.max():g}")
         toward = np.asarray(comb_toward, dtype=np.float64)
-        if toward.shape not in ((3,), (model.vertex_count, 3)) or not np.isfinite(toward).all():
-            raise InvalidInput(f"comb_toward must be (3,) or ({model.vertex_count}, 3) finite numbers, got shape {toward.shape}")
-        changes["direction"] = comb_directions(model.normals, tilt, toward)
+        if toward.shape not in ((3,), (V, 3)) or not np.isfinite(toward).all():
+            raise InvalidInput(f"comb_toward must be (3,) or ({V}, 3) finite numbers, got shape {toward.shape}")
+        changes["direction"] = comb_directions(normals, tilt, toward)
     if direction is not None:
         changes["direction"] = direction
     if mass is not None:
-        values = vertex_values(mass, positions, colour_uv=uv, name="mass", start=model.mass)
+        values = vertex_values(mass, positions, colour_uv=surface, name="mass", start=current["mass"])
         if values.min() < 0:
             raise InvalidInput(f"mass must be >= 0, got {values.min():g}")
         changes["mass"] = values
     if whiskers is not None:
         changes["whiskers"] = whiskers
-    return model.replace(**changes) if changes else model
+    return changes
 
 
 # --- preparation ----------------------------------------------------------------------
@@ -854,9 +933,20 @@ def _validated_geometry(mesh: MeshInput) -> tuple[np.ndarray, np.ndarray, np.nda
     return positions, faces.astype(np.int64), corner_uv
 
 
+def _mix64(h: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser: a 64-bit hash of each uint64."""
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return h ^ (h >> np.uint64(31))
+
+
 def _weld(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Merge vertices at exactly the same position (UV-seam and STL duplicates)."""
     rows = np.ascontiguousarray(positions + 0.0)  # + 0.0 makes -0.0 equal to 0.0
+    bits = rows.view(np.uint64)
+    digest = _mix64(bits[:, 0] ^ _mix64(bits[:, 1] ^ _mix64(bits[:, 2])))
+    if not (np.diff(np.sort(digest)) == 0).any():  # no two rows alike: one plain sort
+        return positions, faces, 0
     keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * 3))).ravel()
     unique, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     if len(unique) == len(positions):
@@ -866,6 +956,26 @@ def _weld(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndar
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     return positions[first[order]], rank[inverse.ravel()][faces], len(positions) - len(unique)
+
+
+def _duplicate_faces(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(F,) True for each face with the same three vertices (any order) as an earlier one."""
+    lo = np.minimum(np.minimum(faces[:, 0], faces[:, 1]), faces[:, 2])
+    hi = np.maximum(np.maximum(faces[:, 0], faces[:, 1]), faces[:, 2])
+    mid = faces[:, 0] + faces[:, 1] + faces[:, 2] - lo - hi
+    same = np.zeros(len(faces), bool)
+    V = max(vertex_count, 1)
+    if V < 1 << 21:  # three indices packed in one int64
+        key = (lo * V + mid) * V + hi
+        if not (np.diff(np.sort(key)) == 0).any():  # the common case: one plain sort
+            return same
+        order, sorted_key = _stable_sort(key, V**3)
+        same[order[1:]] = sorted_key[1:] == sorted_key[:-1]
+    else:
+        order = np.lexsort((hi, mid, lo))
+        triple = np.stack([lo, mid, hi], axis=1)[order]
+        same[order[1:]] = (triple[1:] == triple[:-1]).all(axis=1)
+    return same
 
 
 def prepare_mesh(
@@ -913,15 +1023,11 @@ def prepare_mesh(
     if extent <= 0:
         raise InvalidInput(f"{source.name}: all vertices are at one point; the mesh has no size")
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
-    cross = np.cross(positions[b] - positions[a], positions[c] - positions[a])
-    double_area = np.sqrt((cross * cross).sum(axis=1))
+    cross = _cross_edges(positions, a, b, c)
+    double_area = _row_norms(cross)
     keep = (a != b) & (b != c) & (a != c) & (double_area > 2 * DEGENERATE_AREA * extent * extent)
     degenerate = int((~keep).sum())
-    # Duplicate faces: the same three vertices (in any order) as an earlier face.
-    triple = np.sort(faces, axis=1)
-    order = np.lexsort((triple[:, 2], triple[:, 1], triple[:, 0]))
-    same = np.zeros(len(faces), bool)
-    same[order[1:]] = (triple[order[1:]] == triple[order[:-1]]).all(axis=1)
+    same = _duplicate_faces(faces, len(positions))
     duplicate = int((same & keep).sum())
     keep &= ~same
     if not keep.any():
@@ -937,30 +1043,26 @@ def prepare_mesh(
         remap = np.cumsum(used) - 1
         positions, faces = positions[used], remap[faces]
     normals, zero_normals = _vertex_normals(positions, faces, cross)
-    face_normals = cross / np.sqrt((cross * cross).sum(axis=1))[:, None]
+    face_normals = cross / _row_norms(cross)[:, None]
     coords = fur_coordinates(positions, normals, faces, face_normals, sfact=sfact, mapping=mapping, corner_uv=corner_uv)
     edge_table = build_edges(faces, len(positions))
     V = len(positions)
-    base = FurModel(
+    surface = _Surface(positions, lambda: _colour_corners(faces, coords.face_tex, coords.tex))
+    fur = _fur_fields(
+        surface, normals, {"length": np.zeros(V), "fur_type": np.ones(V), "mass": np.ones(V)},
+        length=0.03 * extent if length is None else length, fur_type=[fur_type, *type_rule], comb=comb,
+        comb_toward=comb_toward, direction=None, mass=mass, whiskers=whiskers,
+    )  # fmt: skip
+    model = FurModel(
         positions=positions,
         normals=normals,
-        length=np.zeros(V),
-        fur_type=np.ones(V, np.int8),
         tex_coords=coords.tex,
         faces=faces,
         face_tex=coords.face_tex,
         edges=edge_table.edges,
         skin_texture=skin_texture,
         skin_image=source.image if skin_image is None else skin_image,
-    )
-    model = with_fur(
-        base,
-        length=0.03 * extent if length is None else length,
-        fur_type=[fur_type, *type_rule],
-        comb=comb,
-        comb_toward=comb_toward,
-        mass=mass,
-        whiskers=whiskers,
+        **fur,
     )
     seconds = time.perf_counter() - started
     report = PrepareReport(
