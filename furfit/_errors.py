@@ -81,11 +81,17 @@ def check_range(name: str, value, low: float, high: float) -> float:
     not a finite number in ``[low, high]``."""
     try:
         number = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInput(f"{name} must be a number, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond float
+        raise InvalidInput(f"{name} must be a number, got {_short(value)}") from None
     if not (low <= number <= high):  # also false for NaN
-        raise InvalidInput(f"{name} must be in [{low:g}, {high:g}], got {value!r}")
+        raise InvalidInput(f"{name} must be in [{low:g}, {high:g}], got {_short(value)}")
     return number
+
+
+def _short(value, limit: int = 60) -> str:
+    """``repr(value)``, cut: a hostile file's value must not make a megabyte message."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 #: Resource bounds: name -> (default, what is counted). Each can be raised (or lowered)

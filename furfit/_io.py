@@ -22,6 +22,7 @@ import signal
 import tempfile
 import threading
 import zipfile
+import zlib
 from pathlib import Path
 from typing import IO, Iterator
 
@@ -267,7 +268,7 @@ def read_zip(path: str | os.PathLike, *, what: str = "file") -> dict[str, bytes]
                     content = member.read(member_limit + 1)  # never trust the declared size alone
                 check_limit("zip_member_bytes", len(content), what=f"{path} member {info.filename!r}")
                 members[info.filename] = content
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError, NotImplementedError, RuntimeError) as error:
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError, RuntimeError) as error:
         if isinstance(error, InvalidInput | CorruptFile):  # our own checks (ResourceLimit is a ValueError)
             raise
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import struct
+import sys
 import zipfile
 import zlib
 from pathlib import Path
@@ -103,6 +104,55 @@ def zip_claiming_size(name: str, claimed: int) -> bytes:
     return bytes(data)
 
 
+def zip_members(data: bytes) -> dict[str, bytes]:
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        return {info.filename: archive.read(info) for info in archive.infolist()}
+
+
+def _patch_headers(data: bytes, local_offset: int, central_offset: int, value: bytes, *, first_only: bool = True) -> bytes:
+    """Overwrite a field of the local and the central header of the first member (or all)."""
+    data = bytearray(data)
+    for signature, offset in ((b"PK\x03\x04", local_offset), (b"PK\x01\x02", central_offset)):
+        start = 0
+        while (at := data.find(signature, start)) >= 0:
+            data[at + offset : at + offset + len(value)] = value
+            start = at + 4
+            if first_only:
+                break
+    return bytes(data)
+
+
+def zip_bad_deflate(members: dict[str, bytes], victim: str) -> bytes:
+    """Deflated members with ``victim``'s compressed stream replaced by invalid deflate
+    data (block type 3) of the same length: sizes and CRC still claim the original."""
+    data = bytearray(zip_bytes(members))
+    with zipfile.ZipFile(io.BytesIO(bytes(data))) as archive:
+        info = archive.getinfo(victim)
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    data[start : start + info.compress_size] = b"\xff" * info.compress_size
+    return bytes(data)
+
+
+def zip_unknown_compression(data: bytes) -> bytes:
+    """The first member says it uses compression method 99."""
+    return _patch_headers(data, 8, 10, struct.pack("<H", 99))
+
+
+def zip_future_version(data: bytes) -> bytes:
+    """The first member needs "zip version 25.5" to extract."""
+    return _patch_headers(data, 4, 6, struct.pack("<H", 255))
+
+
+def zip_bad_directory_offset(data: bytes) -> bytes:
+    """The end record puts the central directory past the end of the file, so zipfile
+    computes members' offsets as negative."""
+    data = bytearray(data)
+    end = data.rindex(b"PK\x05\x06")
+    (offset,) = struct.unpack("<I", data[end + 16 : end + 20])
+    data[end + 16 : end + 20] = struct.pack("<I", offset + 0x400)
+    return bytes(data)
+
+
 def _gradient(height: int, width: int, channels: int) -> np.ndarray:
     y, x = np.mgrid[0:height, 0:width]
     planes = [(x * 255 // max(width - 1, 1)), (y * 255 // max(height - 1, 1)), ((x + y) * 127 // max(width + height - 2, 1)), np.full_like(x, 200)]
@@ -129,7 +179,50 @@ def corpus_files() -> dict[str, bytes]:
         "image-truncated.jpg": encoded(rgb, "JPEG")[:150],
         "image-huge-header.gif": gif_header_only(65535, 65535),
     }
+    valid = CORPUS / "typeset-valid.fts"
+    if valid.exists():  # written by main() with the generator; the rest derive from it
+        files.update(typeset_corpus(valid.read_bytes()))
     return files
+
+
+def typeset_corpus(valid: bytes) -> dict[str, bytes]:
+    """Malformed ``.fts`` files derived from a valid one."""
+    import json
+
+    members = zip_members(valid)
+    manifest = json.loads(members["manifest.json"])
+
+    def with_manifest(**changes) -> bytes:
+        return zip_bytes({**members, "manifest.json": json.dumps({**manifest, **changes}).encode()}, compression=zipfile.ZIP_STORED)
+
+    without_shell = {name: data for name, data in members.items() if name != "shells/01.png"}
+    return {
+        "typeset-truncated.fts": valid[: len(valid) * 3 // 4],
+        "typeset-not-a-zip.fts": b"PK\x03\x04 but not really a zip archive",
+        "typeset-version-99.fts": with_manifest(version=99),
+        "typeset-missing-member.fts": zip_bytes(without_shell, compression=zipfile.ZIP_STORED),
+        "typeset-wrong-member.fts": zip_bytes({**members, "shells/01.png": members["fin.png"]}, compression=zipfile.ZIP_STORED),
+        "typeset-nan-density.fts": with_manifest(density=float("nan")),
+        "typeset-overflow-density.fts": with_manifest(density=2**2000),
+        "typeset-ragged-params.fts": with_manifest(params={**manifest["params"], "curliness": [None, []]}),
+        "typeset-huge-sizes.fts": with_manifest(settings={**manifest["settings"], "shells": 100000, "size": 1 << 20}),
+        "typeset-member-bomb.fts": zip_claiming_size("manifest.json", 4_000_000_000),
+        "typeset-bad-deflate.fts": zip_bad_deflate(members, "shells/00.png"),
+        "typeset-unknown-compression.fts": zip_unknown_compression(valid),
+        "typeset-future-zip-version.fts": zip_future_version(valid),
+        "typeset-bad-directory-offset.fts": zip_bad_directory_offset(valid),
+    }
+
+
+def _write_valid_typeset() -> None:
+    """A tiny valid type set (2 shells of 32×32), made by the generator."""
+    from furfit.model import FurParams, GeneratorSettings
+    from furfit.model._generator import generate_typeset
+    from furfit.model._typeset import typeset_bytes
+
+    settings = GeneratorSettings(shells=2, size=32, fin_height=2, max_hairs=20)
+    typeset = generate_typeset(0, FurParams(0.5, 0.5, 0.5), settings=settings)
+    (CORPUS / "typeset-valid.fts").write_bytes(typeset_bytes(typeset))
 
 
 #: corpus file -> what ``load_image`` does with it: "ok" or the error class name.
@@ -148,11 +241,28 @@ EXPECTED = {
     "image-zero-width.png": "CorruptFile",
     "image-truncated.jpg": "CorruptFile",
     "image-huge-header.gif": "ResourceLimit",
+    "typeset-valid.fts": "ok",
+    "typeset-truncated.fts": "CorruptFile",
+    "typeset-not-a-zip.fts": "CorruptFile",
+    "typeset-version-99.fts": "UnsupportedVersion",
+    "typeset-missing-member.fts": "CorruptFile",
+    "typeset-wrong-member.fts": "CorruptFile",
+    "typeset-nan-density.fts": "CorruptFile",
+    "typeset-overflow-density.fts": "CorruptFile",
+    "typeset-ragged-params.fts": "CorruptFile",
+    "typeset-huge-sizes.fts": "CorruptFile",
+    "typeset-member-bomb.fts": "CorruptFile",
+    "typeset-bad-deflate.fts": "CorruptFile",
+    "typeset-unknown-compression.fts": "CorruptFile",
+    "typeset-future-zip-version.fts": "CorruptFile",
+    "typeset-bad-directory-offset.fts": "CorruptFile",
 }
 
 
 def main() -> None:
+    sys.path.insert(0, str(CORPUS.parent.parent))  # run as a script from anywhere
     CORPUS.mkdir(exist_ok=True)
+    _write_valid_typeset()
     for name, content in corpus_files().items():
         (CORPUS / name).write_bytes(content)
     print(f"wrote {len(corpus_files())} files to {CORPUS}")

@@ -214,7 +214,10 @@ def test_bad_arguments(tmp_path):
             load_image(path, **kwargs)
 
 
-@pytest.mark.parametrize("name", sorted(EXPECTED))
+IMAGES = sorted(name for name in EXPECTED if name.startswith("image-"))
+
+
+@pytest.mark.parametrize("name", IMAGES)
 def test_corpus(name):
     path = CORPUS / name
     if EXPECTED[name] == "ok":
@@ -231,8 +234,8 @@ def test_corpus_is_current():
     """The committed corpus is what tests/make_fuzz_corpus.py writes (regenerate it)."""
     from make_fuzz_corpus import corpus_files
 
-    files = corpus_files()
-    assert sorted(files) == sorted(EXPECTED)
+    files = {name: content for name, content in corpus_files().items() if name.startswith("image-")}
+    assert sorted(files) == IMAGES
     for name, content in files.items():
         assert (CORPUS / name).read_bytes() == content, f"rerun python tests/make_fuzz_corpus.py ({name} differs)"
 
