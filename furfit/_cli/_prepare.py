@@ -246,6 +246,7 @@ def render_checker(model, *, size: tuple[int, int] = (640, 480), view=(0.8, 0.5,
     aspect, f = width / height, 1.0 / math.tan(fov / 2)
     projection = np.array([[f / max(aspect, 1.0), 0, 0, 0], [0, f * min(aspect, 1.0), 0, 0],
                            [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]])  # fmt: skip
+    previous = ctx.fbo or ctx.detect_framebuffer(0)  # re-bound before ours is released
     resources = []
     try:
         prog = program(ctx, "checker.vert", "checker.frag")
@@ -270,6 +271,7 @@ def render_checker(model, *, size: tuple[int, int] = (640, 480), view=(0.8, 0.5,
         vao.render(moderngl.TRIANGLES)
         return read_rgb(fbo)
     finally:
+        previous.use()
         for resource in reversed(resources):
             resource.release()
         if own:
