@@ -20,6 +20,8 @@ FurMak's second job (thesis ch. 3.3.4 and 4.3) turns a triangle mesh into a furr
 
 Furfit's choices where the thesis is loose (documented in docs/fo-format.md):
 
+* The default O-mapping is "projection" (the ch. 3.3.4 design; the listing's "normal"
+  scrambles the checkerboard on a scanned mesh, see docs/fo-format.md).
 * The cube is centred on the model's bounding box with side = the largest extent, so
   ``sfact`` is "fur repeats per model size" whatever the model's position (the thesis's
   global minDim/maxDim over all coordinates depends on where the model sits).
@@ -27,8 +29,8 @@ Furfit's choices where the thesis is loose (documented in docs/fo-format.md):
   listing compared the hit points' magnitudes).
 * Each cube face maps to [0, sfact]² oriented so that (u, v, outward normal) is
   right-handed, i.e. the fur maps' tangent frame is never mirrored.
-* A vertex re-mapped by the correction to a face its normal points away from (or
-  grazes) would hit that plane far away or never; its ray distance is computed with the
+* With "normal", a vertex re-mapped by the correction to a face its normal points away
+  from (or grazes) would hit that plane far away or never; its ray distance is computed with the
   cosine clamped to :data:`REMAP_MIN_COSINE`, which bounds the stretch.
 * New texture coordinates are shared by every corrected triangle that re-maps the same
   vertex to the same face (the thesis added one per triangle), so corrected regions
@@ -46,7 +48,6 @@ import dataclasses
 import functools
 import os
 import time
-from pathlib import Path
 from typing import Any, Sequence, Union
 
 import numpy as np
