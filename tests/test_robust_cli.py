@@ -123,6 +123,8 @@ def test_numeric_options_are_bounded(item):
     """A numeric option parsed by plain ``int``/``float`` accepts NaN, inf or any size; it
     should use ``_common.number(low, high, kind)`` so the parser refuses them."""
     _, action = item
+    if action.choices is not None:
+        return  # argparse refuses anything outside the choices
     assert hasattr(action.type, "kind"), f"{_id(item)} uses {action.type!r}; use _common.number(low, high)"
     assert action.type.kind is float or action.type.high is not None or action.type.low is not None
 
@@ -140,15 +142,19 @@ def test_bad_values_through_main_exit_2_one_line_nothing_written(quiet_folder, d
     parser = dict(COMMANDS)[prefix]
     if action.choices:
         text = data.draw(st.text(min_size=1, max_size=8))
-        assume(text not in action.choices)
+        try:
+            assume((action.type or str)(text) not in action.choices)
+        except (argparse.ArgumentTypeError, ValueError, TypeError):
+            pass
     else:
         kind = getattr(action.type, "kind", action.type)
         text = data.draw(st.one_of(JUNK, _out_of_range(kind, getattr(action.type, "low", None), getattr(action.type, "high", None)).map(str)))
         try:
             value = action.type(text)
-            assume(not (isinstance(value, (int, float)) and math.isfinite(value)))  # a good value would run the command
+            assume(not (isinstance(value, int) or (isinstance(value, float) and math.isfinite(value))))  # a good value would run the command
         except (argparse.ArgumentTypeError, ValueError, TypeError):
             pass
+    assume("--" not in text)  # argparse drops a "--" even from "--opt=--" (a Python quirk)
     argv = [*prefix, *_positionals(parser, quiet_folder), f"{action.option_strings[-1]}={text}"]
     if any(a.required and a.option_strings for a in parser._actions) and "-o" not in argv:
         for a in parser._actions:

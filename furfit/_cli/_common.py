@@ -42,7 +42,7 @@ def number(low: float | None = None, high: float | None = None, kind: type = flo
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, got {text!r}") from None
-        if not math.isfinite(value) or (low is not None and value < low) or (high is not None and value > high):
+        if (kind is float and not math.isfinite(value)) or (low is not None and value < low) or (high is not None and value > high):
             bounds = f"[{'-inf' if low is None else low}, {'inf' if high is None else high}]"
             raise argparse.ArgumentTypeError(f"must be a finite number in {bounds}, got {text}")
         return value
