@@ -168,3 +168,17 @@ def test_bench_prepare_json_rows(capsys, tmp_path):
     assert thesis["sphere"] == pytest.approx(0.686e-3) and thesis["icosphere 1,280"] is None
     faces = {row["name"]: row["faces"] for row in result["rows"]}
     assert faces["torus"] == 432 and faces["knot"] == 2000
+
+
+def test_prepare_keeps_a_textured_mesh_skin(capsys, tmp_path):
+    from PIL import Image
+
+    mesh = trimesh.creation.box()
+    uv = np.random.default_rng(0).random((len(mesh.vertices), 2))
+    pixels = (np.arange(16 * 16 * 3) % 251).astype(np.uint8).reshape(16, 16, 3)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(pixels))
+    mesh.export(tmp_path / "box.glb")
+    result = run_json(capsys, "prepare", str(tmp_path / "box.glb"), "-o", str(tmp_path / "box.fo"))
+    assert result["skin_texture"] == "box_skin.png"
+    model = load_fo(tmp_path / "box.fo")
+    np.testing.assert_array_equal(model.skin_image, pixels)

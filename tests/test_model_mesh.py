@@ -358,3 +358,12 @@ def test_furmodel_derived_data(torus_model):
     # face normals point outwards on a closed torus: the volume is positive
     p = model.positions.astype(np.float64)[model.faces]
     assert np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() > 0
+
+
+@pytest.mark.parametrize("suffix", ["ply", "off", "glb", "obj"])
+def test_mesh_formats_trimesh_reads(tmp_path, suffix):
+    path = tmp_path / f"ball.{suffix}"
+    trimesh.creation.icosphere(subdivisions=2).export(path)
+    model, report = prepare_mesh(path)
+    assert (model.vertex_count, model.face_count) == (162, 320)
+    assert report.repairs == [] and model.boundary_edges == 0
