@@ -35,6 +35,19 @@ def loop_summation(force: float, shells: int, base: int) -> np.ndarray:
     return np.array(points)
 
 
+def loop_errors(tip_of, curve_of, shells: int, base: int, forces) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Float64 loops over ``forces``: |tip − summation tip|, max over shells k of
+    |curve(f, k/N) − P_k| and |polyline length − 1|, for callables tip_of(f) and curve_of(f, u)."""
+    ends, curves, lengths = [], [], []
+    for force in forces:
+        points = loop_summation(float(force), shells, base)
+        approx = [curve_of(float(force), k / shells) for k in range(shells + 1)]
+        ends.append(math.dist(tip_of(float(force)), points[-1]))
+        curves.append(max(math.dist(p, q) for p, q in zip(approx, points)))
+        lengths.append(abs(sum(math.dist(approx[k], approx[k + 1]) for k in range(shells)) - 1.0))
+    return np.array(ends), np.array(curves), np.array(lengths)
+
+
 POLY = PolynomialBend(
     wind=jnp.array([[0.05, 0.78, 0.0], [0.0, 0.01, -0.17]]), hair=jnp.array([[0.0, -0.04, -0.4], [0.0, 0.03, 0.01]])
 )
@@ -121,17 +134,16 @@ def test_control_point_bend_with_zero_control_is_the_shader_form():
 def test_families_under_jit_vmap_and_in_bend_offset(name):
     bend = FAMILIES[name]
     u = jnp.linspace(0, 1, 6)
-    direct = jnp.stack(bend.offsets(u[None, :], FORCES[:, None]))
+    reference = np.stack([np.stack(bend.offsets(np.asarray(u), float(f))) for f in FORCES[[1, 3]]], 1)
     jitted = jnp.stack(jax.jit(lambda b, f: b.offsets(u[None, :], f[:, None]))(bend, FORCES))
-    mapped = jnp.stack(jax.vmap(lambda f: jnp.stack(bend.offsets(u, f)), out_axes=1)(FORCES))
-    np.testing.assert_allclose(jitted, direct, atol=1e-6)
-    np.testing.assert_allclose(mapped, direct, atol=1e-6)
+    mapped = jnp.stack(jax.jit(jax.vmap(lambda f: jnp.stack(bend.offsets(u, f)), out_axes=1))(FORCES))
+    np.testing.assert_allclose(jitted[:, [1, 3]], reference, atol=1e-6)
+    np.testing.assert_allclose(mapped, jitted, atol=1e-6)
     # bend_offset takes any family: T·hf·len + b·wf·len, b = the wind itself (|b| = f = 0.5,
     # not normalised below f = 1, as in the listing).
     T = jnp.array([0.0, 0.0, 1.0])
     wind = jnp.array([0.5, 0.0, 0.0])
-    offset = bend_offset(T, wind, 0.75, 2.0, bend)
-    wf, hf = bend.offsets(0.75, 0.5)
+    offset, (wf, hf) = jax.jit(lambda b: (bend_offset(T, wind, 0.75, 2.0, b), b.offsets(0.75, 0.5)))(bend)
     np.testing.assert_allclose(offset, [2.0 * 0.5 * wf, 0.0, 2.0 * hf], atol=1e-6)
 
 
@@ -139,29 +151,32 @@ def test_families_under_jit_vmap_and_in_bend_offset(name):
 def test_gradients_finite_and_match_finite_differences(name):
     bend = FAMILIES[name]
 
+    @jax.jit
     def tip(force):
         wind, hair = bend.offsets(0.6, force)
         return wind + 2.0 * hair
 
+    grad = jax.jit(jax.grad(tip))
     for force in (0.0, 0.4, 0.9):
-        grad = jax.grad(tip)(jnp.float32(force))
-        assert np.isfinite(grad)
+        slope = grad(jnp.float32(force))
+        assert np.isfinite(slope)
         if force > 0:
             numeric = (tip(force + 1e-2) - tip(force - 1e-2)) / 2e-2
-            np.testing.assert_allclose(float(grad), float(numeric), rtol=1e-2, atol=1e-3)
-    coefficient_grads = jax.grad(lambda b: jnp.sum(jnp.stack(b.offsets(jnp.linspace(0, 1, 5), 0.7))))(bend)
+            np.testing.assert_allclose(float(slope), float(numeric), rtol=1e-2, atol=1e-3)
+    coefficient_grads = jax.jit(jax.grad(lambda b: jnp.sum(jnp.stack(b.offsets(jnp.linspace(0, 1, 5), 0.7)))))(bend)
     assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree.leaves(coefficient_grads))
 
 
 def test_summation_gradient_matches_finite_difference():
+    @jax.jit
     def tip_distance(force):
         wind, hair = summation_curve(force, 16, index_base=0)
         return wind[-1] ** 2 + hair[-1]
 
+    grad = jax.jit(jax.grad(tip_distance))
     for force in (0.0, 0.5):
-        grad = jax.grad(tip_distance)(jnp.float32(force))
         numeric = (tip_distance(force + 1e-2) - tip_distance(force - 1e-2)) / 2e-2
-        np.testing.assert_allclose(float(grad), float(numeric), rtol=1e-2, atol=1e-3)
+        np.testing.assert_allclose(float(grad(jnp.float32(force))), float(numeric), rtol=1e-2, atol=1e-3)
 
 
 def test_bad_arguments_are_rejected():

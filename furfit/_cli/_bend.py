@@ -56,7 +56,8 @@ def _checked_fit(fit, what: str):
     return fit
 
 
-def run(args: argparse.Namespace) -> dict:
+def run(args: argparse.Namespace) -> dict | None:
+    """The comparison as a dict (``--json``), or printed as a table (returns ``None``)."""
     low, high = args.range
     if not high > low:
         raise InvalidInput(f"--range needs LO < HI, got {low:g} {high:g}")
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> dict:
         "thesis": _entry(THESIS_BEND, reports["thesis"]),
         "refit": _entry(refit.bend, reports["refit"], refit),
         "better": {"family": args.family, **_entry(better, reports["better"], better_fit)},
-        "grid": {"force": grid.astype(float).tolist(), **{name: np.asarray(t, dtype=float).tolist() for name, t in tips.items()}},
+        "grid": {"force": np.linspace(0.0, 1.0, GRID_POINTS).tolist(), **{name: np.asarray(t, dtype=float).tolist() for name, t in tips.items()}},
     }
     if args.match_thesis:
         matches = match_thesis(progress=lambda items: progress(items, total=len(items), desc="refits"))
@@ -118,7 +119,28 @@ def run(args: argparse.Namespace) -> dict:
     if args.plot is not None:
         _plot(args.plot, bends, reports, shells, base)
         result["plot"] = str(args.plot)
-    return result
+    if args.json:
+        return result
+    _print_table(result)
+    return None
+
+
+def _print_table(result: dict) -> None:
+    """The human form of ``result``: one row of errors per family (``--json`` has it all)."""
+    print(f"N = {result['shells']}, i from {result['index_base']}, refit objective {result['fit']}, "
+          f"errors over {result['samples']} forces in [0, 1] (unit hair)")
+    print(f"{'':28}{'max end':>10}{'RMS end':>10}{'max curve':>11}{'max length':>11}")
+    for name in ("thesis", "refit", "better"):
+        entry = result[name]
+        label = f"better ({entry['family']})" if name == "better" else name
+        print(f"{label:28}" + "".join(f"{entry[key]:>{w}.3g}" for key, w in (
+            ("max_endpoint_error", 10), ("rms_endpoint_error", 10), ("max_curve_error", 11), ("max_length_error", 11))))
+    print("refit a, b, c, d = " + ", ".join(f"{v:.6f}" for v in result["refit"]["coefficients"].values()))
+    for match in result.get("match_thesis", [])[:5]:
+        print(f"thesis match: N = {match['shells']}, i from {match['index_base']}, f in {match['force_range']}, "
+              f"{match['objective']}: tips within {match['distance']:.4f}, coefficients within {match['coefficient_error']:.4f}")
+    if "plot" in result:
+        print(f"plot: {result['plot']}")
 
 
 def _plot(path: Path, bends: dict, reports: dict, shells: int, base: int) -> None:
