@@ -139,12 +139,12 @@ def test_families_under_jit_vmap_and_in_bend_offset(name):
     mapped = jnp.stack(jax.jit(jax.vmap(lambda f: jnp.stack(bend.offsets(u, f)), out_axes=1))(FORCES))
     np.testing.assert_allclose(jitted[:, [1, 3]], reference, atol=1e-6)
     np.testing.assert_allclose(mapped, jitted, atol=1e-6)
-    # bend_offset takes any family: T·hf·len + b·wf·len, b = the wind itself (|b| = f = 0.5,
-    # not normalised below f = 1, as in the listing).
+    # bend_offset takes any family: T·hf·len + b·wf·len with b the unit wind direction
+    # (|W| = f = 0.5; furfit normalises b at every force, unlike the listing).
     T = jnp.array([0.0, 0.0, 1.0])
     wind = jnp.array([0.5, 0.0, 0.0])
     offset, (wf, hf) = jax.jit(lambda b: (bend_offset(T, wind, 0.75, 2.0, b), b.offsets(0.75, 0.5)))(bend)
-    np.testing.assert_allclose(offset, [2.0 * 0.5 * wf, 0.0, 2.0 * hf], atol=1e-6)
+    np.testing.assert_allclose(offset, [2.0 * wf, 0.0, 2.0 * hf], atol=1e-6)
 
 
 @pytest.mark.parametrize("name", list(FAMILIES))

@@ -49,14 +49,17 @@ THESIS_BEND = BendCoefficients(a=0.861986, b=0.176676, c=0.04743, d=0.36726)
 
 
 def local_bend(wind: Float[Array, "... 3"], hair_direction: Float[Array, "... 3"]) -> tuple[Float[Array, "... 3"], Float[Array, "..."]]:
-    """The listing's bend vector and force: b = W − (T·W)T (eq. 2.12 against the hair
-    direction T), f = |b|; where f > 1, b is normalised and f = 1 (b is *not*
-    normalised when f ≤ 1, exactly as the shaders do)."""
+    """The bend direction and force: b = W − (T·W)T (eq. 2.12 against the hair direction
+    T), f = min(|b|, 1), b returned as a unit vector.
+
+    Deviation from the listing, on purpose: the thesis's shaders normalise b only when
+    f > 1, so below that the tip lands at (f·Wx, Hx) instead of eq. 3.14's (Wx, Hx) — up
+    to 0.20 hair lengths off the summation curve near f ≈ 0.5, eight times the
+    coefficients' own error (docs/bend.md). Here b is always unit length.
+    """
     b = wind - jnp.sum(hair_direction * wind, axis=-1, keepdims=True) * hair_direction
-    force = jnp.sqrt(jnp.maximum(jnp.sum(b * b, axis=-1), 1e-24))
-    over = force > 1.0
-    b = jnp.where(over[..., None], b / force[..., None], b)
-    return b, jnp.minimum(force, 1.0)
+    magnitude = jnp.sqrt(jnp.maximum(jnp.sum(b * b, axis=-1), 1e-24))
+    return b / magnitude[..., None], jnp.minimum(magnitude, 1.0)
 
 
 def bend_offset(
