@@ -31,6 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .._display import display_problem
 from .._errors import FurfitError, InvalidInput, NoGLContext
 
 VIEW, EDIT, WHISKER = "view", "edit", "whisker"
@@ -690,19 +691,6 @@ class ViewerApp:
 
 
 # --- the window --------------------------------------------------------------------------
-
-
-def display_problem(environ=None) -> str | None:
-    """Why no window can be opened here, or None: on Linux and other X11 systems the
-    window (pyglet) needs an X display (``DISPLAY``; under Wayland, XWayland's)."""
-    environ = os.environ if environ is None else environ
-    if sys.platform in ("win32", "darwin", "cygwin"):
-        return None
-    if environ.get("DISPLAY"):
-        return None
-    if environ.get("WAYLAND_DISPLAY"):
-        return "no X display for the window: WAYLAND_DISPLAY is set but DISPLAY is not (the window needs XWayland)"
-    return "no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset)"
 
 
 def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None):
