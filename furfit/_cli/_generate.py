@@ -224,16 +224,19 @@ def run_bench(args: argparse.Namespace) -> dict:
         params = FurParams(d, t, c)
         row = {"density": d, "thickness": t, "curliness": c}
         for field, settings in modes.items():
-            runs, stages = [], []
+            runs, cpu, stages = [], [], []
             for _ in range(args.repeats):
                 timings = {}
-                clock = time.perf_counter()
+                clock, cpu_clock = time.perf_counter(), time.process_time()
                 typeset = _generate(0, params, settings=settings, progress=False, timings=timings)
                 runs.append(time.perf_counter() - clock)
+                cpu.append(time.process_time() - cpu_clock)
                 stages.append(timings)
                 bar.update()
             row[field] = statistics.median(runs)
             if field == "seconds":
+                # CPU time of all threads: less sensitive than wall time to a busy machine.
+                row["cpu_seconds"] = statistics.median(cpu)
                 row["stages"] = {name: statistics.median(s[name] for s in stages) for name in stages[0]}
                 row["hairs_placed"] = typeset.manifest["hairs_placed"]
                 row["hairs_dropped"] = typeset.manifest["hairs_dropped"]
@@ -250,6 +253,7 @@ def run_bench(args: argparse.Namespace) -> dict:
         f"complete type set ({args.shells} shells, {args.size}^2, fin, normals, fill), median of {args.repeats} warm runs; "
         f"first call incl. JAX compile {first_call:.2f} s. Slowest row ({slowest['density']:g}, {slowest['thickness']:g}, "
         f"{slowest['curliness']:g}) spends most in '{stage}' ({share:.3f} of {slowest['seconds']:.3f} s). "
-        "encode_seconds (PNG + zip, not part of 'seconds') is what saving adds."
+        "encode_seconds (PNG + zip, not part of 'seconds') is what saving adds; "
+        "cpu_seconds is the process CPU time of the complete run (all threads)."
     )
     return {"first_call_seconds": first_call, "repeats": args.repeats, "rows": rows, "note": note}

@@ -20,6 +20,8 @@ from ._params import (
 )
 
 # --- generator (issue 2) ---
+from ._generator import Placement, fur_weight, generate_typeset, place_hairs, requested_hairs
+from ._typeset import TypeSet, load_typeset, save_typeset
 # --- furry models (issue 3) ---
 from ._creature import demo_creature
 from ._fo import load_fo, read_fo, save_fo

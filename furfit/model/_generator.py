@@ -43,11 +43,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Float, Int, PRNGKeyArray
+from jaxtyping import Int, PRNGKeyArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from ._params import FurParams, GeneratorSettings, dominance, sample_hairs, shell_heights, shellify, taper
+from ._params import FurParams, GeneratorSettings, dominance, sample_hairs, shell_heights, shellify
 from ._typeset import CHANNELS, FORMAT, VERSION, TypeSet, layer_names
 
 PLACEMENT_SEMANTICS = "batched-greedy-1"

@@ -16,20 +16,21 @@ import io
 import json
 import os
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 from jaxtyping import UInt8
 
-from .._errors import CorruptFile, InvalidInput, UnsupportedVersion
-from .._io import write_bytes_atomic
+from .._errors import CorruptFile, FurfitError, InvalidInput, UnsupportedVersion
+from .._io import read_bytes, write_bytes_atomic
 from ._params import FurParams, GeneratorSettings
 
 FORMAT = "furfit-typeset"
 VERSION = 1
 
-#: Bounds a file must respect before furfit decodes it (zip-bomb and memory guards).
-MAX_FILE_BYTES = 1 << 30
+#: Bounds a file must respect before furfit decodes it (zip-bomb and memory guards; the
+#: whole file is bounded by furfit._io's ``file_bytes`` limit).
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_SHELLS, MAX_SIZE, MAX_FIN_HEIGHT = 256, 4096, 4096
 
@@ -171,24 +172,22 @@ def _check_arrays(typeset: TypeSet, where: str) -> None:
 def load_typeset(path: str | os.PathLike) -> TypeSet:
     """Read and validate a ``.fts`` file.
 
-    Raises :class:`~furfit.InvalidInput` if ``path`` cannot be read,
+    Raises :class:`~furfit.InvalidInput` if ``path`` cannot be read (or
+    :class:`~furfit.ResourceLimit` if it is larger than any file furfit reads),
     :class:`~furfit.UnsupportedVersion` for another format version and
     :class:`~furfit.CorruptFile` for anything else wrong (not a zip, truncated, a
     missing or extra member, a bad manifest, a layer of the wrong size, mode or range,
     a member larger than its layer can be), each naming the file and the problem.
     """
     path = Path(path)
-    try:
-        size = path.stat().st_size
-        raw = path.read_bytes() if size <= MAX_FILE_BYTES else None
-    except OSError as error:
-        raise InvalidInput(f"cannot read {path}: {error.strerror or error}") from None
-    if raw is None:
-        raise CorruptFile(f"{path}: {size} bytes is larger than a type set can be ({MAX_FILE_BYTES} bytes)")
+    raw = read_bytes(path, what="type set")
     try:
         return _parse(raw, path)
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError) as error:
-        raise CorruptFile(f"{path}: not a readable .fts zip archive ({error})") from None
+    except FurfitError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, ValueError) as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CorruptFile(f"{path}: not a readable .fts zip archive ({reason})") from None
 
 
 def _parse(raw: bytes, path: Path) -> TypeSet:
@@ -231,8 +230,11 @@ def _parse(raw: bytes, path: Path) -> TypeSet:
 def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, limit: int, corrupt) -> bytes:
     if info.file_size > limit:
         raise corrupt(f"member {info.filename} is {info.file_size} bytes, more than its layer can be ({limit})")
-    with archive.open(info) as handle:
-        data = handle.read(limit + 1)  # never trust the declared size when inflating
+    try:
+        with archive.open(info) as handle:
+            data = handle.read(limit + 1)  # never trust the declared size when inflating
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError, RuntimeError) as error:  # bad CRC or deflate, truncated or bad offsets, unknown method, encrypted
+        raise corrupt(f"member {info.filename} is damaged ({error})") from None
     if len(data) > limit:
         raise corrupt(f"member {info.filename} inflates beyond {limit} bytes")
     return data
@@ -253,6 +255,8 @@ def _parse_manifest(data: bytes, path: Path, corrupt) -> dict:
             raise corrupt(f"manifest.json lacks {key!r}")
         value = manifest[key]
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            if abs(value) > 2**53:
+                raise corrupt(f"manifest.json {key!r} = {value} is outside [0, 1]")
             value = manifest[key] = float(value)
         if not isinstance(value, kind) or isinstance(value, bool):
             raise corrupt(f"manifest.json {key!r} has the wrong type ({type(value).__name__})")

@@ -1,0 +1,406 @@
+"""The discrete FurMak generator: eq. 4.1, eq. 3.6, table 4.1, collision rejection
+(fig. 4.5) across the wrap, the disc/fin rasterisers against loop references, the fill,
+the normal maps and determinism. Small settings keep the JAX compiles few and fast."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from furfit.model import FurParams, GeneratorSettings, dominance, hair_count, shell_heights, shellify, taper
+from furfit.model._generator import (
+    _draw,
+    _quantise,
+    decode_direction,
+    fur_weight,
+    generate_typeset,
+    place_hairs,
+    requested_hairs,
+)
+from furfit.model._typeset import typeset_bytes
+
+# One shape of settings for the whole module (one compile); variants differ only in
+# fields the JAX side never sees (fill, thin_hairs), which share the compiled kernels.
+SMALL = GeneratorSettings(shells=6, size=64, fin_height=16, max_hairs=300)  # as the CLI tests' flags
+CROWDED = GeneratorSettings(shells=6, size=32, fin_height=16, max_hairs=300, retries=20)
+DENSE = FurParams(1.0, 1.0, 1.0)
+FURRY = FurParams(0.9, 0.6, 0.7)
+
+
+_shellify = jax.jit(shellify)
+
+
+def candidates(seed: int, params: FurParams, settings: GeneratorSettings):
+    """Every candidate's table 4.1 values, root, centres and radii (fig. 4.4), from
+    ``sample_hairs(key, params, attempts=retries + 1)`` (jitted once per settings)."""
+    _, hairs = _draw(jax.random.key(seed), params, settings)
+    centre, radius = _shellify(hairs, shell_heights(settings.shells))
+    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])  # noqa: E731 - [j, i] -> j·N + i
+    return hairs, flat(hairs.root), flat(centre), flat(radius)
+
+
+@pytest.fixture(scope="module")
+def furry():
+    """A SMALL type set with and without the fill, plus its placement and candidates."""
+    placement = place_hairs(7, FURRY, settings=SMALL)
+    filled = generate_typeset(7, FURRY, settings=SMALL)
+    fast = generate_typeset(7, FURRY, settings=GeneratorSettings(**{**SMALL.__dict__, "fill": False}))
+    return placement, filled, fast, candidates(7, FURRY, SMALL)
+
+
+# ---- eq. 4.1 and eq. 3.6 by hand --------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "d, t, expected",
+    [
+        (0.8, 0.2, 1032),  # 0.8 · 1500 · 0.86, exactly an integer
+        (1.0, 1.0, 450),  # 1500 · 0.3
+        (0.3, 0.8, 198),  # 0.3 · 1500 · 0.44
+        (0.75, 0.45, 770),  # rabbit: 770.625
+        (1.0, 0.0, 1500),
+        (0.0, 0.5, 0),
+    ],
+)
+def test_eq_4_1_hair_count(d, t, expected):
+    params = FurParams(d, t, 0.5)
+    assert requested_hairs(params, 1500) == expected
+    assert float(hair_count(params, 1500)) == pytest.approx(d * 1500 * (1 - 0.7 * t), rel=1e-6)
+    assert place_hairs(0, params).requested == expected
+
+
+def test_eq_3_6_taper_by_hand_jit_vmap_and_gradient():
+    h = jnp.array([0.0, 0.5, 1.0, 1.5])
+    expected = np.array([1 - 1 / 5.4, 1 - 1 / 3.4, 1 - 1 / 1.4, 0.0])  # 0.815, 0.706, 0.286, 0
+    np.testing.assert_allclose(taper(h), expected, rtol=1e-6)
+    np.testing.assert_allclose(jax.jit(taper)(h), expected, rtol=1e-6)
+    np.testing.assert_allclose(jax.vmap(taper)(h), expected, rtol=1e-6)
+    # dR/dh = −4 / (5.4 − 4h)², against a central difference in float32
+    for x in (0.1, 0.6):
+        numeric = (float(taper(x + 1e-3)) - float(taper(x - 1e-3))) / 2e-3
+        assert float(jax.grad(taper)(x)) == pytest.approx(-4.0 / (5.4 - 4 * x) ** 2, rel=1e-5)
+        assert numeric == pytest.approx(-4.0 / (5.4 - 4 * x) ** 2, rel=1e-2)
+
+
+# ---- table 4.1 ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("params", [FurParams(0.5, 0.3, 0.2), DENSE, FurParams(1.0, 0.1, 0.0)])
+def test_table_4_1_ranges_hold_for_every_candidate(params):
+    s = GeneratorSettings()  # the thesis's ranges
+    _, hairs = _draw(jax.random.key(3), params, s)  # sample_hairs(…, attempts=101), jitted
+    cr = float(params.curliness) * float(params.thickness) * 6.0
+    assert hairs.length.shape == (101, 1500)
+    assert np.all((hairs.root >= 0) & (hairs.root < 256))
+    assert np.all((hairs.length >= 0) & (hairs.length <= 0.5))
+    assert np.all((hairs.variance >= 0) & (hairs.variance <= 0.8))
+    np.testing.assert_allclose(hairs.radius, float(params.thickness) * 6.0, rtol=1e-6)
+    assert np.all((hairs.phase1 >= 4.0) & (hairs.phase1 <= 7.141))
+    assert np.all((hairs.phase2 >= 2.0) & (hairs.phase2 <= 5.141))
+    assert np.all(np.abs(hairs.magnitude1) <= cr + 1e-5)  # ±U[0,1]·c·r
+    m2 = np.asarray(hairs.magnitude2)  # ±(c·r − U[0,1]): c·r − m2 or c·r + m2 lies in [0, 1]
+    assert np.all(((cr - m2 >= -1e-5) & (cr - m2 <= 1 + 1e-5)) | ((cr + m2 >= -1e-5) & (cr + m2 <= 1 + 1e-5)))
+    ramp = np.asarray(dominance(1000, 1000))
+    assert ramp[0] == pytest.approx(0.2) and ramp[-1] == pytest.approx(1.0) and np.all(np.diff(ramp) > 0)
+
+
+def test_typeset_channels_stay_in_table_4_1_ranges(furry):
+    _, filled, fast, _ = furry
+    for typeset in (filled, fast):
+        variance, dom, alpha = np.moveaxis(typeset.shells.astype(int), -1, 0)
+        hair = alpha > 0
+        assert hair.any()
+        assert variance[hair].max() <= math.floor(0.8 * 255)
+        assert dom[hair].min() >= math.floor(0.2 * 255) and dom[hair].max() <= 255
+    assert set(np.unique(filled.shells[..., 2])) <= {0, 255}
+
+
+def test_clumping_gathers_hairs_around_guides_and_scales_with_curliness():
+    clumped = GeneratorSettings(**{**SMALL.__dict__, "clumping": 1.0})  # as the CLI flags test
+    key = jax.random.key(5)
+    _, gathered = _draw(key, FURRY, clumped)  # sample_hairs(…, attempts=101), jitted
+    _, plain = _draw(key, FURRY, SMALL)  # the same key without clumping
+    # Full clumping: every hair takes one of the 12 guides' phases.
+    assert len(np.unique(np.asarray(gathered.phase1[..., 0]).round(5))) <= clumped.clump_guides
+    assert len(np.unique(np.asarray(plain.phase1[..., 0]).round(5))) > 1000
+
+    def nearest_neighbour(roots):  # mean toroidal distance from each root to its nearest other root
+        points = np.asarray(roots[0])
+        delta = points[:, None] - points[None]
+        delta -= 64 * np.round(delta / 64)
+        distance = np.hypot(delta[..., 0], delta[..., 1])
+        np.fill_diagonal(distance, np.inf)
+        return distance.min(axis=1).mean()
+
+    # Roots pulled halfway to their guide: neighbours about twice as close.
+    assert nearest_neighbour(gathered.root) < 0.7 * nearest_neighbour(plain.root)
+    # Smooth in curliness: own and guide magnitudes both scale with c, so the blend does
+    # too — a central difference gives d/dc Σ m1 = Σ m1 / c. (A jax.grad check would cost
+    # another slow compile of the draw; the soft renderer's tests differentiate it.)
+    f = lambda c: float(jnp.sum(_draw(key, FurParams(0.9, 0.6, c), clumped)[1].magnitude1))  # noqa: E731
+    assert (f(0.7 + 1e-2) - f(0.7 - 1e-2)) / 2e-2 == pytest.approx(f(0.7) / 0.7, rel=1e-3)
+
+
+# ---- collision rejection ------------------------------------------------------------------
+
+
+def overlapping_pairs(position, radius, size):
+    """Brute force over every pair of placed hairs on every shell (toroidal)."""
+    found, across_wrap = 0, 0
+    for level in range(position.shape[1]):
+        has = radius[:, level] > 0
+        p, r = position[has, level], radius[has, level]
+        raw = p[:, None] - p[None]
+        delta = raw - size * np.round(raw / size)
+        distance2 = np.sum(delta**2, -1)
+        np.fill_diagonal(distance2, np.inf)
+        found += np.count_nonzero(distance2 <= (r[:, None] + r[None]) ** 2)
+        close = distance2 <= (r[:, None] + r[None] + 3) ** 2  # near neighbours …
+        across_wrap += np.count_nonzero(close & (np.abs(raw).max(-1) > size / 2))  # … seen only through the wrap
+    return found, across_wrap
+
+
+@pytest.mark.parametrize("thin", [False, True])
+def test_no_two_placed_hairs_overlap_on_any_shell_across_the_wrap(thin):
+    settings = GeneratorSettings(**{**CROWDED.__dict__, "thin_hairs": thin})
+    params = FurParams(1.0, 0.6 if thin else 1.0, 1.0)
+    placement = place_hairs(11, params, settings=settings)
+    _, root, centre, radius = candidates(11, params, settings)
+    position, qradius = _quantise(root, centre, radius, settings)
+    chosen = placement.attempt[placement.hairs] * settings.max_hairs + placement.hairs
+    overlaps, across_wrap = overlapping_pairs(position[chosen], qradius[chosen], settings.size)
+    assert overlaps == 0
+    assert across_wrap > 0  # the wrap was actually exercised
+    assert placement.dropped > 0  # crowded: some hairs could not be placed
+    assert placement.placed + placement.dropped == placement.requested == requested_hairs(params, settings.max_hairs)
+    assert np.all(placement.attempt[placement.requested :] == -1)
+    # Every spent attempt (all of a dropped hair's, those before a placed hair's choice)
+    # touches some placed hair, so no hair was dropped or retried for nothing.
+    placed_position, placed_radius = position[chosen], qradius[chosen]
+    for hair in range(placement.requested):
+        last = placement.attempt[hair] if placement.attempt[hair] >= 0 else settings.retries + 1
+        others = placement.hairs != hair
+        for attempt in range(last):
+            p, r = position[attempt * settings.max_hairs + hair], qradius[attempt * settings.max_hairs + hair]
+            delta = placed_position[others] - p
+            delta -= settings.size * np.round(delta / settings.size)
+            touching = (np.sum(delta**2, -1) <= (placed_radius[others] + r) ** 2) & (r > 0) & (placed_radius[others] > 0)
+            assert touching.any(), (hair, attempt)
+
+
+def test_lattice_and_tree_occupancy_agree(monkeypatch):
+    from furfit.model import _generator
+
+    lattice = place_hairs(4, DENSE, settings=CROWDED)
+    monkeypatch.setattr(_generator, "_LATTICE_BYTES", 0)  # force the KD-tree path
+    tree = place_hairs(4, DENSE, settings=CROWDED)
+    np.testing.assert_array_equal(lattice.attempt, tree.attempt)
+
+
+def test_placement_is_jit_free_numpy_and_deterministic():
+    first = place_hairs(jax.random.key(2), FURRY, settings=SMALL)
+    again = place_hairs(2, FURRY, settings=SMALL)  # an int seed means jax.random.key(seed)
+    assert first.attempt.dtype == np.int32 and first.attempt.shape == (SMALL.max_hairs,)
+    np.testing.assert_array_equal(first.attempt, again.attempt)
+    other = place_hairs(3, FURRY, settings=SMALL)
+    assert not np.array_equal(first.attempt, other.attempt)
+
+
+# ---- rasterisers against loop references ---------------------------------------------------
+
+
+def reference_direction(centre_path, level, spacing):
+    below = level - 1 if level > 0 else 0
+    shift = centre_path[below + 1] - centre_path[below]
+    vector = np.array([shift[0], shift[1], spacing], np.float64)
+    return vector / np.linalg.norm(vector)
+
+
+def test_shell_discs_and_normals_match_a_loop_reference(furry):
+    placement, _, fast, (_, root, centre, radius) = furry
+    s, size = SMALL, SMALL.size
+    chosen = placement.attempt[placement.hairs] * s.max_hairs + placement.hairs
+    position, qradius = _quantise(root[chosen], centre[chosen], radius[chosen], s)
+    ramp = np.asarray(dominance(placement.requested, s.max_hairs))
+    hairs = furry[3][0]
+    variance = np.asarray(hairs.variance).ravel()[chosen]
+    expected = np.zeros_like(fast.shells)
+    expected_normal = np.full(fast.normals.shape, (128, 128, 255), np.uint8)
+    directions = []
+    for k, hair in enumerate(placement.hairs):
+        for level in range(s.shells):
+            r = int(qradius[k, level])
+            if r == 0:
+                continue
+            cx, cy = position[k, level].astype(int)
+            n = reference_direction(centre[chosen][k], level, s.stack_height / s.shells)
+            directions.append(n)
+            for dy in range(-r, r):
+                for dx in range(-r, r):
+                    if (dx + 0.5) ** 2 + (dy + 0.5) ** 2 <= r * r:  # texel centre inside the disc
+                        texel = (level, (cy + dy) % size, (cx + dx) % size)
+                        assert expected[texel][2] == 0, "overlap in the reference"
+                        expected[texel] = (math.floor(variance[k] * 255), math.floor(ramp[hair] * 255), 255)
+                        expected_normal[texel] = np.round((n + 1) * 127.5)
+    np.testing.assert_array_equal(fast.shells, expected)
+    assert np.abs(fast.normals.astype(int) - expected_normal).max() <= 1  # float32 vs float64 rounding
+    # Decoded normals are unit vectors pointing along the hair (and away from the skin).
+    hair = fast.shells[..., 2] > 0
+    decoded = decode_direction(fast.normals[hair])
+    np.testing.assert_allclose(np.linalg.norm(decoded, axis=-1), 1.0, atol=0.01)
+    assert decoded[:, 2].min() > 0
+    assert len(directions) == np.count_nonzero(qradius)
+
+
+def test_normals_point_along_the_hair_path():
+    # Each hair texel's normal is the hair's shift from the shell below, z the spacing.
+    s = GeneratorSettings(**{**SMALL.__dict__, "fill": False})
+    typeset = generate_typeset(1, DENSE, settings=s)
+    placement = place_hairs(1, DENSE, settings=s)
+    _, root, centre, radius = candidates(1, DENSE, s)
+    chosen = placement.attempt[placement.hairs] * s.max_hairs + placement.hairs
+    position, qradius = _quantise(root[chosen], centre[chosen], radius[chosen], s)
+    checked = 0
+    for k in range(len(chosen)):
+        for level in range(1, s.shells):
+            if qradius[k, level] < 1:
+                continue
+            cx, cy = position[k, level].astype(int)
+            n = decode_direction(typeset.normals[level, cy % 64, cx % 64])
+            shift = centre[chosen][k, level] - centre[chosen][k, level - 1]
+            along = np.append(shift, s.stack_height / s.shells)
+            # Within the bytes' quantisation (≤ 1/255 per component) of the hair's direction.
+            assert np.dot(n / np.linalg.norm(n), along / np.linalg.norm(along)) > 0.9999
+            checked += 1
+    assert checked > 20
+
+
+def test_fin_matches_the_fig_4_6_loop(furry):
+    placement, filled, _, (hairs, *_rest) = furry
+    s, size = SMALL, SMALL.size
+    chosen = placement.attempt[placement.hairs] * s.max_hairs + placement.hairs
+    root = np.asarray(hairs.root).reshape(-1, 2)[chosen]
+    strip = np.abs(root[:, 0] - size / 2) < 0.03 * size
+    assert strip.any()
+    fin_heights = jnp.arange(s.fin_height) / s.fin_height
+    picked = jax.tree.map(lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])[chosen[strip]], hairs)
+    centre, radius = (np.asarray(a) for a in shellify(picked, fin_heights))
+    ramp = np.asarray(dominance(placement.requested, s.max_hairs))[placement.hairs[strip]]
+    expected = np.zeros_like(filled.fin)
+    for k in range(len(centre)):  # later hairs overwrite earlier ones, as in fig. 4.6
+        for row in range(s.fin_height):
+            r = math.floor(radius[k, row])
+            cy = math.floor(picked.root[k, 1]) + math.trunc(float(centre[k, row, 1] - picked.root[k, 1]))
+            for dx in range(-r, r):
+                expected[row, (cy + dx) % size] = (math.floor(picked.variance[k] * 255), math.floor(ramp[k] * 255), 255)
+    np.testing.assert_array_equal(filled.fin, expected)
+    hair = filled.fin[..., 2] > 0
+    np.testing.assert_allclose(np.linalg.norm(decode_direction(filled.fin_normals[hair]), axis=-1), 1.0, atol=0.01)
+    assert np.all(filled.fin_normals[~hair] == (128, 128, 255))
+
+
+# ---- the "complete" fill --------------------------------------------------------------------
+
+
+def test_fill_keeps_alpha_and_gives_each_empty_texel_its_nearest_hair(furry):
+    _, filled, fast, _ = furry
+    np.testing.assert_array_equal(filled.shells[..., 2], fast.shells[..., 2])
+    hair = fast.shells[..., 2] > 0
+    np.testing.assert_array_equal(filled.shells[hair], fast.shells[hair])
+    np.testing.assert_array_equal(filled.normals[hair], fast.normals[hair])
+    size = SMALL.size
+    for level in range(SMALL.shells):
+        if not hair[level].any():
+            assert not filled.shells[level].any()
+            continue
+        hy, hx = np.nonzero(hair[level])
+        ey, ex = np.nonzero(~hair[level])
+        dy = np.abs(ey[:, None] - hy[None])
+        dx = np.abs(ex[:, None] - hx[None])
+        distance2 = np.minimum(dy, size - dy) ** 2 + np.minimum(dx, size - dx) ** 2  # toroidal
+        nearest = distance2 == distance2.min(axis=1, keepdims=True)  # ties allowed
+        def packed(shells, normals, yy, xx):  # (variance, dominance, normal) as one integer
+            return shells[level, yy, xx, :2].astype(np.int64) @ [1 << 24, 1 << 16] * (1 << 24) + normals[level, yy, xx].astype(np.int64) @ [65536, 256, 1]
+
+        match = packed(fast.shells, fast.normals, hy, hx)[None] == packed(filled.shells, filled.normals, ey, ex)[:, None]
+        assert np.all((nearest & match).any(axis=1)), f"shell {level}"
+
+
+def test_fill_is_exact_across_a_sparse_wrap():
+    # Few hairs: nearest distances exceed the first padding, so the repadding path runs.
+    settings = GeneratorSettings(**{**SMALL.__dict__, "max_hairs": 300})
+    typeset = generate_typeset(9, FurParams(0.02, 0.8, 0.0), settings=settings)
+    alpha = typeset.shells[0, ..., 2] > 0
+    assert 0 < alpha.sum() < 200
+    hy, hx = np.nonzero(alpha)
+    size = settings.size
+    for ty, tx in [(0, 0), (size - 1, size - 1), (size // 2, 3), (5, size // 2)]:
+        dy, dx = np.abs(hy - ty), np.abs(hx - tx)
+        distance2 = np.minimum(dy, size - dy) ** 2 + np.minimum(dx, size - dx) ** 2
+        nearest = distance2 == distance2.min()
+        assert tuple(typeset.shells[0, ty, tx, :2]) in {tuple(v) for v in typeset.shells[0, hy[nearest], hx[nearest], :2]}
+
+
+# ---- thickness, thin hairs, weight, determinism -------------------------------------------
+
+
+def test_integer_radii_give_no_fur_below_thickness_0_2045_and_thin_hairs_keep_it():
+    no_fur = generate_typeset(0, FurParams(0.8, 0.2, 0.2), settings=SMALL)
+    assert not no_fur.shells[..., 2].any() and not no_fur.fin[..., 2].any()
+    assert no_fur.manifest["hairs_placed"] == requested_hairs(FurParams(0.8, 0.2, 0.2), SMALL.max_hairs)
+    some_fur = generate_typeset(0, FurParams(0.8, 0.21, 0.2), settings=SMALL)  # 0.815·6·0.21 = 1.03
+    assert some_fur.shells[0, ..., 2].any()
+    thin = generate_typeset(0, FurParams(0.8, 0.2, 0.2), settings=GeneratorSettings(**{**SMALL.__dict__, "thin_hairs": True}))
+    alpha = thin.shells[..., 2]
+    assert alpha.any() and np.any((alpha > 0) & (alpha < 255))  # sub-texel coverage survives
+    # Coverage ≈ hair cross-sections: within the formula's documented overestimate.
+    r = 0.2 * 6 * (1 - 1 / 5.4)
+    expected = thin.manifest["hairs_placed"] * math.pi * r * r / SMALL.size**2
+    assert expected * 0.8 < alpha[0].sum() / 255 / SMALL.size**2 < expected * 1.6
+
+
+def test_weight_is_the_hair_volume_fraction(furry):
+    placement, filled, _, (hairs, *_rest) = furry
+    chosen = placement.attempt[placement.hairs] * SMALL.max_hairs + placement.hairs
+    lengths = np.asarray(hairs.length).ravel()[chosen]
+    h = np.linspace(0, 1, 200001)
+    mean_r2 = np.trapezoid(np.asarray(taper(h), np.float64) ** 2, h)  # ∫₀¹ R(h)² dh numerically
+    expected = math.pi * (0.6 * 6) ** 2 * mean_r2 * lengths.sum() / 64**2
+    assert filled.weight == pytest.approx(expected, rel=1e-5)
+    assert fur_weight(lengths, FURRY, SMALL) == filled.weight
+    assert filled.density == pytest.approx(0.9)
+    # The drawn volume (mean alpha over the shells, stack height 1) is of the same size.
+    drawn = filled.shells[..., 2].mean() / 255
+    assert 0.4 * expected < drawn < 1.6 * expected
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes(furry):
+    _, filled, _, _ = furry
+    again = generate_typeset(jax.random.key(7), FURRY, settings=SMALL)
+    assert typeset_bytes(again) != typeset_bytes(filled)  # the manifest records seed 7 vs None …
+    assert again.manifest["seed"] is None and filled.manifest["seed"] == 7
+    for name in ("shells", "normals", "fin", "fin_normals"):  # … the maps are the same
+        np.testing.assert_array_equal(getattr(again, name), getattr(filled, name))
+    assert typeset_bytes(generate_typeset(7, FURRY, settings=SMALL)) == typeset_bytes(filled)
+    assert typeset_bytes(generate_typeset(8, FURRY, settings=SMALL)) != typeset_bytes(filled)
+
+
+def test_density_zero_gives_an_empty_type_set():
+    empty = generate_typeset(0, FurParams(0.0, 0.5, 0.5), settings=SMALL)
+    assert empty.manifest["hairs_requested"] == 0 and empty.weight == 0.0
+    assert not empty.shells.any() and not empty.fin.any()
+    assert np.all(empty.normals == (128, 128, 255))
+
+
+def test_thesis_defaults_complete_type_set():
+    """The one test at the thesis's defaults (16 shells, 256², mh 1500, 100 retries)."""
+    typeset = generate_typeset(0, DENSE)
+    assert typeset.shells.shape == (16, 256, 256, 3) and typeset.fin.shape == (64, 256, 3)
+    assert typeset.manifest["hairs_requested"] == 450
+    assert typeset.manifest["hairs_placed"] + typeset.manifest["hairs_dropped"] == 450
+    assert not typeset.shells[8:, ..., 2].any()  # lengths ≤ 0.5: nothing above half the stack
+    assert typeset.shells[0, ..., 2].any() and typeset.fin[..., 2].any()
