@@ -11,7 +11,9 @@ input or environment (one line on stderr), 130 Ctrl-C, 143 SIGTERM (128 + the si
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import logging
 import sys
 
 from .._io import terminate_raises
@@ -49,6 +51,22 @@ def build_parser() -> FurfitArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _library_logging(debug: bool):
+    """Libraries log problems they recovered from, trimesh with whole tracebacks, through
+    logging's last-resort stderr handler; a command's stderr is its one-line error (and
+    progress bars), so those records are dropped unless ``--debug``."""
+    if debug:
+        yield
+        return
+    quiet = logging.NullHandler()
+    logging.getLogger().addHandler(quiet)
+    try:
+        yield
+    finally:
+        logging.getLogger().removeHandler(quiet)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the process exit code (also for argparse errors and
     ``--help``, which do not raise ``SystemExit`` here, so that tests can call it)."""
@@ -62,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
             if getattr(args, "run", None) is None:
                 parser.print_help()
                 return EXIT_USER
-            return run_command(args)
+            with _library_logging(getattr(args, "debug", False)):
+                return run_command(args)
         except KeyboardInterrupt:  # while importing or parsing, before any output
             print("furfit: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
