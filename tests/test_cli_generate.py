@@ -4,6 +4,7 @@ their JSON, the written files, and every bad-input case (one line, exit 2, nothi
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -93,6 +94,16 @@ def test_generate_unwritable_output_is_refused_before_any_work(tmp_path, capsys,
     assert list(tmp_path.iterdir()) == []
 
 
+def test_smallest_size_is_accepted_with_a_quarter_size_radius(tmp_path, capsys):
+    path = tmp_path / "tiny.fts"
+    code, out, err = cli(["generate", "--preset", "synthetic", "--size", "16", "--shells", "2", "--fin-height", "4", "-o", str(path), "--json"], capsys)
+    assert code == 0, err
+    settings = load_typeset(path).settings
+    assert (settings.size, settings.max_radius) == (16, 4.0)
+    assert json.loads(out)["hairs_placed"] > 0
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root can write into a read-only folder")
 def test_generate_into_a_read_only_folder(tmp_path, capsys):
     folder = tmp_path / "locked"
     folder.mkdir()
@@ -101,10 +112,6 @@ def test_generate_into_a_read_only_folder(tmp_path, capsys):
         code, _, err = cli(["generate", "--preset", "rabbit", *SMALL_FLAGS, "-o", str(folder / "out.fts")], capsys)
     finally:
         folder.chmod(0o700)
-    import os
-
-    if os.geteuid() == 0:
-        pytest.skip("root can write into a read-only folder")
     assert code == 2 and "not writable" in err and list(folder.iterdir()) == []
 
 

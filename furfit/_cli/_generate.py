@@ -45,7 +45,19 @@ def add_parser(subparsers) -> None:
 
 def _add_size_arguments(parser) -> None:
     parser.add_argument("--shells", type=number(2, 256, int), default=16, metavar="N", help="number of shells (default 16)")
-    parser.add_argument("--size", type=number(16, 4096, int), default=256, metavar="PX", help="shell map size, a power of two (default 256)")
+    parser.add_argument(
+        "--size", type=number(16, 4096, int), default=256, metavar="PX",
+        help="shell map size, a power of two (default 256; below 32 the 6-texel maximum hair radius becomes size/4)",
+    )
+
+
+def _settings(args, **fields):
+    """Generator settings for the shared size flags. The thesis's 6-texel maximum radius
+    must be at most size/4 (``GeneratorSettings``), so maps below 32 texels use size/4 —
+    recorded in the manifest like every setting."""
+    from ..model._params import GeneratorSettings
+
+    return GeneratorSettings(shells=args.shells, size=args.size, max_radius=min(GeneratorSettings.max_radius, args.size / 4), **fields)
 
 
 def _params(args):
@@ -72,12 +84,9 @@ def _check_output(path: Path) -> None:
 
 
 def run(args) -> dict:
-    from ..model._params import GeneratorSettings
-
     params = _params(args)
-    settings = GeneratorSettings(
-        shells=args.shells,
-        size=args.size,
+    settings = _settings(
+        args,
         fin_height=args.fin_height,
         max_hairs=args.max_hairs,
         fill=not args.no_fill,
@@ -207,12 +216,12 @@ def run_bench(args: argparse.Namespace) -> dict:
     import statistics
 
     from ..model._generator import _generate
-    from ..model._params import FurParams, GeneratorSettings
+    from ..model._params import FurParams
     from ..model._typeset import typeset_bytes
     from ._common import progress
 
-    complete = GeneratorSettings(shells=args.shells, size=args.size)
-    modes = {"seconds": complete, "fast_seconds": GeneratorSettings(shells=args.shells, size=args.size, fill=False), "thin_seconds": GeneratorSettings(shells=args.shells, size=args.size, thin_hairs=True)}
+    complete = _settings(args)
+    modes = {"seconds": complete, "fast_seconds": _settings(args, fill=False), "thin_seconds": _settings(args, thin_hairs=True)}
 
     start = time.perf_counter()
     _generate(0, FurParams(1.0, 1.0, 1.0), settings=complete, progress=False, timings={})

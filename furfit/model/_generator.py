@@ -124,16 +124,13 @@ class _Kernels:
         """Table 4.1 values, centres (n, L, 2) and radii (n, L) (fig. 4.4, float, not
         wrapped) of the candidates with flat index ``attempt · max_hairs + hair``."""
         pieces = []
-        for start in range(0, len(flat), _CHUNK):
+        for start in range(0, max(len(flat), 1), _CHUNK):  # one (empty) chunk at least: the shapes
             chunk = flat[start : start + _CHUNK]
-            padded = np.zeros(_CHUNK, np.int32)
+            padded = np.zeros(_CHUNK, np.int32)  # a fixed shape: one compile
             padded[: len(chunk)] = chunk
             picked, centre, radius = jax.device_get(self._paths(hairs, padded, heights))
-            values = {name: np.asarray(getattr(picked, name))[: len(chunk)] for name in ("root", "length", "radius", "variance")}
+            values = {name: np.asarray(getattr(picked, name))[: len(chunk)] for name in ("root", "length", "variance")}
             pieces.append((values, np.asarray(centre)[: len(chunk)], np.asarray(radius)[: len(chunk)]))
-        if not pieces:
-            L = heights.shape[0]
-            return {"root": np.zeros((0, 2)), "length": np.zeros(0), "radius": np.zeros(0), "variance": np.zeros(0)}, np.zeros((0, L, 2)), np.zeros((0, L))
         values = {name: np.concatenate([piece[0][name] for piece in pieces]) for name in pieces[0][0]}
         return values, np.concatenate([piece[1] for piece in pieces]), np.concatenate([piece[2] for piece in pieces])
 
@@ -626,7 +623,8 @@ def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: 
     seed = int(key) if isinstance(key, (int, np.integer)) else None
     key = _as_key(key)
     params = FurParams(*(float(getattr(params, name)) for name in FurParams.NAMES))
-    with tqdm(total=3, desc="type set", disable=not progress, file=sys.stderr, leave=False) as bar:
+    # disable=None: a bar only on a terminal, never in logs.
+    with tqdm(total=3, desc="type set", disable=None if progress else True, file=sys.stderr, leave=False) as bar:
         clock = time.perf_counter()
         kernels, hairs = _draw(key, params, settings)
         jax.block_until_ready(hairs)
