@@ -102,6 +102,9 @@ LIMITS: dict[str, tuple[int, str]] = {
     "mesh_faces": (5_000_000, "faces"),  # 5x the 1 M faces prepare must scale to
     "mesh_vertices": (5_000_000, "vertices"),
     "hairs": (100_000, "hairs"),  # GeneratorSettings.max_hairs's bound
+    # shells x size x size of a type set: 16 shells of 2048² (the generator peaks near
+    # 2.6 GB there; a reader decodes 6 bytes per texel, 400 MB)
+    "typeset_texels": (16 * 2048 * 2048, "texels (shells x size x size)"),
     "zip_member_bytes": (256 << 20, "bytes uncompressed"),  # a 4096² RGB shell map is 48 MiB
     "file_bytes": (2 << 30, "bytes"),  # any one input file read whole
 }
