@@ -165,3 +165,78 @@ def test_bad_values_through_main_exit_2_one_line_nothing_written(quiet_folder, d
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert any(option in err for option in action.option_strings), err  # names the option
     assert os.listdir(quiet_folder) == []
+
+
+# --- bad values that parse, bad files and bad paths: per command, through main ---------
+
+BAD_TYPESETS = sorted(p.name for p in Path(__file__).parent.joinpath("fuzz_corpus").glob("typeset-*.fts") if p.name != "typeset-valid.fts")
+VALID_TYPESET = Path(__file__).parent / "fuzz_corpus" / "typeset-valid.fts"
+FUR = ["--density", "0.5", "--thickness", "0.5", "--curliness", "0.5", "--shells", "2", "--size", "32", "--fin-height", "2"]
+
+BAD_RUNS = {
+    "generate-size-not-power-of-two": ["generate", *FUR[:6], "--size", "100", "-o", "{tmp}/x.fts"],
+    "generate-missing-folder": ["generate", *FUR, "-o", "{tmp}/missing/x.fts"],
+    "generate-wrong-suffix": ["generate", *FUR, "-o", "{tmp}/x.txt"],
+    "generate-output-is-folder": ["generate", *FUR, "-o", "{tmp}"],
+    "generate-preset-and-params": ["generate", "--preset", "rabbit", "--density", "0.5", "-o", "{tmp}/x.fts"],
+    "generate-missing-params": ["generate", "--density", "0.5", "-o", "{tmp}/x.fts"],
+    "inspect-missing": ["inspect", "{tmp}/missing.fts"],
+    "inspect-folder": ["inspect", "{tmp}/folder.fts"],
+    "inspect-text-as-fts": ["inspect", "{tmp}/text.fts"],
+    "inspect-text-as-fo": ["inspect", "{tmp}/text.fo"],
+    "inspect-sheet-suffix": ["inspect", VALID_TYPESET, "--sheet", "{tmp}/sheet.jpg"],
+    "inspect-sheet-missing-folder": ["inspect", VALID_TYPESET, "--sheet", "{tmp}/missing/sheet.png"],
+    "prepare-missing": ["prepare", "{tmp}/missing.obj", "-o", "{tmp}/x.fo"],
+    "prepare-text-as-mesh": ["prepare", "{tmp}/text.obj", "-o", "{tmp}/x.fo"],
+    "prepare-empty-mesh": ["prepare", "{tmp}/empty.obj", "-o", "{tmp}/x.fo"],
+    "prepare-bad-rule": ["prepare", "{tmp}/box.obj", "--type-rule", "y<<=", "-o", "{tmp}/x.fo"],
+    "prepare-missing-folder": ["prepare", "{tmp}/box.obj", "-o", "{tmp}/missing/x.fo"],
+    "render-missing-typeset": ["render", "--patch", "{tmp}/missing.fts", "-o", "{tmp}/x.png"],
+    "render-corrupt-typeset": ["render", "--patch", "{tmp}/text.fts", "-o", "{tmp}/x.png"],
+    "render-view-into-skin": ["render", "--patch", VALID_TYPESET, "--view", "0,0,-1", "-o", "{tmp}/x.png"],
+    "render-zero-light": ["render", "--patch", VALID_TYPESET, "--light", "0,0,0", "-o", "{tmp}/x.png"],
+    "render-four-types": ["render", "{tmp}/box.fo", "--types", VALID_TYPESET, VALID_TYPESET, VALID_TYPESET, VALID_TYPESET, "-o", "{tmp}/x.png"],
+    "render-missing-model": ["render", "{tmp}/missing.fo", "--types", VALID_TYPESET, "-o", "{tmp}/x.png"],
+    "view-missing-model": ["view", "{tmp}/missing.fo", "--types", VALID_TYPESET],
+    "bend-empty-range": ["bend", "--range", "1", "0"],
+}
+
+
+@pytest.fixture
+def bad_inputs(tmp_path):
+    """Inputs the cases read; everything else in the folder is output (none expected)."""
+    import trimesh
+
+    (tmp_path / "folder.fts").mkdir()
+    for name in ("text.fts", "text.fo", "text.obj"):
+        (tmp_path / name).write_text("hello, not a furfit file\n")
+    (tmp_path / "empty.obj").write_text("")
+    (tmp_path / "box.obj").write_text(trimesh.exchange.obj.export_obj(trimesh.creation.box()))
+    from furfit.model import prepare_mesh, save_fo
+
+    save_fo(prepare_mesh(trimesh.creation.box())[0], tmp_path / "box.fo")
+    return tmp_path, set(tmp_path.iterdir())
+
+
+def _outputs(folder: Path, inputs: set) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p not in inputs)
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RUNS))
+def test_bad_runs_exit_2_one_line_nothing_written(bad_inputs, case):
+    folder, inputs = bad_inputs
+    argv = [str(a).format(tmp=folder) for a in BAD_RUNS[case]]
+    if argv[0] not in dict(COMMANDS) and (argv[0],) not in dict(COMMANDS):
+        pytest.skip(f"`furfit {argv[0]}` is not in this checkout yet")
+    code, out, err = _main(argv)
+    assert code == 2, (code, err)
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert _outputs(folder, inputs) == []
+
+
+@pytest.mark.parametrize("name", BAD_TYPESETS)
+def test_corpus_typesets_through_inspect(tmp_path, name):
+    path = Path(__file__).parent / "fuzz_corpus" / name
+    code, out, err = _main(["inspect", str(path), "--sheet", str(tmp_path / "sheet.png")])
+    assert code == 2 and err.count("\n") == 1 and name in err, err
+    assert list(tmp_path.iterdir()) == []
