@@ -113,7 +113,7 @@ class _Kernels:
         def paths(hairs, flat, heights):
             picked = jax.tree.map(lambda field: field.reshape((-1,) + field.shape[2:])[flat], hairs)
             centre, radius = shellify(picked, heights)
-            return picked, centre, radius
+            return {name: getattr(picked, name) for name in ("root", "length", "variance")}, centre, radius
 
         self.draw = draw
         self._paths = paths
@@ -128,9 +128,9 @@ class _Kernels:
             chunk = flat[start : start + _CHUNK]
             padded = np.zeros(_CHUNK, np.int32)  # a fixed shape: one compile
             padded[: len(chunk)] = chunk
-            picked, centre, radius = jax.device_get(self._paths(hairs, padded, heights))
-            values = {name: np.asarray(getattr(picked, name))[: len(chunk)] for name in ("root", "length", "variance")}
-            pieces.append((values, np.asarray(centre)[: len(chunk)], np.asarray(radius)[: len(chunk)]))
+            values, centre, radius = jax.device_get(self._paths(hairs, padded, heights))
+            values = {name: value[: len(chunk)] for name, value in values.items()}
+            pieces.append((values, centre[: len(chunk)], radius[: len(chunk)]))
         values = {name: np.concatenate([piece[0][name] for piece in pieces]) for name in pieces[0][0]}
         return values, np.concatenate([piece[1] for piece in pieces]), np.concatenate([piece[2] for piece in pieces])
 
