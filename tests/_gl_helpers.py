@@ -74,17 +74,17 @@ def reference_patch(typeset, view, *, weights=sh.LightingWeights(), bend=THESIS_
     image = image * float(view.exposure)
     b, force = local_bend(view.wind, T)
     wind_end, hair_end = bend.end_point(force)
-    for layer in range(S):
-        u = layer / S
-        texel = bilinear(shells[layer], coords[layer])
-        n = sh.decode_normal(jnp.asarray(bilinear(normals[layer], coords[layer])))
-        bent = sh.bent_hair_direction(T, b, jnp.asarray(u), wind_end, hair_end)
-        tangent = sh.hair_tangent(n, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]), bent)
-        light = np.asarray(sh.fur_light(tangent, L, V, jnp.asarray(u), jnp.asarray(density), weights))
-        colour = np.asarray(view.fur_colour) * light * texel[..., :1] * float(view.exposure)
-        exists = u <= np.asarray(sh.existence_threshold(jnp.asarray(1.0), jnp.asarray(texel[..., 1])))
-        alpha = np.where(exists, texel[..., 2], 0.0)[..., None]
-        image = alpha * colour + (1.0 - alpha) * image
+    u = (np.arange(S) / S)[:, None, None]  # all layers at once: (S, h, w)
+    texel = np.stack([bilinear(shells[layer], coords[layer]) for layer in range(S)])
+    n = sh.decode_normal(jnp.asarray(np.stack([bilinear(normals[layer], coords[layer]) for layer in range(S)])))
+    bent = sh.bent_hair_direction(T, b, jnp.asarray(u), wind_end, hair_end)
+    tangent = sh.hair_tangent(n, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]), bent)
+    light = np.asarray(sh.fur_light(tangent, L, V, jnp.asarray(u), jnp.asarray(density), weights))
+    colour = np.asarray(view.fur_colour) * light * texel[..., :1] * float(view.exposure)
+    exists = u <= np.asarray(sh.existence_threshold(jnp.asarray(1.0), jnp.asarray(texel[..., 1])))
+    alpha = np.where(exists, texel[..., 2], 0.0)[..., None]
+    for layer in range(S):  # innermost to outermost, SRC_ALPHA / ONE_MINUS_SRC_ALPHA
+        image = alpha[layer] * colour[layer] + (1.0 - alpha[layer]) * image
     return np.clip(image, 0.0, 1.0).astype(np.float32)
 
 
@@ -124,3 +124,23 @@ def synthetic_model(subdivisions=2, length=0.15, types=(1, 2, 3), whiskers=True)
 
 def types_ns(**fields):
     return types.SimpleNamespace(**fields)
+
+
+def flat_strip(types=(1, 1, 0), length=0.02, repeats=1.0):
+    """A flat strip in the xz-plane (normal +y), one quad per column of ``types``
+    (the fur type of the vertices at x = 0, 1, 2, …): existence falls linearly from 1 to 0
+    across a quad whose right vertices have another type."""
+    columns = len(types)
+    x = np.repeat(np.arange(columns, dtype=np.float32), 2)
+    z = np.tile(np.array([0.0, 1.0], np.float32), columns)
+    positions = np.stack([x, np.zeros_like(x), z], axis=1)
+    up = np.tile(np.array([[0.0, 1.0, 0.0]], np.float32), (len(x), 1))
+    faces = []
+    for c in range(columns - 1):
+        a, b, c2, d = 2 * c, 2 * c + 1, 2 * c + 2, 2 * c + 3
+        faces += [[a, b, c2], [c2, b, d]]  # counter-clockwise seen from +y
+    faces = np.array(faces, np.int64)
+    tex = np.concatenate([np.stack([x / max(columns - 1, 1), z], 1), np.stack([x, z], 1) * repeats], axis=1).astype(np.float32)
+    return types_ns(positions=positions, normals=up, length=np.full(len(x), length, np.float32),
+                    fur_type=np.repeat(np.asarray(types, np.int8), 2), direction=up.copy(),
+                    mass=np.ones(len(x), np.float32), tex_coords=tex, faces=faces, face_tex=faces.copy(), edges=None)  # fmt: skip

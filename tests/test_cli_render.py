@@ -21,7 +21,11 @@ def cli(argv):
     _view.add_parser(subparsers)
     bench = subparsers.add_parser("bench").add_subparsers(dest="bench", parser_class=FurfitArgumentParser)
     _view.add_bench(bench)
-    return run_command(parser.parse_args(argv))
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_info:  # argparse: one line, exit 2
+        return exit_info.code
+    return run_command(args)
 
 
 @pytest.fixture
@@ -74,6 +78,66 @@ def test_render_patch_without_gl_is_one_line_exit_2(fake_fts, tmp_path, capsys, 
 
 
 def test_render_size_parser_rejects_garbage(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli(["render", "--patch", "x.fts", "--size", "0x5", "-o", str(tmp_path / "o.png")])
-    assert exit_info.value.code == 2
+    assert cli(["render", "--patch", "x.fts", "--size", "0x5", "-o", str(tmp_path / "o.png")]) == 2
+    assert "size" in capsys.readouterr().err
+
+
+@pytest.fixture
+def fake_model(tmp_path, monkeypatch):
+    """A .fo path whose loading returns a synthetic sphere (the .fo reader is issue 3's)."""
+    from _gl_helpers import synthetic_model
+
+    path = tmp_path / "m.fo"
+    path.write_text("placeholder")
+    monkeypatch.setattr(_render, "load_model", lambda p: synthetic_model(subdivisions=1))
+    return path
+
+
+def test_render_model_png_gif_json(fake_model, fake_fts, tmp_path, capsys):
+    out, gif = tmp_path / "m.png", tmp_path / "m.gif"
+    code = cli(["render", str(fake_model), "--types", str(fake_fts), str(fake_fts), "--size", "64x48", "--camera", "40,10,3",
+                "--light", "5,8,10", "--wind", "0.5,0,0", "--frames", "3", "--gif", str(gif), "-o", str(out), "--json"])  # fmt: skip
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["frames"] == 3 and result["types"] == 2 and result["faces"] == 80 and result["fins"] > 0
+    assert np.asarray(Image.open(out)).shape == (48, 64, 3)
+    with Image.open(gif) as animation:
+        assert animation.n_frames == 3
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--view", "0,0,1"], "--patch"),
+        (["--types"], "expected at least one"),
+        (["--camera", "0,0,0"], "distance"),
+        (["--gif", "x.png"], ".gif"),
+        (["--soft"], "--patch"),
+    ],
+)
+def test_render_model_bad_arguments(fake_model, fake_fts, tmp_path, capsys, argv, message):
+    out = tmp_path / "m.png"
+    types = [] if argv == ["--types"] else ["--types", str(fake_fts)]
+    assert cli(["render", str(fake_model), *types, "-o", str(out), *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_view_says_it_needs_the_window(capsys, tmp_path):
+    assert cli(["view", str(tmp_path / "m.fo"), "--types", "a.fts"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_bench_viewer_rows(monkeypatch, capsys):
+    from _gl_helpers import synthetic_model
+
+    monkeypatch.setattr(_view, "SIZES", ((48, 32),))
+    monkeypatch.setattr(_view, "_bench_models", lambda bunny: iter([("sphere", synthetic_model(subdivisions=1))]))
+    monkeypatch.setattr(_view, "_bench_typesets", lambda paths: [synthetic_typeset(shells=6, size=32, seed=s) for s in range(3)])
+    assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["renderer"] and result["target_met"] is None
+    (row,) = result["rows"]
+    assert row["model"] == "sphere" and row["size"] == "48x32" and row["faces"] == 80
+    assert row["fps"] > 0 and row["floor_fps"] > 0 and row["types"] == 3

@@ -25,10 +25,10 @@ def typeset():
 
 
 VIEWS = {
-    "default-close": PatchView(height=48, width=64, fur_length=10.0, pixels_per_texel=2.0),
-    "wind-oblique": PatchView(height=40, width=56, fur_length=20.0, pixels_per_texel=0.7, view_elevation=1.0,
+    "default-close": PatchView(height=40, width=48, fur_length=10.0, pixels_per_texel=2.0),
+    "wind-oblique": PatchView(height=40, width=48, fur_length=20.0, pixels_per_texel=0.7, view_elevation=1.0,
                               comb_azimuth=2.0, wind=jnp.array([0.5, 0.3, 0.0])),  # fmt: skip
-    "overhead-exposed": PatchView(height=32, width=32, fur_length=6.0, pixels_per_texel=1.5, view_elevation=0.0,
+    "overhead-exposed": PatchView(height=40, width=48, fur_length=6.0, pixels_per_texel=1.5, view_elevation=0.0,
                                   comb_tilt=0.3, exposure=1.6, light_direction=jnp.array([-0.3, 0.2, 0.9])),  # fmt: skip
 }
 
@@ -57,8 +57,8 @@ def test_patch_weights_and_bend_are_used(gl_ctx, typeset):
 
 
 def test_wind_bends_the_patch(gl_ctx, typeset):
-    still = PatchView(height=48, width=48, fur_length=20.0, comb_tilt=0.2)
-    windy = PatchView(height=48, width=48, fur_length=20.0, comb_tilt=0.2, wind=jnp.array([0.8, 0.0, 0.0]))
+    still = PatchView(height=40, width=48, fur_length=20.0, comb_tilt=0.2)
+    windy = PatchView(height=40, width=48, fur_length=20.0, comb_tilt=0.2, wind=jnp.array([0.8, 0.0, 0.0]))
     assert np.abs(render_patch_gl(typeset, still, ctx=gl_ctx) - render_patch_gl(typeset, windy, ctx=gl_ctx)).mean() > 0.01
 
 

@@ -364,19 +364,25 @@ def surface_tangents(positions: np.ndarray, uv: np.ndarray, normals: np.ndarray,
 
 
 def select_fins(geometry: ModelGeometry, camera: OrbitCamera) -> np.ndarray:
-    """Indices of the edges that get a fin this frame (eq. 3.1), sorted far to near."""
+    """Indices of the edges that get a fin this frame, sorted far to near: eq. 3.1's
+    silhouette test, less the fins whose eq. 3.2 alpha (listing form, 1 − |3 T·V|) is 0 at
+    both ends, which would draw nothing."""
     tips = geometry.edge_tips
     if camera.orthographic:
         back = camera.rotation()[2]
         to_eye = np.broadcast_to(back, tips.shape)
         distance = -(tips @ back)
+        ends = np.broadcast_to(back, (len(geometry.positions), 3))
     else:
-        offset = tips - camera.eye_position()
+        eye = camera.eye_position()
+        offset = tips - eye
         distance = np.linalg.norm(offset, axis=1)
         to_eye = -offset / np.maximum(distance, 1e-12)[:, None]
+        ends = _unit(eye - geometry.positions)
     n1, n2 = geometry.edge_normals
     silhouette = np.einsum("ei,ei->e", n1, to_eye) * np.einsum("ei,ei->e", n2, to_eye) < SILHOUETTE_THRESHOLD
-    chosen = np.flatnonzero(silhouette)
+    visible = np.abs(np.einsum("vi,vi->v", geometry.direction, ends)) < 1.0 / 3.0
+    chosen = np.flatnonzero(silhouette & visible[geometry.edges[:, :2]].any(axis=1))
     return chosen[np.argsort(-distance[chosen], kind="stable")]
 
 
@@ -434,8 +440,7 @@ def _colour_map(ctx, image, default=(1.0, 1.0, 1.0)):
     if data.dtype != np.uint8:
         data = np.round(np.clip(np.asarray(data, np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
     texture = ctx.texture((data.shape[1], data.shape[0]), 3, np.ascontiguousarray(data[::-1, :, :3]).tobytes())
-    texture.build_mipmaps()
-    texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+    texture.filter = (moderngl.LINEAR, moderngl.LINEAR)  # smooth maps; trilinear costs the skin pass dearly
     return texture
 
 

@@ -29,9 +29,9 @@ void main() {
     vec4 texel = texture(shell_maps, v_tex);
     float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
     if (alpha <= 0.0) discard;
-    vec3 T = hair_tangent(decode_normal(texture(normal_maps, v_tex).rgb), v_tangent_u, v_tangent_v, v_hair);
-    vec3 L = safe_normalize(v_to_light);
-    vec3 V = safe_normalize(v_to_eye);
-    vec3 lit = fur_light(T, L, V, v_state.y, density, weights, light_colour, v_fin > 0.5);
+    // hair_tangent normalises its result, so decode_normal's own normalisation would change nothing.
+    vec3 n = (texture(normal_maps, v_tex).rgb - 0.5) * 2.0;
+    vec3 T = hair_tangent(n, v_tangent_u, v_tangent_v, v_hair);
+    vec3 lit = fur_light(T, v_to_light, v_to_eye, v_state.y, density, weights, light_colour, v_fin > 0.5);
     frag_colour = vec4(v_colour * lit * texel.r * exposure, alpha);
 }

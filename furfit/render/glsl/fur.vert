@@ -32,8 +32,8 @@ out vec3 v_tex;         // (u, v, array layer): shells layer l, fins layer S (th
 out vec3 v_tangent_u;
 out vec3 v_tangent_v;
 out vec3 v_hair;        // bent hair direction at this height (eq. 3.16's derivative)
-out vec3 v_to_light;
-out vec3 v_to_eye;
+out vec3 v_to_light;    // unit, per vertex: over one triangle it turns by < 1/50 rad, so the
+out vec3 v_to_eye;      // interpolated vector's length differs from 1 by < 1e-4
 out vec3 v_state;       // (existence e, height h = layer fraction, fin fade)
 out vec3 v_colour;      // fur colour: colour map (read per vertex, ch. 3.2.3) * fur_colour
 flat out float v_fin;
@@ -54,9 +54,9 @@ void main() {
     v_hair = bent_hair_direction(in_direction, b, u, ends.x, ends.y);
     v_tangent_u = in_tangent_u;
     v_tangent_v = in_tangent_v;
-    v_to_light = light.w > 0.5 ? light.xyz - p : light.xyz;
-    v_to_eye = eye.w > 0.5 ? eye.xyz - p : eye.xyz;
-    vec3 V = safe_normalize(v_to_eye);
+    v_to_light = safe_normalize(light.w > 0.5 ? light.xyz - p : light.xyz);
+    v_to_eye = safe_normalize(eye.w > 0.5 ? eye.xyz - p : eye.xyz);
+    vec3 V = v_to_eye;
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
     float fade = fin > 0.5 ? clamp(1.0 - abs(3.0 * dot(in_direction, V)), 0.0, 1.0) : 1.0;
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;

@@ -13,7 +13,8 @@ struct LightingWeights {
     float pore_darkening;
 };
 
-vec3 safe_normalize(vec3 v) { return v / sqrt(max(dot(v, v), 1e-12)); }
+// v / sqrt(max(|v|^2, 1e-12)), written with inversesqrt: one multiply per component, not three divisions.
+vec3 safe_normalize(vec3 v) { return v * inversesqrt(max(dot(v, v), 1e-12)); }
 
 // Eq. 2.1
 vec3 project_to_normal_plane(vec3 L, vec3 T) { return L - dot(T, L) * T; }
@@ -67,8 +68,9 @@ vec3 decode_normal(vec3 texel) { return safe_normalize((texel - 0.5) * 2.0); }
 // Bend (eqs. 2.12, 3.14-3.16): coefficients (a, b, c, d) with Wx = a f - b f^2, Hx = 1 - c f - d f^2.
 void local_bend(vec3 wind, vec3 T, out vec3 b, out float force) {
     b = wind - dot(T, wind) * T;
-    force = sqrt(max(dot(b, b), 1e-24));
-    if (force > 1.0) { b = b / force; force = 1.0; }
+    float magnitude = sqrt(max(dot(b, b), 1e-24));
+    b = b / magnitude;  // always unit (the listing only normalised when |b| > 1; see _bend.py)
+    force = min(magnitude, 1.0);
 }
 vec2 bend_end_point(float f, vec4 coefficients) {  // (Wx, Hx)
     return vec2(coefficients.x * f - coefficients.y * f * f, 1.0 - coefficients.z * f - coefficients.w * f * f);
