@@ -404,3 +404,11 @@ def test_thesis_defaults_complete_type_set():
     assert typeset.manifest["hairs_placed"] + typeset.manifest["hairs_dropped"] == 450
     assert not typeset.shells[8:, ..., 2].any()  # lengths ≤ 0.5: nothing above half the stack
     assert typeset.shells[0, ..., 2].any() and typeset.fin[..., 2].any()
+
+
+def test_maps_beyond_the_typeset_texels_limit_are_refused_before_any_work(monkeypatch):
+    from furfit import ResourceLimit
+
+    monkeypatch.setenv("FURFIT_MAX_TYPESET_TEXELS", str(6 * 64 * 64 - 1))
+    with pytest.raises(ResourceLimit, match="6 shells of 64x64"):
+        generate_typeset(0, FURRY, settings=SMALL)

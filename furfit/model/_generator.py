@@ -47,6 +47,7 @@ from jaxtyping import Int, PRNGKeyArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from .._errors import check_limit
 from ._params import FurParams, GeneratorSettings, dominance, sample_hairs, shell_heights, shellify
 from ._typeset import CHANNELS, FORMAT, VERSION, TypeSet, layer_names
 
@@ -620,6 +621,8 @@ def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: 
 
     from .. import __version__
 
+    # Before any work: the maps and the generator's temporaries scale with this.
+    check_limit("typeset_texels", settings.shells * settings.size**2, what=f"a type set of {settings.shells} shells of {settings.size}x{settings.size}")
     seed = int(key) if isinstance(key, (int, np.integer)) else None
     key = _as_key(key)
     params = FurParams(*(float(getattr(params, name)) for name in FurParams.NAMES))

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from jaxtyping import UInt8
 
-from .._errors import CorruptFile, FurfitError, InvalidInput, UnsupportedVersion
+from .._errors import CorruptFile, FurfitError, InvalidInput, UnsupportedVersion, check_limit
 from .._io import read_bytes, write_bytes_atomic
 from ._params import FurParams, GeneratorSettings
 
@@ -200,6 +200,8 @@ def _parse(raw: bytes, path: Path) -> TypeSet:
         raise corrupt("no manifest.json (not a furfit type set, or truncated)")
     manifest = _parse_manifest(_read_member(archive, infos["manifest.json"], MAX_MANIFEST_BYTES, corrupt), path, corrupt)
     settings = _settings_from_json(manifest["settings"])
+    # Before decoding a pixel: a small file of all-zero PNGs can claim gigabytes of maps.
+    check_limit("typeset_texels", settings.shells * settings.size**2, what=f"{path} ({settings.shells} shells of {settings.size}x{settings.size})")
     names = layer_names(settings.shells)
     if manifest["layers"] != names:
         raise corrupt("manifest layers do not match its settings")
