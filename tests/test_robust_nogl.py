@@ -18,10 +18,29 @@ COMMANDS = set(_CHOICES) | {f"bench {name}" for name in (_CHOICES["bench"]._subp
 TYPESET = CORPUS / "typeset-valid.fts"  # 2 shells of 32x32: cheap to load and render
 
 
+def _bench_alone(argv):
+    """``furfit bench NAME …`` through the bench module's own ``add_bench``, for a bench
+    that ``furfit bench`` cannot list yet (``_bench.py`` stops at the first bench module
+    missing from the checkout)."""
+    import argparse
+    import importlib
+
+    from furfit._cli import _bench
+    from furfit._cli._common import FurfitArgumentParser, run_command
+
+    module = importlib.import_module(dict(_bench.BENCHES)[argv[1]])
+    parser = FurfitArgumentParser(prog="furfit bench")
+    module.add_bench(parser.add_subparsers(dest="bench", parser_class=FurfitArgumentParser))
+    args = parser.parse_args(argv[1:])
+    return run_command(argparse.Namespace(**vars(args), command="bench"))
+
+
 def _main(argv):
     out, err = io.StringIO(), io.StringIO()
+    argv = [str(a) for a in argv]
+    alone = argv[0] == "bench" and " ".join(argv[:2]) not in COMMANDS
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main([str(a) for a in argv])
+        code = _bench_alone(argv) if alone else main(argv)
     return code, out.getvalue(), err.getvalue()
 
 
@@ -59,7 +78,7 @@ GL_CASES = {
 @pytest.mark.parametrize("case", sorted(GL_CASES))
 def test_gl_commands_say_what_to_install(no_gl, model, case):
     argv = [str(a).format(out=no_gl, model=model) for a in GL_CASES[case]]
-    _needs(" ".join(argv[:2]) if argv[0] == "bench" else argv[0])
+    _needs(argv[0])
     code, out, err = _main(argv)
     if "not built yet" in err:
         pytest.skip(f"`furfit {' '.join(argv[:2])}` is not built yet")
