@@ -74,6 +74,11 @@ def test_patch_rejects_bad_maps(gl_ctx, typeset):
     bad = types.SimpleNamespace(**{**vars(typeset), "shells": typeset.shells.astype(np.float32)})
     with pytest.raises(InvalidInput, match="shells"):
         render_patch_gl(bad, PatchView(height=8, width=8), ctx=gl_ctx)
+    from furfit.model import THESIS_BEND, ControlPointBend
+
+    family = ControlPointBend(THESIS_BEND, jnp.zeros(2), jnp.array([0.0, 0.5]))
+    with pytest.raises(InvalidInput, match="BendCoefficients"):
+        render_patch_gl(typeset, PatchView(height=8, width=8), bend=family, ctx=gl_ctx)
     no_density = types.SimpleNamespace(**{**vars(typeset), "manifest": {}})
     with pytest.raises(InvalidInput, match="density"):
         render_patch_gl(no_density, PatchView(height=8, width=8), ctx=gl_ctx)

@@ -25,3 +25,4 @@ from ._shading import (
 # --- soft renderer (issue 5) ---
 # --- GL renderer and viewer (issue 7) ---
 from ._gl import TypeSetTextures, render_patch_gl
+from ._gl_model import ModelGeometry, ModelRenderer, OrbitCamera, Whiskers, select_fins

@@ -149,6 +149,12 @@ def roots_texture(ctx, root_alphas: list[np.ndarray]):
     return texture
 
 
+def check_bend(bend) -> None:
+    """The shaders take eqs. 3.14/3.15's four coefficients as one vec4 uniform."""
+    if not isinstance(bend, BendCoefficients):
+        raise InvalidInput(f"the GL shaders bend by eq. 3.16 with BendCoefficients (a, b, c, d); got {type(bend).__name__}")
+
+
 def typeset_density(typeset) -> float:
     """The type set's fur density (eq. 3.4's d): ``manifest['density']``."""
     manifest = getattr(typeset, "manifest", None) or {}
@@ -328,6 +334,7 @@ def render_patch_gl(
     """
     import moderngl
 
+    check_bend(bend)
     ctx = default_context() if ctx is None else ctx
     textures = TypeSetTextures(ctx, typeset)
     S = textures.shell_count

@@ -55,6 +55,7 @@ from ._gl import (
     SKIN_FORMAT,
     SKIN_VERTEX,
     TypeSetTextures,
+    check_bend,
     force_texture,
     program,
     read_rgb,
@@ -153,13 +154,15 @@ class OrbitCamera:
 @dataclasses.dataclass
 class Whiskers:
     """Rogue hairs (ch. 3.2.2): ``vertex (K,)`` root model vertex, ``direction (K, 3)`` unit,
-    ``length (K,)`` world units, ``colour (K, 3)`` RGB in [0, 1], ``width (K,)`` pixels."""
+    ``length (K,)`` world units, ``colour (K, 3)`` RGB in [0, 1], ``width (K,)`` pixels or
+    None: proportional to the thickness of the root's fur type (ch. 3.2.2), see
+    :meth:`ModelRenderer.set_model`."""
 
     vertex: np.ndarray
     direction: np.ndarray
     length: np.ndarray
     colour: np.ndarray
-    width: np.ndarray
+    width: np.ndarray | None
 
     INSTANCE = np.dtype([("root", "f4", 3), ("direction", "f4", 3), ("length", "f4"), ("colour", "f4", 3), ("width", "f4"), ("vertex", "i4")])
     FORMAT = ("3f 3f 1f 3f 1f 1i/i", "in_root", "in_direction", "in_length", "in_colour", "in_width", "in_vertex")
@@ -170,7 +173,7 @@ class Whiskers:
         ``vertex`` and ``length`` (``FurModel``'s :data:`~furfit.model.WHISKER_DTYPE`, the
         thesis's ``fWhisker``) and optionally ``direction``, ``colour``, ``width``; the
         direction defaults to the root vertex's hair direction, the colour to dark grey
-        and the width to 1.5 pixels. None when the model has no whiskers."""
+        and the width to None (from the fur type). None when the model has no whiskers."""
         data = getattr(model, "whiskers", None)
         if data is None:
             return None
@@ -192,10 +195,11 @@ class Whiskers:
             direction=np.broadcast_to(np.asarray(direction, np.float32), (count, 3)),
             length=np.broadcast_to(np.asarray(get("length"), np.float32), (count,)),
             colour=np.broadcast_to(np.asarray((0.15, 0.13, 0.12) if colour is None else colour, np.float32), (count, 3)),
-            width=np.broadcast_to(np.asarray(1.5 if width is None else width, np.float32), (count,)),
+            width=None if width is None else np.broadcast_to(np.asarray(width, np.float32), (count,)),
         )
 
-    def instances(self, positions: np.ndarray) -> np.ndarray:
+    def instances(self, positions: np.ndarray, default_width: np.ndarray) -> np.ndarray:
+        """Per-instance data; ``default_width (K,)`` pixels where ``width`` is None."""
         if self.vertex.min() < 0 or self.vertex.max() >= len(positions):
             raise InvalidInput(f"whisker vertices must index the model's {len(positions)} vertices")
         data = np.zeros(len(self.vertex), self.INSTANCE)
@@ -203,7 +207,7 @@ class Whiskers:
         data["direction"] = _unit(np.asarray(self.direction, np.float64))
         data["length"] = self.length
         data["colour"] = self.colour
-        data["width"] = self.width
+        data["width"] = default_width if self.width is None else self.width
         data["vertex"] = self.vertex
         return data
 
@@ -493,7 +497,9 @@ class ModelRenderer:
         if len(counts) != 1:
             raise InvalidInput(f"all type sets must have the same number of shells, got {sorted(counts)}")
         self.shell_count = counts.pop()
-        self.type_weights = [float((getattr(t, "manifest", None) or {}).get("weight", 0.0)) for t in typesets]
+        manifests = [getattr(t, "manifest", None) or {} for t in typesets]
+        self.type_weights = [float(m.get("weight", 0.0)) for m in manifests]
+        self.type_thickness = [float((m.get("params") or {}).get("thickness", 0.5)) for m in manifests]
         if colour_map is None:
             colour_map = getattr(model, "skin_image", None)
         mapped = colour_map is not None
@@ -545,7 +551,11 @@ class ModelRenderer:
             self._type_ibos.append((buffer, fin_room, len(shells)))
         self._whisker_vbo = None
         if self.whiskers is not None:
-            self._whisker_vbo = self._keep(ctx.buffer(self.whiskers.instances(geometry.positions).tobytes()))
+            # Rogue-hair thickness proportional to the fur type's (ch. 3.2.2): 1 + 3·thickness px.
+            thickness = np.zeros(MAX_TYPES + 1)
+            thickness[1 : 1 + len(self.type_thickness)] = self.type_thickness
+            width = 1.0 + 3.0 * thickness[geometry.fur_type[self.whiskers.vertex]]
+            self._whisker_vbo = self._keep(ctx.buffer(self.whiskers.instances(geometry.positions, width).tobytes()))
         self._dynamics = FurDynamics(geometry, self.type_weights) if _dynamics_available() else None
         self.forces = np.broadcast_to(self.wind, geometry.positions.shape).copy()
 
@@ -582,6 +592,7 @@ class ModelRenderer:
             self.forces = np.broadcast_to(self.wind, self.geometry.positions.shape).copy()
 
     def _common_uniforms(self, prog, view_projection, eye) -> None:
+        check_bend(self.bend)
         set_uniform(prog, "view_projection", view_projection)
         set_uniform(prog, "eye", eye)
         set_uniform(prog, "light", self.light)
