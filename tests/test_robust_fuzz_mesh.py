@@ -14,6 +14,7 @@ import pytest
 import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from make_fuzz_corpus import mutate
 
 import furfit
 from furfit.model import load_mesh, prepare_mesh
@@ -142,22 +143,9 @@ def folder(tmp_path_factory):
 @given(st.data())
 def test_fuzz_mesh_files(folder, data):
     name = data.draw(st.sampled_from(sorted(FILES)))
-    raw = bytearray(FILES[name])
-    operation = data.draw(st.sampled_from(["truncate", "flip", "overwrite", "insert"]))
-    if operation == "truncate":
-        del raw[data.draw(st.integers(0, len(raw) - 1)) :]
-    elif operation == "flip":
-        for _ in range(data.draw(st.integers(1, 6))):
-            raw[data.draw(st.integers(0, len(raw) - 1))] ^= 1 << data.draw(st.integers(0, 7))
-    elif operation == "overwrite":
-        at = data.draw(st.integers(0, min(len(raw) - 1, 200)))
-        patch = data.draw(st.binary(min_size=1, max_size=8))
-        raw[at : at + len(patch)] = patch
-    else:
-        at = data.draw(st.integers(0, len(raw)))
-        raw[at:at] = data.draw(st.sampled_from([b"nan ", b"1e999 ", b"-1 ", b"\n", b"99999999999 ", b"\xff\xfe", b"f 1 2 99999\n", b"element vertex 999999999\n"]))
+    raw = mutate(data.draw, FILES[name], header=200, inserts=[b"nan ", b"1e999 ", b"-1 ", b"\n", b"99999999999 ", b"\xff\xfe", b"f 1 2 99999\n", b"element vertex 999999999\n"])
     path = folder / f"fuzzed.{name.split('.')[-1]}"
-    path.write_bytes(bytes(raw))
+    path.write_bytes(raw)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from make_fuzz_corpus import CORPUS, EXPECTED, zip_bytes, zip_members
+from make_fuzz_corpus import CORPUS, EXPECTED, mutate, zip_bytes, zip_members
 
 import furfit
 from furfit.model._typeset import load_typeset
@@ -72,22 +72,9 @@ def folder(tmp_path_factory):
 @FUZZ
 @given(st.data())
 def test_fuzz_bytes(folder, data):
-    raw = bytearray(VALID)
-    operation = data.draw(st.sampled_from(["truncate", "flip", "overwrite", "insert"]))
-    if operation == "truncate":
-        del raw[data.draw(st.integers(0, len(raw) - 1)) :]
-    elif operation == "flip":
-        for _ in range(data.draw(st.integers(1, 6))):
-            raw[data.draw(st.integers(0, len(raw) - 1))] ^= 1 << data.draw(st.integers(0, 7))
-    elif operation == "overwrite":
-        at = data.draw(st.integers(0, len(raw) - 1))
-        patch = data.draw(st.binary(min_size=1, max_size=8))
-        raw[at : at + len(patch)] = patch
-    else:
-        at = data.draw(st.integers(0, len(raw)))
-        raw[at:at] = data.draw(st.binary(min_size=1, max_size=16))
+    raw = mutate(data.draw, VALID)
     path = folder / "bytes.fts"
-    path.write_bytes(bytes(raw))
+    path.write_bytes(raw)
     _load(path)
 
 

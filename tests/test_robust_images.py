@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from make_fuzz_corpus import CORPUS, EXPECTED, encoded, gif_header_only, jpeg_with_orientation, png_bytes, png_header_only
+from make_fuzz_corpus import CORPUS, EXPECTED, encoded, gif_header_only, jpeg_with_orientation, mutate, png_bytes, png_header_only
 from PIL import Image
 
 import furfit
@@ -309,27 +309,12 @@ def mangled_images(draw):
     height, width = draw(st.integers(1, 12)), draw(st.integers(1, 12))
     seed = draw(st.integers(0, 2**16))
     pixels = np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
-    data = bytearray(_encode(pixels, draw(st.sampled_from(KINDS))))
-    operation = draw(st.sampled_from(["none", "truncate", "flip", "overwrite", "insert"]))
-    if operation == "truncate":
-        del data[draw(st.integers(0, len(data) - 1)) :]
-    elif operation == "flip":
-        for _ in range(draw(st.integers(1, 8))):
-            data[draw(st.integers(0, len(data) - 1))] ^= 1 << draw(st.integers(0, 7))
-    elif operation == "overwrite":  # headers live in the first bytes: hit them often
-        at = draw(st.integers(0, min(len(data) - 1, 64)))
-        patch = draw(st.binary(min_size=1, max_size=8))
-        data[at : at + len(patch)] = patch
-    elif operation == "insert":
-        at = draw(st.integers(0, len(data)))
-        data[at:at] = draw(st.binary(min_size=1, max_size=16))
-    return bytes(data), operation
+    return mutate(draw, _encode(pixels, draw(st.sampled_from(KINDS))), header=64, keep=True)  # headers come first: hit them often
 
 
 @FUZZ
 @given(mangled_images())
-def test_fuzz_load_image_never_crashes(fuzz_dir, case):
-    data, operation = case
+def test_fuzz_load_image_never_crashes(fuzz_dir, data):
     path = fuzz_dir / "fuzzed"
     path.write_bytes(data)
     try:
