@@ -14,7 +14,9 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import os
 import sys
+from pathlib import Path
 
 from .._io import terminate_raises
 from ._common import EXIT_INTERRUPTED, EXIT_USER, FurfitArgumentParser, run_command
@@ -67,9 +69,21 @@ def _library_logging(debug: bool):
         logging.getLogger().removeHandler(quiet)
 
 
+def _enable_compile_cache() -> None:
+    """Keep JAX's compiled functions between runs (``~/.cache/furfit/jax``): a command's
+    first call otherwise spends most of its time compiling. ``FURFIT_NO_CACHE=1`` or an
+    explicit ``JAX_COMPILATION_CACHE_DIR`` overrides it."""
+    if os.environ.get("FURFIT_NO_CACHE", "") not in ("", "0") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(base / "furfit" / "jax")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the process exit code (also for argparse errors and
     ``--help``, which do not raise ``SystemExit`` here, so that tests can call it)."""
+    _enable_compile_cache()
     with terminate_raises():
         try:
             parser = build_parser()
