@@ -331,18 +331,22 @@ def test_fill_keeps_alpha_and_gives_each_empty_texel_its_nearest_hair(furry):
 
 
 def test_fill_is_exact_across_a_sparse_wrap():
-    # Few hairs: nearest distances exceed the first padding, so the repadding path runs.
+    # Few hairs: nearest distances of tens of texels, many of them across the wrap.
     settings = GeneratorSettings(**{**SMALL.__dict__, "max_hairs": 300})
     typeset = generate_typeset(9, FurParams(0.02, 0.8, 0.0), settings=settings)
     alpha = typeset.shells[0, ..., 2] > 0
     assert 0 < alpha.sum() < 200
     hy, hx = np.nonzero(alpha)
     size = settings.size
-    for ty, tx in [(0, 0), (size - 1, size - 1), (size // 2, 3), (5, size // 2)]:
-        dy, dx = np.abs(hy - ty), np.abs(hx - tx)
-        distance2 = np.minimum(dy, size - dy) ** 2 + np.minimum(dx, size - dx) ** 2
-        nearest = distance2 == distance2.min()
-        assert tuple(typeset.shells[0, ty, tx, :2]) in {tuple(v) for v in typeset.shells[0, hy[nearest], hx[nearest], :2]}
+    ty, tx = (grid.ravel() for grid in np.mgrid[:size, :size])  # every texel, brute force
+    dy, dx = np.abs(ty[:, None] - hy[None]), np.abs(tx[:, None] - hx[None])
+    distance2 = np.minimum(dy, size - dy) ** 2 + np.minimum(dx, size - dx) ** 2
+    nearest = distance2 == distance2.min(axis=1, keepdims=True)
+    assert np.sqrt(distance2.min(axis=1)).max() > 10  # really sparse
+    assert np.any(nearest & ((dy > size / 2) | (dx > size / 2)))  # nearest across the wrap
+    got = typeset.shells[0, ty, tx, :2].astype(int) @ [256, 1]
+    hair_values = typeset.shells[0, hy, hx, :2].astype(int) @ [256, 1]
+    assert np.all((nearest & (hair_values[None] == got[:, None])).any(axis=1))
 
 
 # ---- thickness, thin hairs, weight, determinism -------------------------------------------

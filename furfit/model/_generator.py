@@ -472,33 +472,36 @@ def decode_direction(encoded: np.ndarray) -> np.ndarray:
     return encoded.astype(np.float64) / 127.5 - 1.0
 
 
-def _nearest_texel(owner: np.ndarray, pad: int) -> tuple[np.ndarray, int]:
+def _pad_bound(hair: np.ndarray, block: int = 8) -> int:
+    """An upper bound (texels) on every texel's toroidal distance to its nearest hair
+    texel, from a coarse map of which ``block``² blocks hold hair: a texel in block P
+    whose nearest hair block Q is D blocks away is within block·(D + √2) of a hair."""
+    H, W = hair.shape
+    block = min(block, H, W)
+    coarse = hair.reshape(H // block, block, W // block, block).any(axis=(1, 3))
+    h, w = coarse.shape
+    distance = ndimage.distance_transform_edt(np.tile(~coarse, (3, 3)))[h : 2 * h, w : 2 * w]  # 3 × 3 tiles: the torus
+    return int(math.ceil(block * (distance.max() + math.sqrt(2)))) + 1
+
+
+def _nearest_texel(owner: np.ndarray) -> np.ndarray:
     """For every texel of a toroidal map, the flat index of its nearest texel with
-    ``owner >= 0`` (exact Euclidean distance transform of a wrap-padded copy, linear
-    time), and the padding that sufficed. Padding by p is exact once every nearest
-    distance found is ≤ p (a nearer image would lie inside the padded window);
-    otherwise the map is padded again by the largest distance found."""
+    ``owner >= 0``: the exact Euclidean distance transform (linear time) of a copy
+    padded by wrapping. Padding by p is exact when every nearest distance is ≤ p (a
+    nearer image would lie inside the padded window); :func:`_pad_bound` gives such a p."""
     H, W = owner.shape
-    empty = owner < 0
-    while True:
-        iy, ix = ndimage.distance_transform_edt(np.pad(empty, pad, mode="wrap"), return_distances=False, return_indices=True)
-        iy, ix = iy[pad : pad + H, pad : pad + W] - pad, ix[pad : pad + H, pad : pad + W] - pad
-        y, x = np.mgrid[:H, :W]
-        farthest_squared = int(np.max((iy - y) ** 2 + (ix - x) ** 2))
-        if farthest_squared <= pad * pad:
-            return (iy % H) * W + ix % W, pad
-        pad = math.isqrt(farthest_squared) + 1
+    pad = _pad_bound(owner >= 0)
+    iy, ix = ndimage.distance_transform_edt(np.pad(owner < 0, pad, mode="wrap"), return_distances=False, return_indices=True)
+    return ((iy[pad : pad + H, pad : pad + W] - pad) % H) * W + (ix[pad : pad + H, pad : pad + W] - pad) % W
 
 
 def _fill(owner: np.ndarray) -> np.ndarray:
     """The "complete" texturing: each empty texel takes the owner of its nearest hair
     texel on the same shell (shells without any hair stay empty)."""
     filled = owner.copy()
-    pad = min(16, owner.shape[1])  # shells thin out upwards: start each from the last one's
     for level in range(owner.shape[0]):
         if (owner[level] >= 0).any() and (owner[level] < 0).any():
-            nearest, pad = _nearest_texel(owner[level], pad)
-            filled[level] = np.take(owner[level], nearest)
+            filled[level] = np.take(owner[level], _nearest_texel(owner[level]))
     return filled
 
 
