@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import io
 import os
 import shutil
 import signal
+import sys
 import tempfile
 import threading
 import zipfile
@@ -42,13 +44,31 @@ def _raise_terminated(signum, frame):
     raise Terminated(signum)
 
 
+def _redeliver_swallowed(unraisable, previous=None):
+    """``sys.unraisablehook`` within :func:`terminate_raises`.
+
+    A signal's exception raised while Python runs a garbage-collector callback,
+    ``__del__`` or weakref callback (JAX registers a gc callback) is "ignored": printed and
+    dropped, and the command would run on. Send the signal again a moment later, when
+    that callback has returned, so the interruption lands in ordinary code.
+    """
+    error = unraisable.exc_value
+    if isinstance(error, KeyboardInterrupt):
+        signum = error.signum if isinstance(error, Terminated) else signal.SIGINT
+        threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+        return
+    (previous or sys.__unraisablehook__)(unraisable)
+
+
 @contextlib.contextmanager
 def terminate_raises() -> Iterator[None]:
     """Within the block, SIGTERM and SIGHUP raise :class:`Terminated` in the main thread.
 
     Only signals still at their default action are changed (a handler the program set
     itself, or an ignored signal, is left alone), and the previous action is restored on
-    exit; nested use is harmless. Outside the main thread this does nothing (Python
+    exit; nested use is harmless. An interruption that Python would drop because it hit
+    a garbage-collector callback or ``__del__`` is delivered again (see
+    :func:`_redeliver_swallowed`). Outside the main thread this does nothing (Python
     runs signal handlers in the main thread only).
     """
     if threading.current_thread() is not threading.main_thread():
@@ -59,9 +79,13 @@ def terminate_raises() -> Iterator[None]:
         if signal.getsignal(signum) is signal.SIG_DFL:
             signal.signal(signum, _raise_terminated)
             replaced.append(signum)
+    hook = sys.unraisablehook
+    if not isinstance(hook, functools.partial) or hook.func is not _redeliver_swallowed:  # not nested
+        sys.unraisablehook = functools.partial(_redeliver_swallowed, previous=hook)
     try:
         yield
     finally:
+        sys.unraisablehook = hook
         for signum in replaced:
             signal.signal(signum, signal.SIG_DFL)
 

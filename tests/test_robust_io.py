@@ -129,6 +129,31 @@ def test_terminate_raises_restores_and_respects_handlers():
         signal.signal(signal.SIGTERM, previous)
 
 
+def test_interruption_inside_a_gc_callback_is_not_lost(capfd):
+    """Python drops ("Exception ignored in …") an exception raised in a gc callback; JAX
+    registers one, and a SIGTERM landing there let `furfit generate` run to the end.
+    terminate_raises delivers it again once the callback has returned."""
+    import gc
+
+    fired = []
+
+    def callback(phase, info):
+        if phase == "start" and not fired:
+            fired.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)
+            sum(range(10000))  # the handler runs here, inside the callback
+
+    gc.callbacks.append(callback)
+    try:
+        with _io.terminate_raises():
+            with pytest.raises(Terminated):
+                gc.collect()
+                time.sleep(5)  # redelivered within ~10 ms
+    finally:
+        gc.callbacks.remove(callback)
+    assert fired and "Exception ignored" not in capfd.readouterr().err
+
+
 def test_sigterm_inside_run_command_exits_143_and_cleans_up(tmp_path, capsys):
     target = tmp_path / "out.bin"
     target.write_bytes(b"old")
@@ -367,3 +392,33 @@ def test_main_returns_codes_instead_of_exiting(capsys):
     assert "invalid choice" in capsys.readouterr().err
     assert main(["inspect", "x.unknown", "--debug"]) == 2
     assert capsys.readouterr().err == "furfit inspect: error: x.unknown: unknown file type .unknown; expected .fts or .fo\n"
+
+
+CLI_CHILD = textwrap.dedent(
+    """
+    import sys
+    import furfit._cli
+    print("ready", flush=True)
+    sys.exit(furfit._cli.main(sys.argv[1:]))
+    """
+)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
+def test_interrupted_command_exits_cleanly(tmp_path, signum):
+    """A real `furfit generate` stopped part-way: 128 + signal (130 for Ctrl-C), one line
+    on stderr, no traceback, no output and no partial file."""
+    argv = ["generate", "--preset", "rabbit", "--shells", "64", "--size", "1024", "-o", str(tmp_path / "fur.fts")]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    child = subprocess.Popen([sys.executable, "-c", CLI_CHILD, *argv], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert child.stdout.readline() == b"ready\n"
+        time.sleep(1.0)  # into main(): importing JAX or generating
+        child.send_signal(signum)
+        _, err = child.communicate(timeout=60)
+    finally:
+        child.kill()
+    err = err.decode()
+    assert child.returncode == (130 if signum == signal.SIGINT else 128 + signum), err
+    assert err.count("\n") == 1 and "no partial output was left" in err and "Traceback" not in err, err
+    assert list(tmp_path.iterdir()) == []

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from .._io import terminate_raises
-from ._common import EXIT_INTERRUPTED, EXIT_USER, FurfitArgumentParser, run_command
+from ._common import EXIT_USER, FurfitArgumentParser, interrupted, run_command
 
 #: (subcommand, module) in the order ``furfit --help`` lists them.
 COMMANDS = (
@@ -96,6 +96,5 @@ def main(argv: list[str] | None = None) -> int:
                 return EXIT_USER
             with _library_logging(getattr(args, "debug", False)):
                 return run_command(args)
-        except KeyboardInterrupt:  # while importing or parsing, before any output
-            print("furfit: interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
+        except KeyboardInterrupt as error:  # while importing or parsing, before any output
+            return interrupted("furfit", error)

@@ -78,6 +78,15 @@ def _one_line(text: str, limit: int = 400) -> str:
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
+def interrupted(prog: str, error: KeyboardInterrupt) -> int:
+    """Say on stderr that Ctrl-C or SIGTERM/SIGHUP (:class:`Terminated`) stopped ``prog``;
+    the exit code: 130 for Ctrl-C, else 128 + the signal number."""
+    signum = error.signum if isinstance(error, Terminated) else None
+    what = "interrupted" if signum is None else f"terminated (signal {signum})"
+    print(f"{prog}: {what}; no partial output was left", file=sys.stderr)
+    return EXIT_INTERRUPTED if signum is None else 128 + signum
+
+
 def run_command(args: argparse.Namespace) -> int:
     """Run ``args.run`` and print its result; map FurfitError to exit 2, an interruption
     (Ctrl-C, SIGTERM, SIGHUP) to 128 + the signal, anything else (a bug) to exit 1."""
@@ -97,10 +106,7 @@ def run_command(args: argparse.Namespace) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_OK
     except KeyboardInterrupt as error:  # Terminated too; atomic writes have cleaned up
-        signum = error.signum if isinstance(error, Terminated) else 2
-        what = "interrupted" if signum == 2 else f"terminated (signal {signum})"
-        print(f"furfit {args.command}: {what}; no partial output was left", file=sys.stderr)
-        return 128 + signum if signum != 2 else EXIT_INTERRUPTED
+        return interrupted(f"furfit {args.command}", error)
     except Exception as error:  # a bug: say so briefly, traceback only with --debug
         if getattr(args, "debug", False):
             traceback.print_exc()
