@@ -26,6 +26,13 @@ def cli(argv, capsys):
     return code, out, err
 
 
+def test_preset_names_match_the_model():
+    from furfit._cli._generate import PRESET_NAMES
+    from furfit.model import PRESETS
+
+    assert PRESET_NAMES == tuple(sorted(PRESETS))
+
+
 def test_generate_json_and_file(tmp_path, capsys):
     path = tmp_path / "fur.fts"
     code, out, err = cli(["generate", "--density", "0.9", "--thickness", "0.6", "--curliness", "0.7", "--seed", "3", *SMALL_FLAGS, "-o", str(path), "--json"], capsys)

@@ -10,6 +10,10 @@ from pathlib import Path
 from .._errors import InvalidInput
 from ._common import add_command, number
 
+#: ``furfit.model.PRESETS``'s names, spelled out so that ``furfit --help`` need not import
+#: JAX (tests/test_cli_generate.py checks that they agree).
+PRESET_NAMES = ("border-collie", "chinchilla", "forearm", "rabbit", "synthetic")
+
 #: The thesis's test rows (tables 4.2 and 4.3): (d, t, c) -> (fast s, complete s).
 THESIS_ROWS = (
     ((0.0, 0.0, 0.0), (0.659, 0.67)),
@@ -20,8 +24,6 @@ THESIS_ROWS = (
 
 
 def add_parser(subparsers) -> None:
-    from ..model._params import PRESETS
-
     parser = add_command(
         subparsers,
         "generate",
@@ -29,7 +31,7 @@ def add_parser(subparsers) -> None:
         help="generate a fur type set (.fts) from density, thickness and curliness",
         description="Generate a FurMak type set (thesis ch. 4.2): shell, fin and normal maps in one .fts file.",
     )
-    parser.add_argument("--preset", choices=sorted(PRESETS), help="a fur the thesis fitted (ch. 6.2.1)")
+    parser.add_argument("--preset", choices=PRESET_NAMES, help="a fur the thesis fitted (ch. 6.2.1)")
     parser.add_argument("--density", type=number(0.0, 1.0), metavar="D", help="hair density in [0, 1]")
     parser.add_argument("--thickness", type=number(0.0, 1.0), metavar="T", help="hair thickness in [0, 1]")
     parser.add_argument("--curliness", type=number(0.0, 1.0), metavar="C", help="hair curliness in [0, 1]")
