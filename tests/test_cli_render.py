@@ -1,4 +1,4 @@
-"""``furfit render`` and ``furfit view``/``bench viewer`` parsing, through their own parsers
+"""``furfit render`` and ``furfit bench viewer``, through their own parsers
 (so these tests do not depend on the other subcommands' modules)."""
 
 from __future__ import annotations
@@ -38,6 +38,17 @@ def fake_fts(tmp_path, monkeypatch):
     return path
 
 
+@pytest.fixture
+def fake_model(tmp_path, monkeypatch):
+    """A .fo path whose loading returns a synthetic sphere (the .fo reader is issue 3's)."""
+    from _gl_helpers import synthetic_model
+
+    path = tmp_path / "m.fo"
+    path.write_text("placeholder")
+    monkeypatch.setattr(_render, "load_model", lambda p: synthetic_model(subdivisions=1))
+    return path
+
+
 def test_render_patch_writes_png_and_json(fake_fts, tmp_path, capsys):
     out = tmp_path / "patch.png"
     code = cli(["render", "--patch", str(fake_fts), "--size", "40x24", "--scale", "2", "--length", "8",
@@ -68,10 +79,12 @@ def test_render_patch_bad_arguments_write_nothing(fake_fts, tmp_path, capsys, ar
     assert not out.exists()
 
 
-def test_render_patch_without_gl_is_one_line_exit_2(fake_fts, tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("what", ["patch", "model"])
+def test_render_without_gl_is_one_line_exit_2(fake_fts, fake_model, tmp_path, capsys, monkeypatch, what):
     monkeypatch.setenv("FURFIT_NO_GL", "1")
-    out = tmp_path / "patch.png"
-    assert cli(["render", "--patch", str(fake_fts), "--size", "16", "-o", str(out)]) == 2
+    out = tmp_path / "out.png"
+    source = ["--patch", str(fake_fts)] if what == "patch" else [str(fake_model), "--types", str(fake_fts)]
+    assert cli(["render", *source, "--size", "16", "-o", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "OpenGL" in err[0]
     assert not out.exists()
@@ -80,17 +93,6 @@ def test_render_patch_without_gl_is_one_line_exit_2(fake_fts, tmp_path, capsys, 
 def test_render_size_parser_rejects_garbage(tmp_path, capsys):
     assert cli(["render", "--patch", "x.fts", "--size", "0x5", "-o", str(tmp_path / "o.png")]) == 2
     assert "size" in capsys.readouterr().err
-
-
-@pytest.fixture
-def fake_model(tmp_path, monkeypatch):
-    """A .fo path whose loading returns a synthetic sphere (the .fo reader is issue 3's)."""
-    from _gl_helpers import synthetic_model
-
-    path = tmp_path / "m.fo"
-    path.write_text("placeholder")
-    monkeypatch.setattr(_render, "load_model", lambda p: synthetic_model(subdivisions=1))
-    return path
 
 
 def test_render_model_png_gif_json(fake_model, fake_fts, tmp_path, capsys):
@@ -122,11 +124,6 @@ def test_render_model_bad_arguments(fake_model, fake_fts, tmp_path, capsys, argv
     assert cli(["render", str(fake_model), *types, "-o", str(out), *argv]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
-
-
-def test_view_says_it_needs_the_window(capsys, tmp_path):
-    assert cli(["view", str(tmp_path / "m.fo"), "--types", "a.fts"]) == 2
-    assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 def test_bench_viewer_rows(monkeypatch, capsys):
