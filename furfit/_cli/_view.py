@@ -8,8 +8,9 @@ import os
 import time
 from pathlib import Path
 
-from .._errors import FurfitError, InvalidInput
+from .._errors import InvalidInput, NoGLContext
 from ._common import add_command, number
+from ._render import _size, _vector3
 
 #: Where the Stanford bunny lives beside the project (never copied into it).
 BUNNY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stanford-bunny" / "bunny.obj"
@@ -18,14 +19,58 @@ SIZES = ((1024, 768), (1280, 960))
 TARGET_FPS, TARGET_FLOOR_SHARE = 25.0, 0.5
 
 
+_CONTROLS = (
+    "controls (full table: docs/viewer.md): left drag rotate, right drag zoom, Ctrl+left drag spin, "
+    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; arrows and "
+    "PgUp/PgDn wind, G strength, Space calm; R reset camera; E edit mode (click selects a vertex, drag combs, "
+    "I/J/K/L comb, C uncomb, right drag or +/- length, 0-3 fur type, [ ] brush); W whisker mode (click adds or "
+    "removes, right drag or +/- length); Ctrl+S save; Esc leaves a mode, Esc or Q quits."
+)
+
+
 def add_parser(subparsers) -> None:
-    parser = add_command(subparsers, "view", run, help="view a furry model in an interactive window")
+    parser = add_command(
+        subparsers, "view", run, help="view and edit a furry model in an interactive window",
+        description="Open MODEL.fo with one to three type sets in a window (thesis ch. 5.4: view, edit and "
+        "whisker modes), fur dynamics stepped every frame, frames per second in the title. Needs a display; "
+        "without one use `furfit render MODEL.fo --types ... --frames N --gif OUT.gif -o OUT.png`.",
+        epilog=_CONTROLS,
+    )  # fmt: skip
     parser.add_argument("model", type=Path, help="a .fo furry model")
-    parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets")
+    parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets for the model's fur types 1..3")
+    parser.add_argument("--save", type=Path, metavar="OUT.fo", help="where Ctrl+S writes the edited model (default: MODEL.fo itself)")
+    parser.add_argument("--size", type=_size, default=(1024, 768), metavar="WxH", help="window size in pixels (default 1024x768)")
+    parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="initial world wind force (default none; arrow keys change it)")
+    parser.add_argument("--vsync", action="store_true", help="cap the frame rate at the display's (default: as fast as it draws)")
+    parser.add_argument("--frames", type=number(1, 10_000_000, int), metavar="N", help="close the window after N frames (scripted checks)")
+    parser.add_argument("--screenshot", type=Path, metavar="OUT.png", help="write the last frame's window content as PNG")
 
 
 def run(args) -> dict:
-    raise FurfitError("the interactive viewer is not built yet; use `furfit render` for a headless image")
+    from .._display import display_problem
+
+    types = args.types or []
+    if not 1 <= len(types) <= 3:
+        raise InvalidInput("--types needs one to three .fts type sets (fur types 1, 2, 3)")
+    for option, path, suffix in (("--save", args.save, ".fo"), ("--screenshot", args.screenshot, ".png")):
+        if path is not None and path.suffix.lower() != suffix:
+            raise InvalidInput(f"{option} must name a {suffix} file, got {path}")
+    for path in (args.model, *types):
+        if not path.is_file():
+            raise InvalidInput(f"{path}: no such file")
+    stem = args.model.with_suffix("")
+    hint = f"render headless instead: furfit render {args.model} --types {' '.join(map(str, types))} --frames 60 --gif {stem}.gif -o {stem}.png"
+    problem = display_problem()  # before JAX and the model load: fail in a moment
+    if problem is not None:
+        raise NoGLContext(problem, hint=hint)
+    from ..render._viewer import run_viewer
+    from ._render import load_model, load_typeset
+
+    model = load_model(args.model)
+    typesets = [load_typeset(path) for path in types]
+    result = run_viewer(model, typesets, name=args.model.name, save_path=args.save or args.model, size=args.size, vsync=args.vsync,
+                        wind=args.wind, frames=args.frames, screenshot=args.screenshot, hint=hint)  # fmt: skip
+    return {"model": str(args.model), "types": [str(path) for path in types], **result}
 
 
 def add_bench(bench_subparsers) -> None:

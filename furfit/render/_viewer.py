@@ -712,9 +712,19 @@ def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | N
     return window
 
 
+#: pyglet keys that moderngl-window 3.1's pyglet ``Keys`` leaves out or maps elsewhere (its
+#: LEFT_BRACKET and RIGHT_BRACKET are pyglet's BRACELEFT/BRACERIGHT, { and }): the name
+#: :class:`ViewerControls` expects for each.
+_PYGLET_KEYS = {"BRACKETLEFT": "LEFT_BRACKET", "BRACKETRIGHT": "RIGHT_BRACKET", "PLUS": "EQUAL", "NUM_ADD": "EQUAL", "NUM_SUBTRACT": "MINUS"}
+
+
 def _connect(window, app: ViewerApp) -> None:
     """Route the window's events to ``app.controls``."""
     names = key_names(window.keys)
+    if window.name == "pyglet":
+        from pyglet.window import key as pyglet_key
+
+        names.update({getattr(pyglet_key, raw): name for raw, name in _PYGLET_KEYS.items()})
     controls = app.controls
     press = window.keys.ACTION_PRESS
 
