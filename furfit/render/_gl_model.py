@@ -30,6 +30,17 @@ Fur types (ch. 3.3, eq. 3.5): a type's pass draws every face and edge with a ver
 that type; existence e is 1 at the type's vertices and 0 elsewhere, interpolated over the
 face, and a texel at layer fraction u is drawn where u ≤ max(2 − 2(1 − e)/d, 0).
 
+Speed (measured on Mesa llvmpipe, 2 cores; ``furfit bench viewer``): fill dominates. Of a
+shell draw's rasterised fragments typically < 10 % survive the alpha test, but llvmpipe runs
+the whole fragment shader for every 8-pixel group, masked (a heavy tail after ``discard``
+or inside an ``if`` costs as much as with none), so ``discard`` saves only the blend; one
+bilinear fetch alone costs ~2.5× a blended constant write. What helps and is exact: layers
+above a type set's last hair are not drawn (``TypeSetTextures.layers``: about 9 of 16 for
+FurMak maps), fins with zero alpha at both ends are not selected, the fur colour map is
+read per vertex, the skin reads all types' pores in one fetch, L and V are normalised per
+vertex, and every drawn triangle is small (llvmpipe sets up ~1 µs per triangle, on one
+thread; culled ones are free).
+
 Conventions shared with the flat patch (``render_patch_gl``): shell l at u = l/S (the
 thesis's loop drew map l at (l + 1)/S; furfit keeps shell 0 on the skin so that the model
 and the patch the fitter uses agree), the fin below shell l spans [(l − 1)/S, l/S].
@@ -264,14 +275,13 @@ class ModelGeometry:
         edges = np.zeros((0, 4), np.int64) if edges is None else _model_array(model, "edges", np.int64, (4,))
         self.face_count = len(faces)
 
-        pairs = np.stack([faces, face_tex], axis=-1).reshape(-1, 2)
-        corners, inverse = np.unique(pairs, axis=0, return_inverse=True)
+        keys, inverse = np.unique(faces.reshape(-1) * len(tex) + face_tex.reshape(-1), return_inverse=True)
         self.triangles = inverse.reshape(-1, 3).astype(np.uint32)  # into GL vertices
-        gl_vertex, gl_tex = corners[:, 0], corners[:, 1]
+        gl_vertex, gl_tex = keys // len(tex), keys % len(tex)
         fur_uv, colour_uv = tex[gl_tex, 2:4], tex[gl_tex, 0:2]
         tangent_u, tangent_v = surface_tangents(self.positions[gl_vertex], fur_uv, self.normals[gl_vertex], self.triangles)
 
-        shells = np.zeros(len(corners), FUR_VERTEX)
+        shells = np.zeros(len(keys), FUR_VERTEX)
         shells["position"] = self.positions[gl_vertex]
         shells["direction"] = self.direction[gl_vertex]
         shells["tangent_u"], shells["tangent_v"] = tangent_u, tangent_v
@@ -280,7 +290,7 @@ class ModelGeometry:
         shells["type"] = self.fur_type[gl_vertex]
         shells["kind"] = SHELL_VERTEX
         shells["vertex"] = gl_vertex
-        skin = np.zeros(len(corners), SKIN_VERTEX)
+        skin = np.zeros(len(keys), SKIN_VERTEX)
         skin["position"], skin["normal"] = shells["position"], self.normals[gl_vertex]
         skin["fur_uv"], skin["colour_uv"], skin["type"] = fur_uv, colour_uv, shells["type"]
         self.skin_vertices = skin
@@ -294,7 +304,7 @@ class ModelGeometry:
         self.face_normals = face_normals
         self.triangles[flip] = self.triangles[flip][:, ::-1]  # wind every face counter-clockwise seen from outside
 
-        fins, self.fin_indices, self.edges = self._fins(edges, faces, face_tex, tex, shells, inverse.reshape(-1, 3), len(corners))
+        fins, self.fin_indices, self.edges = self._fins(edges, faces, face_tex, tex, shells, inverse.reshape(-1, 3), len(keys))
         self.fur_vertices = np.concatenate([shells, fins])
         tips = self.positions + self.direction * self.length[:, None]
         self.edge_tips = 0.5 * (tips[self.edges[:, 0]] + tips[self.edges[:, 1]]).astype(np.float64)
@@ -323,11 +333,9 @@ class ModelGeometry:
         x0 = np.linalg.norm(uv0, axis=1)
         x1 = x0 + np.linalg.norm(uv1 - uv0, axis=1)
         count = len(edges)
-        fins = np.zeros((count, 4), FUR_VERTEX)
-        for slot, (corner, x, kind) in enumerate(((c0, x0, FIN_BOTTOM), (c1, x1, FIN_BOTTOM), (c0, x0, FIN_TOP), (c1, x1, FIN_TOP))):
-            fins[:, slot] = shells[corner]
-            fins[:, slot]["fur_uv"] = np.stack([x, np.zeros_like(x)], axis=1)
-            fins[:, slot]["kind"] = kind
+        fins = shells[np.stack([c0, c1, c0, c1], axis=1)]  # (count, 4): bottom v0, bottom v1, top v0, top v1
+        fins["fur_uv"] = np.stack([np.stack([x0, x1, x0, x1], axis=1), np.zeros((count, 4))], axis=-1)
+        fins["kind"] = np.array([FIN_BOTTOM, FIN_BOTTOM, FIN_TOP, FIN_TOP], np.float32)
         base = gl_count + 4 * np.arange(count, dtype=np.uint32)[:, None]
         b0, b1, t0, t1 = 0, 1, 2, 3
         pattern = np.array([b0, b1, t1, b0, t1, t0, b0, t1, b1, b0, t0, t1], dtype=np.uint32)
