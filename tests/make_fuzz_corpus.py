@@ -153,30 +153,6 @@ def zip_bad_directory_offset(data: bytes) -> bytes:
     return bytes(data)
 
 
-def mutate(draw, raw: bytes, *, header: int | None = None, inserts: list[bytes] | None = None, keep: bool = False) -> bytes:
-    """``raw`` damaged one way, chosen with hypothesis's ``draw``: truncated, 1–8 bits
-    flipped, a few bytes overwritten (within the first ``header`` bytes, where formats
-    keep their sizes, if given), bytes inserted (from ``inserts``, else random), or,
-    with ``keep``, left whole."""
-    from hypothesis import strategies as st
-
-    data = bytearray(raw)
-    operation = draw(st.sampled_from(["truncate", "flip", "overwrite", "insert"] + (["none"] if keep else [])))
-    if operation == "truncate":
-        del data[draw(st.integers(0, len(data) - 1)) :]
-    elif operation == "flip":
-        for _ in range(draw(st.integers(1, 8))):
-            data[draw(st.integers(0, len(data) - 1))] ^= 1 << draw(st.integers(0, 7))
-    elif operation == "overwrite":
-        at = draw(st.integers(0, len(data) - 1 if header is None else min(len(data) - 1, header)))
-        patch = draw(st.binary(min_size=1, max_size=8))
-        data[at : at + len(patch)] = patch
-    elif operation == "insert":
-        at = draw(st.integers(0, len(data)))
-        data[at:at] = draw(st.binary(min_size=1, max_size=16) if inserts is None else st.sampled_from(inserts))
-    return bytes(data)
-
-
 def _gradient(height: int, width: int, channels: int) -> np.ndarray:
     y, x = np.mgrid[0:height, 0:width]
     planes = [(x * 255 // max(width - 1, 1)), (y * 255 // max(height - 1, 1)), ((x + y) * 127 // max(width + height - 2, 1)), np.full_like(x, 200)]

@@ -21,12 +21,12 @@ import os
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from _robust_fuzz import fuzz
+from hypothesis import assume
 from hypothesis import strategies as st
 
 from furfit._cli import build_parser, main
 
-FUZZ = settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
 def _walk(parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()):
@@ -82,8 +82,7 @@ def test_commands_were_found():
 
 
 @pytest.mark.skipif(not TYPED, reason="no typed options yet")
-@FUZZ
-@given(st.sampled_from(TYPED), JUNK)
+@fuzz(300, st.sampled_from(TYPED), JUNK)
 def test_type_functions_only_raise_argparse_errors(item, text):
     _, action = item
     try:
@@ -93,6 +92,9 @@ def test_type_functions_only_raise_argparse_errors(item, text):
     for number in value if isinstance(value, tuple) else (value,):
         if isinstance(number, float):
             assert math.isfinite(number), f"{_id(item)} accepted {text!r} as {value!r}"
+
+
+test_type_functions_only_raise_argparse_errors_long = test_type_functions_only_raise_argparse_errors.long
 
 
 def _out_of_range(kind, low, high):
@@ -108,14 +110,16 @@ def _out_of_range(kind, low, high):
 
 
 @pytest.mark.skipif(not BOUNDED, reason="no bounded options yet")
-@FUZZ
-@given(st.data())
+@fuzz(300, st.data())
 def test_bounded_options_refuse_out_of_range(data):
     prefix, action = data.draw(st.sampled_from(BOUNDED))
     parse = action.type
     value = data.draw(_out_of_range(parse.kind, parse.low, parse.high))
     with pytest.raises(argparse.ArgumentTypeError):
         parse(repr(value) if isinstance(value, float) else str(value))
+
+
+test_bounded_options_refuse_out_of_range_long = test_bounded_options_refuse_out_of_range.long
 
 
 @pytest.mark.parametrize("item", NUMERIC, ids=[_id(i) for i in NUMERIC])
@@ -135,8 +139,7 @@ def quiet_folder(tmp_path_factory):
 
 
 @pytest.mark.skipif(not NUMERIC + CHOICES, reason="no numeric options yet")
-@settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.data())
+@fuzz(120, st.data())
 def test_bad_values_through_main_exit_2_one_line_nothing_written(quiet_folder, data):
     prefix, action = data.draw(st.sampled_from(NUMERIC + CHOICES))
     parser = dict(COMMANDS)[prefix]
@@ -165,6 +168,9 @@ def test_bad_values_through_main_exit_2_one_line_nothing_written(quiet_folder, d
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert any(option in err for option in action.option_strings), err  # names the option
     assert os.listdir(quiet_folder) == []
+
+
+test_bad_values_through_main_exit_2_one_line_nothing_written_long = test_bad_values_through_main_exit_2_one_line_nothing_written.long
 
 
 # --- bad values that parse, bad files and bad paths: per command, through main ---------

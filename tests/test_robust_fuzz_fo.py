@@ -10,14 +10,13 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import HealthCheck, given, settings
+from _robust_fuzz import fuzz
 from hypothesis import strategies as st
 
 import furfit
 from furfit.model import load_fo, prepare_mesh
 from furfit.model._fo import fo_text
 
-FUZZ = settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
 def _base_lines() -> list[str]:
@@ -79,8 +78,7 @@ def _load(path):
     return model
 
 
-@FUZZ
-@given(st.data())
+@fuzz(300, st.data())
 def test_fuzz_lines(folder, data):
     lines = list(LINES)
     for _ in range(data.draw(st.integers(1, 3))):
@@ -114,6 +112,9 @@ def test_fuzz_lines(folder, data):
     path = folder / "fuzzed.fo"
     path.write_text("\n".join(lines), encoding="utf-8")
     _load(path)
+
+
+test_fuzz_lines_long = test_fuzz_lines.long
 
 
 def _edited(tmp_path, edit) -> str:

@@ -12,14 +12,12 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import HealthCheck, given, settings
+from _robust_fuzz import fuzz, mutate
 from hypothesis import strategies as st
-from make_fuzz_corpus import mutate
 
 import furfit
 from furfit.model import load_mesh, prepare_mesh
 
-FUZZ = settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 SPECIAL = [np.nan, np.inf, -np.inf, 1e300, -1e300, 1e-300, 0.0, 1e150, 3.5e38, 1e-45]
 
 
@@ -71,14 +69,16 @@ def meshes(draw):
     return positions, faces
 
 
-@FUZZ
-@given(meshes())
+@fuzz(300, meshes())
 def test_fuzz_prepare_arrays(mesh):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # extreme scales overflow on purpose
         outcome = _prepare(mesh)
     if not isinstance(outcome, Exception):
         _check_model(*outcome)
+
+
+test_fuzz_prepare_arrays_long = test_fuzz_prepare_arrays.long
 
 
 def test_empty_meshes():
@@ -139,8 +139,7 @@ def folder(tmp_path_factory):
     return tmp_path_factory.mktemp("mesh-fuzz")
 
 
-@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(st.data())
+@fuzz(150, st.data())
 def test_fuzz_mesh_files(folder, data):
     name = data.draw(st.sampled_from(sorted(FILES)))
     raw = mutate(data.draw, FILES[name], header=200, inserts=[b"nan ", b"1e999 ", b"-1 ", b"\n", b"99999999999 ", b"\xff\xfe", b"f 1 2 99999\n", b"element vertex 999999999\n"])
@@ -156,6 +155,9 @@ def test_fuzz_mesh_files(folder, data):
         outcome = _prepare(mesh)
     if not isinstance(outcome, Exception):
         _check_model(*outcome)
+
+
+test_fuzz_mesh_files_long = test_fuzz_mesh_files.long
 
 
 @pytest.mark.parametrize(

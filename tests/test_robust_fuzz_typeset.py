@@ -11,14 +11,13 @@ import zipfile
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from _robust_fuzz import fuzz, mutate
 from hypothesis import strategies as st
-from make_fuzz_corpus import CORPUS, EXPECTED, mutate, zip_bytes, zip_members
+from make_fuzz_corpus import CORPUS, EXPECTED, zip_bytes, zip_members
 
 import furfit
 from furfit.model._typeset import load_typeset
 
-FUZZ = settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 VALID = (CORPUS / "typeset-valid.fts").read_bytes()
 MEMBERS = zip_members(VALID)
 MANIFEST = json.loads(MEMBERS["manifest.json"])
@@ -69,13 +68,15 @@ def folder(tmp_path_factory):
     return tmp_path_factory.mktemp("fts-fuzz")
 
 
-@FUZZ
-@given(st.data())
+@fuzz(250, st.data())
 def test_fuzz_bytes(folder, data):
     raw = mutate(data.draw, VALID)
     path = folder / "bytes.fts"
     path.write_bytes(raw)
     _load(path)
+
+
+test_fuzz_bytes_long = test_fuzz_bytes.long
 
 
 JSON_VALUES = st.recursive(
@@ -103,8 +104,7 @@ def mangled_manifests(draw) -> dict:
     return manifest
 
 
-@FUZZ
-@given(st.data())
+@fuzz(250, st.data())
 def test_fuzz_structure(folder, data):
     members = dict(MEMBERS)
     layer_names = sorted(name for name in members if name != "manifest.json")
@@ -128,3 +128,6 @@ def test_fuzz_structure(folder, data):
     path = folder / "structure.fts"
     path.write_bytes(zip_bytes(members, compression=compression))
     _load(path)
+
+
+test_fuzz_structure_long = test_fuzz_structure.long

@@ -8,15 +8,14 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from make_fuzz_corpus import CORPUS, EXPECTED, encoded, gif_header_only, jpeg_with_orientation, mutate, png_bytes, png_header_only
+from _robust_fuzz import fuzz, mutate
+from make_fuzz_corpus import CORPUS, EXPECTED, encoded, gif_header_only, jpeg_with_orientation, png_bytes, png_header_only
 from PIL import Image
 
 import furfit
 from furfit._images import load_image, save_png
 
-FUZZ = settings(max_examples=600, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _write(tmp_path, name, data: bytes):
@@ -312,8 +311,7 @@ def mangled_images(draw):
     return mutate(draw, _encode(pixels, draw(st.sampled_from(KINDS))), header=64, keep=True)  # headers come first: hit them often
 
 
-@FUZZ
-@given(mangled_images())
+@fuzz(600, mangled_images())
 def test_fuzz_load_image_never_crashes(fuzz_dir, data):
     path = fuzz_dir / "fuzzed"
     path.write_bytes(data)
@@ -326,8 +324,10 @@ def test_fuzz_load_image_never_crashes(fuzz_dir, data):
     assert np.isfinite(out).all() and out.min() >= 0.0 and out.max() <= 1.0
 
 
-@settings(max_examples=150, deadline=None, derandomize=True)
-@given(st.integers(0, 70000), st.integers(0, 70000), st.sampled_from(["png", "gif"]))
+test_fuzz_load_image_never_crashes_long = test_fuzz_load_image_never_crashes.long
+
+
+@fuzz(150, st.integers(0, 70000), st.integers(0, 70000), st.sampled_from(["png", "gif"]))
 def test_fuzz_header_sizes(fuzz_dir, width, height, kind):
     """Any claimed size: refused by the bound (quickly), or decoded, or corrupt (the
     token pixel data fills only the smallest frames)."""
@@ -341,3 +341,6 @@ def test_fuzz_header_sizes(fuzz_dir, width, height, kind):
         assert width * height <= 4096 or isinstance(error, furfit.ResourceLimit), error
         return
     assert 0 < width * height <= 4096 and out.shape == (height, width, 3)
+
+
+test_fuzz_header_sizes_long = test_fuzz_header_sizes.long
