@@ -8,7 +8,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import resource
 import subprocess
 import sys
 import zipfile
@@ -21,12 +20,14 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CAP = 3 << 30  # bytes of address space: numpy, Pillow and JAX on the CPU start in well under this
 
 
-def _capped_cli(*argv, timeout=120) -> subprocess.CompletedProcess:
-    def cap():
-        resource.setrlimit(resource.RLIMIT_AS, (CAP, CAP))
+# The child caps itself (no preexec_fn: forking a process that has JAX loaded warns).
+_CAPPED = "import resource, runpy, sys; resource.setrlimit(resource.RLIMIT_AS, ({cap}, {cap})); sys.argv[0] = 'furfit'; runpy.run_module('furfit', run_name='__main__')"
 
+
+def _capped_cli(*argv, timeout=120) -> subprocess.CompletedProcess:
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "FURFIT_NO_GL": "1"}
-    return subprocess.run([sys.executable, "-m", "furfit", *map(str, argv)], cwd=REPO, env=env, capture_output=True, text=True, preexec_fn=cap, timeout=timeout)
+    command = [sys.executable, "-c", _CAPPED.format(cap=CAP), *map(str, argv)]
+    return subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def _png(height: int, width: int, value: int) -> bytes:
