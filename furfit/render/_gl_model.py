@@ -461,7 +461,7 @@ class ModelRenderer:
 
     ``model``: a ``FurModel`` (or look-alike, see :class:`ModelGeometry`); ``typesets``: one
     to three type sets for fur types 1, 2, 3 (``TypeSet`` or look-alikes with the same
-    shell count). The scene state is public and may be changed between frames:
+    shell count; a type without a type set is drawn bald). The scene state is public and may be changed between frames:
     ``camera`` (:class:`OrbitCamera`), ``light`` (4,) (xyz, w = 1 position / 0 direction),
     ``light_colour``, ``wind`` (3,) world force, ``weights``, ``bend`` (vec4 uniform of
     eqs. 3.14/3.15), ``fur_colours`` (per type) and ``skin_colour``, multipliers of the
@@ -530,6 +530,7 @@ class ModelRenderer:
         self._buffers: list = []
         self._vaos: dict = {}
         self._whiskers_given = whiskers
+        self._dynamics = None
         self.set_model(model)
         self.camera = camera or OrbitCamera.framing(self.geometry.center, self.geometry.radius)
         self.light = np.asarray(light if light is not None else (*(self.geometry.center + 10.0 * self.geometry.radius), 1.0), dtype=np.float64)
@@ -564,7 +565,10 @@ class ModelRenderer:
             thickness[1 : 1 + len(self.type_thickness)] = self.type_thickness
             width = 1.0 + 3.0 * thickness[geometry.fur_type[self.whiskers.vertex]]
             self._whisker_vbo = self._keep(ctx.buffer(self.whiskers.instances(geometry.positions, width).tobytes()))
+        previous = self._dynamics
         self._dynamics = FurDynamics(geometry, self.type_weights) if _dynamics_available() else None
+        if previous is not None and self._dynamics is not None and previous.state is not None and len(previous.mass) == len(self._dynamics.mass):
+            self._dynamics.state = previous.state  # an edit keeps the fur's motion
         self.forces = np.broadcast_to(self.wind, geometry.positions.shape).copy()
 
     def _keep(self, thing):
