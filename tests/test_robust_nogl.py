@@ -72,6 +72,7 @@ GL_CASES = {
     "inspect-sheet": ["inspect", "{model}", "--sheet", "{out}/sheet.png"],
     "bench-viewer": ["bench", "viewer", "--json"],
     "view": ["view", "{model}", "--types", TYPESET],
+    "demo": ["demo", "--out", "{out}/demo", "--frames", "2", "--size", "32x24", "--no-window"],
 }
 
 
@@ -91,15 +92,18 @@ def test_gl_commands_say_what_to_install(no_gl, model, case):
     assert out == "" and list(no_gl.iterdir()) == []
 
 
-def test_gl_commands_fail_before_slow_work(no_gl, model):
-    """`render` must not spend its time loading and preparing before finding no GL: the
-    message comes back in well under the time the JAX/GL set-up takes."""
+@pytest.mark.parametrize("case", ["render-patch", "demo"])
+def test_gl_commands_fail_before_slow_work(no_gl, model, case):
+    """No GL must be found before the slow work (loading, fitting, generating), so the
+    message comes back in seconds, not after a fit."""
     import time
 
-    _needs("render")
+    argv = [str(a).format(out=no_gl, model=model) for a in GL_CASES[case]]
+    _needs(argv[0])
     start = time.perf_counter()
-    code, _, err = _main(["render", "--patch", TYPESET, "--size", "32", "-o", no_gl / "p.png"])
-    assert code == 2 and time.perf_counter() - start < 5.0, err
+    code, _, err = _main(argv)
+    assert code == 2 and "OpenGL" in err, err
+    assert time.perf_counter() - start < 5.0, f"`furfit {argv[0]}` took {time.perf_counter() - start:.1f} s to find there is no GL"
 
 
 def test_commands_without_gl_keep_working(no_gl, model):
