@@ -14,6 +14,7 @@ from ._errors import (
     NoGLContext,
     ResourceLimit,
     UnsupportedVersion,
+    WriteFailed,
 )
 
 __version__ = "0.1.0"
@@ -26,5 +27,6 @@ __all__ = [
     "NoGLContext",
     "ResourceLimit",
     "UnsupportedVersion",
+    "WriteFailed",
     "__version__",
 ]

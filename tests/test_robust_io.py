@@ -21,7 +21,7 @@ from make_fuzz_corpus import zip_bytes, zip_claiming_size
 import furfit
 from furfit import _io
 from furfit._cli import _common, main
-from furfit._errors import LIMITS, Terminated, WriteFailed, check_limit, limit
+from furfit._errors import LIMITS, Terminated, check_limit, limit
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -76,7 +76,7 @@ def test_disk_full_is_write_failed_and_keeps_old(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(_io.os, "fsync", full)
-    with pytest.raises(WriteFailed, match="No space left on device; the previous file"):
+    with pytest.raises(furfit.WriteFailed, match="No space left on device; the previous file"):
         _io.write_bytes_atomic(target, b"new")
     assert target.read_bytes() == b"old" and _leftovers(tmp_path) == []
 
