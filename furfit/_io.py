@@ -233,7 +233,7 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
 def check_readable(path: str | os.PathLike, *, what: str = "file") -> Path:
     """``path`` as a ``Path``, or :class:`InvalidInput` if it is missing, a folder or not
     readable. ``what`` names the kind of file in the message (``"image"``, ``"mesh"``)."""
-    source = Path(path)
+    source = Path(os.fsdecode(path))  # str, bytes or os.PathLike
     if not source.exists():
         raise InvalidInput(f"{what} {source} does not exist")
     if source.is_dir():
