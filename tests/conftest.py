@@ -25,7 +25,11 @@ def _gl_context():
 
 @pytest.fixture
 def gl_ctx(_gl_context):
-    """The session's standalone EGL context; fails the test if it leaves a GL error."""
+    """The session's standalone EGL context, made current (a test may have made another
+    one current); fails the test if it leaves a GL error."""
+    from furfit.render._gl import make_current
+
+    make_current(_gl_context)
     _gl_context.error  # clear any error left by an earlier test
     yield _gl_context
     error = _gl_context.error

@@ -214,3 +214,25 @@ def test_render_matches_stored_reference(renderer):
     renderer.light = np.array([-10.0, -10.0, 10.0, 1.0])
     dark = renderer.render_image((96, 72))
     assert np.abs(dark - reference).mean() > 0.02 or structural_similarity(dark, reference, channel_axis=2, data_range=1.0) < 0.9
+
+
+def test_renders_on_its_own_context_when_another_is_current(renderer, gl_ctx):
+    """ModernGL sends calls to the current context: a second context made current between
+    frames (the process's default one, as a default-context patch render leaves it) must
+    not catch the renderer's calls, which would name objects that do not exist there; and
+    releasing the renderer must not leave a released framebuffer bound."""
+    from furfit.render._gl import default_context, make_current
+
+    before = renderer.render_image((96, 72))
+    other = default_context()
+    assert other is not gl_ctx
+    make_current(other)
+    after = renderer.render_image((96, 72))
+    assert gl_ctx.error == "GL_NO_ERROR"
+    np.testing.assert_array_equal(after, before)
+    renderer.render(renderer.framebuffer((96, 72)))  # its own framebuffer left bound
+    make_current(other)
+    renderer.release()  # frees on gl_ctx, and unbinds the framebuffer it frees
+    assert other.error == "GL_NO_ERROR" and gl_ctx.error == "GL_NO_ERROR"
+    make_current(gl_ctx)
+    gl_ctx.fbo.use()  # what the next user of the context re-binds is still a framebuffer

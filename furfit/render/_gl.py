@@ -71,6 +71,19 @@ def program(ctx, vertex: str, fragment: str):
     return cache[key]
 
 
+def make_current(ctx) -> None:
+    """Make ``ctx`` this thread's current GL context.
+
+    ModernGL sends every call to whichever context is current, not to the one it is called
+    on: once a second context exists (:func:`default_context`, or another command's), the
+    first one's calls land in the second, where its program and buffer names mean other
+    objects or nothing. So every entry point that makes, draws or frees GL objects calls
+    this first (about 1 µs). ``with ctx:`` is no substitute: glcontext's exit leaves no
+    context current rather than the previous one.
+    """
+    ctx.__enter__()
+
+
 _DEFAULT_CONTEXT = None
 
 
@@ -179,6 +192,7 @@ class TypeSetTextures:
     """
 
     def __init__(self, ctx, typeset, *, mipmaps: bool = False):
+        self.ctx = ctx
         shells = _check_maps("shells", typeset.shells, 4)
         normals = _check_maps("normals", typeset.normals, 4)
         if normals.shape != shells.shape:
@@ -192,6 +206,7 @@ class TypeSetTextures:
         self.density = typeset_density(typeset)
         self.layers = _layers_in_use(shells, fin)
         self.root_alpha = shells[0, ..., 2]
+        make_current(ctx)
         self.shells = self._array(ctx, shells, fin, mipmaps)
         self.normals = self._array(ctx, normals, fin_normals, mipmaps)
 
@@ -213,6 +228,7 @@ class TypeSetTextures:
         return texture
 
     def release(self) -> None:
+        make_current(self.ctx)
         self.shells.release()
         self.normals.release()
 
@@ -336,6 +352,7 @@ def render_patch_gl(
 
     check_bend(bend)
     ctx = default_context() if ctx is None else ctx
+    make_current(ctx)
     textures = TypeSetTextures(ctx, typeset)
     S = textures.shell_count
     offsets = np.asarray(view.shell_offsets(S, bend), dtype=np.float64)

@@ -68,6 +68,7 @@ from ._gl import (
     TypeSetTextures,
     check_bend,
     force_texture,
+    make_current,
     program,
     read_rgb,
     roots_texture,
@@ -500,6 +501,7 @@ class ModelRenderer:
         if not 1 <= len(typesets) <= MAX_TYPES:
             raise InvalidInput(f"typesets must be one to three type sets, got {len(typesets)}")
         self.ctx = ctx
+        make_current(ctx)
         self.textures = [TypeSetTextures(ctx, t, mipmaps=mipmaps) for t in typesets]
         counts = {t.shell_count for t in self.textures}
         if len(counts) != 1:
@@ -539,6 +541,7 @@ class ModelRenderer:
     def set_model(self, model) -> None:
         """(Re)build the GL buffers from ``model`` (after an edit of lengths, combing or types)."""
         geometry = ModelGeometry(model)
+        make_current(self.ctx)
         for thing in self._buffers + list(self._vaos.values()):
             thing.release()
         self._buffers, self._vaos = [], {}
@@ -620,6 +623,7 @@ class ModelRenderer:
         import moderngl
 
         ctx = self.ctx
+        make_current(ctx)
         fbo = target if target is not None else self._own_fbo
         if fbo is None:
             raise InvalidInput("render() needs a target framebuffer (or use render_image)")
@@ -691,6 +695,7 @@ class ModelRenderer:
 
     def framebuffer(self, size: tuple[int, int]):
         """This renderer's own RGBA8 + depth framebuffer of ``size`` = (width, height)."""
+        make_current(self.ctx)
         if self._own_fbo is None or self._own_fbo.size != tuple(size):
             self._release_fbo()
             ctx = self.ctx
@@ -709,6 +714,10 @@ class ModelRenderer:
 
     def _release_fbo(self) -> None:
         if self._own_fbo is not None:
+            if self.ctx.fbo is self._own_fbo:
+                # Never leave a released framebuffer bound: ModernGL would re-bind it
+                # for the next caller (``ctx.fbo``), whose draws then fail.
+                self.ctx.detect_framebuffer(0).use()
             for attachment in (*self._own_fbo.color_attachments, self._own_fbo.depth_attachment):
                 attachment.release()
             self._own_fbo.release()
@@ -716,6 +725,7 @@ class ModelRenderer:
 
     def release(self) -> None:
         """Free every GL object this renderer made (programs stay cached per context)."""
+        make_current(self.ctx)
         self._release_fbo()
         for thing in self._buffers + list(self._vaos.values()):
             thing.release()

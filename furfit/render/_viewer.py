@@ -582,7 +582,10 @@ class MarkerOverlay:
     the per-vertex forces (ch. 5.3)."""
 
     def __init__(self, ctx):
+        from ._gl import make_current
+
         self.ctx = ctx
+        make_current(ctx)
         self.program = ctx.program(vertex_shader=_MARKER_VERTEX, fragment_shader=_MARKER_FRAGMENT)
         self._buffer = None
         self._vao = None
@@ -592,13 +595,14 @@ class MarkerOverlay:
         the bound framebuffer."""
         import moderngl
 
-        from ._gl import set_uniform
+        from ._gl import make_current, set_uniform
 
         data = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
         if len(data) == 0:
             return
+        make_current(self.ctx)
         if self._buffer is None or self._buffer.size < data.nbytes:
-            self.release()
+            self._release_buffer()
             self._buffer = self.ctx.buffer(reserve=max(data.nbytes, 1024), dynamic=True)
             self._vao = self.ctx.vertex_array(self.program, [(self._buffer, "3f", "in_position")])
         self._buffer.write(data.tobytes())
@@ -614,11 +618,18 @@ class MarkerOverlay:
         self._vao.render(moderngl.LINES if lines else moderngl.POINTS, vertices=len(data))
         ctx.enable(moderngl.DEPTH_TEST)
 
-    def release(self) -> None:
+    def _release_buffer(self) -> None:
         for thing in (self._vao, self._buffer):
             if thing is not None:
                 thing.release()
         self._vao = self._buffer = None
+
+    def release(self) -> None:
+        from ._gl import make_current
+
+        make_current(self.ctx)
+        self._release_buffer()
+        self.program.release()
 
 
 class _Target:
