@@ -20,4 +20,12 @@ def add_parser(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark and print its table")
     bench_subparsers = parser.add_subparsers(dest="bench", metavar="NAME", parser_class=FurfitArgumentParser, required=True)
     for _, module_name in BENCHES:
-        importlib.import_module(module_name).add_bench(bench_subparsers)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as error:
+            # A bench's command module absent from this checkout (as ``furfit._cli`` skips a
+            # missing command): list the others rather than stopping at the first gap.
+            if (error.name or "") != module_name:
+                raise
+            continue
+        module.add_bench(bench_subparsers)
