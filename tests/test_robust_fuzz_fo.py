@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 from _robust_fuzz import fuzz
-from hypothesis import Phase
+
 from hypothesis import strategies as st
 
 import furfit
@@ -27,7 +27,6 @@ def _base_lines() -> list[str]:
 
 
 LINES = _base_lines()
-FIND_ONLY = [Phase.explicit, Phase.reuse, Phase.generate]
 TOKENS = ["nan", "inf", "-inf", "1e999", "-1", "0", "1", "4", "13", "99999", "9" * 25, "1e300", "1e-300", "abc", "", "²", "١", "0x1", "1/1", "-0", "3.5", "1e200", "1,5"]
 INSERTS = [
     "v 0 0 0 1e200 1e200 1e200 0.1 1",
@@ -80,8 +79,7 @@ def _load(path):
     return model
 
 
-@pytest.mark.xfail(strict=True, reason="furfit/model/_mesh.py _unit_rows: a finite normal such as (1e200, 1e200, 1e200) has an inf float64 norm and comes back as a zero vector" + " (hypothesis finds it via 'v 0 0 0 1e200 1e200 1e200 0.1 1')")
-@fuzz(300, st.data(), phases=FIND_ONLY)  # while the xfail stands, do not spend time shrinking
+@fuzz(300, st.data())
 def test_fuzz_lines(folder, data):
     lines = list(LINES)
     for _ in range(data.draw(st.integers(1, 3))):
@@ -117,7 +115,7 @@ def test_fuzz_lines(folder, data):
     _load(path)
 
 
-test_fuzz_lines_long = pytest.mark.xfail(strict=True, reason="as test_fuzz_lines")(test_fuzz_lines.long)
+test_fuzz_lines_long = test_fuzz_lines.long
 
 
 def _edited(tmp_path, edit) -> str:
@@ -167,7 +165,6 @@ def test_not_utf8(tmp_path):
         load_fo(path)
 
 
-@pytest.mark.xfail(strict=True, reason="furfit/model/_fo.py _faces: np.array(..., dtype=np.int64) raises OverflowError for a reference beyond int64")
 def test_reference_beyond_int64(tmp_path):
     """``p 99999999999999999999999/1 …`` must be "vertex … does not exist", not an
     OverflowError from numpy's int64 conversion."""
@@ -176,7 +173,6 @@ def test_reference_beyond_int64(tmp_path):
         load_fo(path)
 
 
-@pytest.mark.xfail(strict=True, reason="furfit/model/_fo.py _header: str.isdigit() accepts '²' but int('²') raises ValueError")
 @pytest.mark.parametrize("header", ["#furfit version ²", "#furfit counts ² 1 1 1"])
 def test_unicode_digit_in_header(tmp_path, header):
     """``str.isdigit`` accepts '²', which ``int`` refuses: a ValueError escaped."""
@@ -186,7 +182,6 @@ def test_unicode_digit_in_header(tmp_path, header):
         load_fo(path)
 
 
-@pytest.mark.xfail(strict=True, reason="furfit/model/_mesh.py _unit_rows: a finite normal such as (1e200, 1e200, 1e200) has an inf float64 norm and comes back as a zero vector")
 def test_huge_normal_is_normalised_or_refused(tmp_path):
     """A normal of (1e200, 1e200, 1e200) is finite; its float64 norm overflows to inf and
     the row came back as a silent zero vector (FurModel's unit-row normalisation)."""

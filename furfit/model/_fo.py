@@ -36,7 +36,7 @@ from ._mesh import FUR_TYPES, WHISKER_DTYPE, FurModel
 #: The newest format version this furfit reads and the one it writes.
 FO_VERSION = 1
 
-_FACE = re.compile(r"\s*p\s+(\d+)/(\d+)\s+(\d+)/(\d+)\s+(\d+)/(\d+)\s*")
+_FACE = re.compile(r"\s*p\s+(\d+)/(\d+)\s+(\d+)/(\d+)\s+(\d+)/(\d+)\s*", re.ASCII)
 # keyword -> (number of numbers after it, what a line holds) for the numeric line kinds
 _KINDS = {
     "v": (8, "x y z nx ny nz length fur_type"),
@@ -87,8 +87,16 @@ def _faces(path, lines: list[str], numbers: list[int]) -> np.ndarray:
             if re.search(r"-\d", line):
                 raise _fail(path, number, "relative (negative) references are not allowed; .fo references are direct")
             raise _fail(path, number, "a polygon must be 'p v1/t1 v2/t2 v3/t3' (a triangle, 1-based vertex/texture references)")
-    text = " ".join(lines).replace("p", " ").replace("/", " ")
-    return np.array(text.split(), dtype=np.int64).reshape(-1, 6)
+    tokens = " ".join(lines).replace("p", " ").replace("/", " ").split()
+    # A reference too long for int64 cannot name an existing entry: clamp it so the
+    # range check below reports it as missing.
+    tokens = [token if len(token) <= 18 else "999999999999999999" for token in tokens]
+    return np.array(tokens, dtype=np.int64).reshape(-1, 6)
+
+
+def _is_integer(text: str) -> bool:
+    """ASCII digits only: ``str.isdigit`` also accepts '²', which ``int`` refuses."""
+    return text.isascii() and text.isdigit()
 
 
 def _header(path, value: str, number: int, header: dict) -> None:
@@ -97,14 +105,14 @@ def _header(path, value: str, number: int, header: dict) -> None:
     if key in header:
         raise _fail(path, number, f"'#furfit {key}' appears twice")
     if key == "version":
-        if len(fields) != 2 or not fields[1].isdigit():
+        if len(fields) != 2 or not _is_integer(fields[1]):
             raise _fail(path, number, "'#furfit version' needs one integer")
         version = int(fields[1])
         if version > FO_VERSION:
             raise UnsupportedVersion(f"{path}: line {number}: .fo format version {version}; this furfit reads up to {FO_VERSION}", hint="upgrade furfit")
         header[key] = version
     elif key == "counts":
-        if len(fields) != 5 or not all(field.isdigit() for field in fields[1:]):
+        if len(fields) != 5 or not all(_is_integer(field) for field in fields[1:]):
             raise _fail(path, number, "'#furfit counts' needs four integers: vertices, texture coordinates, polygons, whiskers")
         header[key] = tuple(int(field) for field in fields[1:])
     elif key == "skin":

@@ -84,12 +84,17 @@ def _unit_rows(name: str, array, count: int, *, owner: str = "FurModel") -> np.n
         raise InvalidInput(f"{owner}.{name} must have shape ({count}, 3), got {data.shape}")
     if not np.isfinite(data).all():
         raise InvalidInput(f"{owner}.{name} has NaN or infinite values (row {int(np.argwhere(~np.isfinite(data))[0, 0])})")
-    norm = _row_norms(data)
+    # Scale each row by its largest component first: (1e200, 1e200, 1e200) is finite but
+    # its norm overflows float64.
+    scale = np.abs(data).max(axis=1) if len(data) else np.zeros(0)
+    scaled = data / np.where(scale > 0.0, scale, 1.0)[:, None]
+    scaled_norm = _row_norms(scaled)
+    norm = scale * scaled_norm
     if (norm < 1e-12).any():
         raise InvalidInput(f"{owner}.{name} has a zero vector (row {int(np.argmax(norm < 1e-12))})")
-    off = np.abs(norm - 1.0) > 1e-5
+    off = ~(np.abs(norm - 1.0) <= 1e-5)
     result = np.array(array, dtype=np.float32)
-    result[off] = (data[off] / norm[off, None]).astype(np.float32)
+    result[off] = (scaled[off] / scaled_norm[off, None]).astype(np.float32)
     return result
 
 
