@@ -11,15 +11,15 @@ _QUIET = [HealthCheck.too_slow, HealthCheck.function_scoped_fixture, HealthCheck
 LONG_FACTOR = 20
 
 
-def fuzz(examples: int, *strategies, **options):
+def fuzz(examples: int, *strategies):
     """Decorator: ``body`` as a hypothesis test over ``strategies`` with ``examples``
     derandomised cases (the default run is reproducible); ``.long`` on the result is a
     ``slow``-marked twin with ``LONG_FACTOR`` times as many random cases. Assign it to a
-    ``test_…_long`` name for pytest to collect it. ``options`` go to both settings."""
+    ``test_…_long`` name for pytest to collect it."""
 
     def wrap(body):
-        quick = settings(max_examples=examples, deadline=None, derandomize=True, suppress_health_check=_QUIET, **options)(given(*strategies)(body))
-        long = settings(max_examples=examples * LONG_FACTOR, deadline=None, suppress_health_check=_QUIET, **options)(given(*strategies)(body))
+        quick = settings(max_examples=examples, deadline=None, derandomize=True, suppress_health_check=_QUIET)(given(*strategies)(body))
+        long = settings(max_examples=examples * LONG_FACTOR, deadline=None, suppress_health_check=_QUIET)(given(*strategies)(body))
         quick.long = pytest.mark.slow(long)
         return quick
 

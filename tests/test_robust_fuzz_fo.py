@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import trimesh
 from _robust_fuzz import fuzz
-
 from hypothesis import strategies as st
 
 import furfit

@@ -18,29 +18,10 @@ COMMANDS = set(_CHOICES) | {f"bench {name}" for name in (_CHOICES["bench"]._subp
 TYPESET = CORPUS / "typeset-valid.fts"  # 2 shells of 32x32: cheap to load and render
 
 
-def _bench_alone(argv):
-    """``furfit bench NAME …`` through the bench module's own ``add_bench``, for a bench
-    that ``furfit bench`` cannot list yet (``_bench.py`` stops at the first bench module
-    missing from the checkout)."""
-    import argparse
-    import importlib
-
-    from furfit._cli import _bench
-    from furfit._cli._common import FurfitArgumentParser, run_command
-
-    module = importlib.import_module(dict(_bench.BENCHES)[argv[1]])
-    parser = FurfitArgumentParser(prog="furfit bench")
-    module.add_bench(parser.add_subparsers(dest="bench", parser_class=FurfitArgumentParser))
-    args = parser.parse_args(argv[1:])
-    return run_command(argparse.Namespace(**vars(args), command="bench"))
-
-
 def _main(argv):
     out, err = io.StringIO(), io.StringIO()
-    argv = [str(a) for a in argv]
-    alone = argv[0] == "bench" and " ".join(argv[:2]) not in COMMANDS
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = _bench_alone(argv) if alone else main(argv)
+        code = main([str(a) for a in argv])
     return code, out.getvalue(), err.getvalue()
 
 
@@ -61,7 +42,8 @@ def no_gl(monkeypatch, tmp_path):
     return tmp_path
 
 
-def _needs(command):
+def _needs(argv):
+    command = " ".join(argv[:2]) if argv[0] == "bench" else argv[0]
     if command not in COMMANDS:
         pytest.skip(f"`furfit {command}` is not in this checkout yet")
 
@@ -79,7 +61,7 @@ GL_CASES = {
 @pytest.mark.parametrize("case", sorted(GL_CASES))
 def test_gl_commands_say_what_to_install(no_gl, model, case):
     argv = [str(a).format(out=no_gl, model=model) for a in GL_CASES[case]]
-    _needs(argv[0])
+    _needs(argv)
     code, out, err = _main(argv)
     if "not built yet" in err:
         pytest.skip(f"`furfit {' '.join(argv[:2])}` is not built yet")
@@ -99,7 +81,7 @@ def test_gl_commands_fail_before_slow_work(no_gl, model, case):
     import time
 
     argv = [str(a).format(out=no_gl, model=model) for a in GL_CASES[case]]
-    _needs(argv[0])
+    _needs(argv)
     start = time.perf_counter()
     code, _, err = _main(argv)
     assert code == 2 and "OpenGL" in err, err
@@ -107,7 +89,7 @@ def test_gl_commands_fail_before_slow_work(no_gl, model, case):
 
 
 def test_commands_without_gl_keep_working(no_gl, model):
-    _needs("inspect")
+    _needs(["inspect"])
     code, out, err = _main(["inspect", TYPESET, "--json"])
     assert code == 0 and '"hairs_placed"' in out, err
     code, out, err = _main(["inspect", TYPESET, "--sheet", no_gl / "sheet.png"])
@@ -117,14 +99,14 @@ def test_commands_without_gl_keep_working(no_gl, model):
 
 
 def test_prepare_without_gl(no_gl):
-    _needs("prepare")
+    _needs(["prepare"])
     (no_gl / "box.obj").write_text(trimesh.exchange.obj.export_obj(trimesh.creation.box()))
     code, out, err = _main(["prepare", no_gl / "box.obj", "-o", no_gl / "box.fo", "--json"])
     assert code == 0 and (no_gl / "box.fo").exists(), err
 
 
 def test_generate_without_gl(no_gl):
-    _needs("generate")
+    _needs(["generate"])
     argv = ["generate", "--density", "0.5", "--thickness", "0.5", "--curliness", "0.5", "--shells", "2", "--size", "32", "--fin-height", "2", "--max-hairs", "20"]
     code, out, err = _main([*argv, "-o", no_gl / "fur.fts", "--json"])
     assert code == 0 and (no_gl / "fur.fts").exists(), err
