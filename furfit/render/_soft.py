@@ -1,49 +1,60 @@
 """The soft-shell renderer: a differentiable JAX twin of the discrete generator (FurMak,
 ``furfit.model.generate_typeset``) and of the GL patch renderer (``render_patch_gl``).
 
-Two stages, both pure, ``jit``/``vmap``-able and float32 by default:
+Two stages, both pure, ``jit``/``vmap``-able and float32 by default.
 
-1. :func:`soft_shell_maps` turns a key and :class:`~furfit.model.FurParams` into
-   :class:`SoftMaps` — float twins of a type set's shell maps. The hairs are the *same draw*
-   as the discrete generator's (``sample_hairs`` then ``shellify``, fig. 4.4, table 4.1,
-   eq. 3.6); only what cannot be smooth differs:
+**1. Maps** — :func:`soft_shell_maps` turns a key and :class:`~furfit.model.FurParams` into
+:class:`SoftMaps`, float twins of a type set's shell and normal maps. The hairs are the
+*same draw* as the discrete generator's (``sample_hairs``, table 4.1; ``shellify``, fig.
+4.4; taper eq. 3.6) and they are rasterised by the *same rule*: on each shell a hair's
+centre is the lattice point ``floor(root) + trunc(offset)`` and its radius
+``floor(R(h)·t·max_radius)`` (fig. 4.4 stores both as ``int``); it covers the texels whose
+centres lie within that radius of the lattice point. Only what cannot be smooth is
+smoothed, each by a small random jitter whose expectation is taken in closed form:
 
-   * hair ``i`` is active with weight ``sigmoid((count − ½ − i)/w)`` instead of the test
-     ``i < ⌊count⌋`` of eq. 4.1 (``count = d·mh·(1 − 0.7t)``), so density reaches the image
-     through the one or two hairs at the count boundary;
-   * each hair's disc on each shell has an antialiased edge: coverage ``smoothstep((R − ρ)/σ
-     + ½)`` of a texel whose centre is ρ texels from the hair's centre (toroidal), R the
-     tapered radius — σ → 0 gives the hard disc; per shell its expected area equals the hard
-     disc's up to O(σ²);
-   * overlapping hairs combine as alpha = 1 − Π(1 − aᵢ) (a scatter-add of log(1 − aᵢ));
-   * collision rejection (ch. 4.2.2) has no smooth form. Without ``placement`` every hair
-     uses its first attempt, so hairs may overlap (measured in ``docs/soft-renderer.md``);
-     with ``placement`` (from the discrete generator, under stop-gradient) each hair uses the
-     attempt the discrete generator accepted and dropped hairs are inactive.
+* the count test of eq. 4.1, hair ``i`` present iff ``i + 1 ≤ d·mh·(1 − 0.7t)``, becomes
+  the smooth step ``S((count − i − 1)/w)`` (S the smoothstep from 0 at −½ to 1 at +½,
+  ``w = count_width`` hairs) — the count jittered by a smoothstep-shaped density of
+  width w; density reaches the image through the hair at the boundary;
+* the integer radius: a texel at distance ``δ`` from the lattice point is covered iff
+  ``R ≥ ⌈δ⌉``; jittering R by width σ gives coverage ``S((R − ⌈δ⌉)/σ)``;
+* the truncated offset: where ``|offset|`` is within σ/2 of an integer the coverage is the
+  blend of the discs at the two neighbouring lattice points, with the jitter's weights
+  (per axis, independently).
 
-   Variance, dominance and normal maps take the values of the texel's *owner*: the hair
-   whose disc edge is nearest (inside a disc: that hair) — the generator's "complete"
-   1-NN fill, which matters because bilinear sampling mixes edge texels with their
-   neighbours. The owner is piecewise constant; values flow through it (dominance through
-   the count, normals through curliness), alpha carries the coverage gradients.
+So each soft map is the expectation of the discrete one under jitters of width σ (texels)
+of the radius and of the path, and σ → 0 is the discrete rule itself. Overlapping hairs
+combine as ``alpha = 1 − Π(1 − aᵢ)`` (a scatter-add of log(1 − aᵢ)): the expectation of
+the discrete ``min(1, Σ)`` for independent jitters. With ``settings.thin_hairs`` the
+generator already draws antialiased float discs; the twin uses its formula as is.
 
-   Memory is bounded: each hair splats a K × K window per shell (K = 2⌈R_max + σ⌉ + 2,
-   14 for the thesis's 6-texel radius), never a pixels × hairs × shells tensor. Shells above
-   the longest possible hair (``settings.length_range``) are empty and are skipped.
+Collision rejection (ch. 4.2.2, fig. 4.5) has no smooth form. Without ``placement`` every
+hair uses its first attempt and hairs may overlap; with ``placement`` (``place_hairs``, the
+discrete generator's own rejection, a constant under the gradient) every hair uses the
+attempt the discrete generator accepted and dropped hairs are absent.
+``docs/soft-renderer.md`` measures both.
 
-   ``mode="straight_through"``: the forward pass uses the hard disc and the hard count test
-   (so the maps equal the discrete generator's for the same hairs), the backward pass the
-   soft ones.
+Variance, dominance and normals take the value of each texel's *owner*: the hair covering
+it, else the hair with the nearest covered texel (the generator's "complete" 1-NN fill,
+which matters because bilinear sampling mixes edge texels with their neighbours). Owners
+are piecewise constant; values flow through them (dominance through the count, normals
+through curliness and thickness) and alpha carries the coverage gradients.
 
-2. :func:`render_patch_soft` draws :class:`SoftMaps` exactly as ``render_patch_gl`` draws
-   a type set (the scene of :mod:`furfit.render._patch`): skin first, then shells innermost
-   to outermost blended SRC_ALPHA / ONE_MINUS_SRC_ALPHA in float, bilinear wrapped sampling
-   with texel centres at +½, shading only through :mod:`furfit.render._shading`, clipped to
-   [0, 1] at the end.
+Memory is bounded: each hair splats a K × K window per shell (K = 2⌊R_max + σ/2⌋ + 4; 14 at
+the thesis's 6-texel radius), never a pixels × hairs × shells tensor; shells above the
+longest possible hair (``settings.length_range``) are empty and skipped.
+
+``mode="straight_through"``: the forward pass is the discrete rule (σ → 0, hard count), the
+backward pass that of ``"soft"`` — the maps then equal the discrete generator's for the
+same hairs.
+
+**2. Render** — :func:`render_patch_soft` draws :class:`SoftMaps` exactly as
+``render_patch_gl`` draws a type set (the scene of :mod:`furfit.render._patch`).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -55,21 +66,18 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .._errors import InvalidInput
 from ..model._bend import THESIS_BEND, BendCoefficients, local_bend
-from ..model._params import FurParams, GeneratorSettings, dominance, hair_count, sample_hairs, shell_heights, shellify, shellify_tangent
+from ..model._params import FurParams, GeneratorSettings, dominance, hair_count, sample_hairs, shell_heights, shellify
 from ._patch import PatchView
 from ._shading import LightingWeights, bent_hair_direction, decode_normal, fur_light, hair_tangent, normalize, skin_light
 
 MODES = ("soft", "straight_through")
-#: Default edge width σ (texels) of the soft coverage; see docs/soft-renderer.md for its bias.
+#: Default jitter width σ (texels) of the radius and path; docs/soft-renderer.md measures its bias.
 DEFAULT_SIGMA = 0.5
-#: Default width (hairs) of the soft count test.
+#: Default jitter width (hairs) of the count test.
 DEFAULT_COUNT_WIDTH = 1.0
 #: Encoded normal of a texel no hair owns: straight along the hair, (0, 0, 1).
 _EMPTY_NORMAL = (0.5, 0.5, 1.0)
-# Owner keys pack (quantised distance to the disc, hair index) into one int32 for scatter-max.
-_INDEX_BITS = 17
-_DISTANCE_STEPS = 1024  # per texel
-_DISTANCE_LEVELS = 1 << (31 - _INDEX_BITS)
+_ROOT_TAPER = 1.0 - 1.0 / 5.4  # eq. 3.6 at h = 0, in Python so that window sizes are static
 
 
 class SoftMaps(eqx.Module):
@@ -78,7 +86,7 @@ class SoftMaps(eqx.Module):
     ``alpha``, ``variance``, ``dominance``: (S, H, W) in [0, 1], row y = texel v;
     ``normals``: (S, H, W, 3), the hair direction encoded (n + 1)/2 (x along u, y along v,
     z along the hair); ``density``: eq. 3.4's d (the type set's ``manifest['density']``);
-    ``drawn_shells`` (static): shells ≥ this hold no hair and are not drawn.
+    ``drawn_shells`` (static): shells from this one up hold no hair and are not drawn.
     """
 
     alpha: Float[Array, "shells size size"]
@@ -111,26 +119,35 @@ class SoftMaps(eqx.Module):
         )
 
 
-def _check_options(sigma, mode: str, count_width) -> None:
+def _check_options(settings, sigma, mode: str, count_width) -> None:
+    if not isinstance(settings, GeneratorSettings):
+        raise InvalidInput(f"settings must be a GeneratorSettings, got {type(settings).__name__}")
     if mode not in MODES:
         raise InvalidInput(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    for name, value in (("sigma", sigma), ("count_width", count_width)):
-        if isinstance(value, (int, float)) and not (math.isfinite(value) and value > 0):
-            raise InvalidInput(f"{name} must be a positive number, got {value!r}")
-
-
-def window_size(settings: GeneratorSettings, sigma: float) -> int:
-    """K: the side (texels) of the square window a hair splats per shell — it holds every
-    texel within R_max + σ of the centre (R_max = max_radius·R(0), eq. 3.6) plus one texel
-    of fill margin."""
-    root_taper = 1.0 - 1.0 / 5.4  # eq. 3.6 at h = 0, in Python so that K is static under jit
-    reach = settings.max_radius * root_taper + 0.5 * float(sigma)
-    return 2 * math.ceil(reach) + 2
+    if not (isinstance(sigma, (int, float)) and 0.0 < sigma <= 1.0):
+        raise InvalidInput(f"sigma must be a number in (0, 1] texels, got {sigma!r}")
+    if not (isinstance(count_width, (int, float)) and 0.0 < count_width <= 1e3):
+        raise InvalidInput(f"count_width must be a number in (0, 1000] hairs, got {count_width!r}")
 
 
 def drawn_shell_count(settings: GeneratorSettings) -> int:
-    """Shells l with l/S ≤ the longest hair (``length_range[1]``): the others are empty."""
-    return int(np.sum(np.arange(settings.shells) / settings.shells <= settings.length_range[1]))
+    """Shells l with l/S ≤ the longest hair (``length_range[1]``), at least 2; the others
+    hold no hair."""
+    return max(2, int(np.sum(np.arange(settings.shells) / settings.shells <= settings.length_range[1])))
+
+
+def _largest_disc(settings: GeneratorSettings, sigma: float) -> int:
+    """The largest integer disc radius with nonzero soft coverage: ⌊R_max + σ/2⌋."""
+    return math.floor(settings.max_radius * _ROOT_TAPER + 0.5 * sigma)
+
+
+def window_size(settings: GeneratorSettings, sigma: float) -> int:
+    """K, the side (texels) of the window a hair splats per shell: its disc about either
+    neighbouring lattice point plus one texel of fill margin (lattice rule), or every
+    texel within R_max + ½ plus one (``thin_hairs``)."""
+    if settings.thin_hairs:
+        return 2 * math.ceil(settings.max_radius * _ROOT_TAPER + 0.5) + 4
+    return 2 * _largest_disc(settings, sigma) + 4
 
 
 def _smoothstep(x):
@@ -138,25 +155,48 @@ def _smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
-def hair_normals(hairs, heights: Float[Array, "shells"], shells: int) -> Float[Array, "... n shells 3"]:
-    """Unit hair direction per hair and shell for the normal maps: the path's shift per
-    shell, d(centre)/ds · (1/S) texels (fig. 4.4's derivative), against a shell spacing of
-    one texel along z."""
-    lean = shellify_tangent(hairs, heights) / shells
-    return normalize(jnp.concatenate([lean, jnp.ones_like(lean[..., :1])], axis=-1))
+def _step(x, width):
+    """Smooth CDF of a jitter of ``width``: 0 below −width/2, 1 above +width/2."""
+    return _smoothstep(x / width + 0.5)
+
+
+def hair_directions(centre: Float[Array, "... levels 2"], spacing: float) -> Float[Array, "... levels 3"]:
+    """Unit hair direction per level for the normal maps, as the generator computes it:
+    the float centre's shift from the level below (the first level: to the one above),
+    z the level spacing in texels."""
+    shift = jnp.diff(centre, axis=-2)
+    shift = jnp.concatenate([shift[..., :1, :], shift], axis=-2)
+    return normalize(jnp.concatenate([shift, jnp.full(shift.shape[:-1] + (1,), spacing, shift.dtype)], axis=-1))
 
 
 def _select_attempts(hairs, attempt: Int[Array, "n"]):
-    """Hairs[attempt[i], i] for each hair i (attempt clipped to ≥ 0)."""
-    index = jnp.maximum(attempt, 0)
-    return jax.tree.map(lambda a: jnp.take_along_axis(a, index.reshape((1, -1) + (1,) * (a.ndim - 2)), axis=0)[0], hairs)
+    """Hairs[attempt[i], i] for each hair i."""
+    return jax.tree.map(lambda a: jnp.take_along_axis(a, attempt.reshape((1, -1) + (1,) * (a.ndim - 2)), axis=0)[0], hairs)
 
 
-def _fold(padded, size: int, combine):
-    """Wrap the K-texel overhang of a (S, size + K, size + K) map back onto (S, size, size)."""
-    k = padded.shape[1] - size
-    rows = getattr(padded[:, :size].at[:, :k], combine)(padded[:, size:])
-    return getattr(rows[:, :, :size].at[:, :, :k], combine)(rows[:, :, size:])
+def _fold(padded, size: int):
+    """Wrap the K-texel overhang of (..., size + K, size + K) maps back onto (..., size, size)."""
+    k = padded.shape[-1] - size
+    rows = padded[..., :size, :].at[..., :k, :].add(padded[..., size:, :])
+    return rows[..., :size].at[..., :k].add(rows[..., size:])
+
+
+def _lattice_axis(root, offset, sigma: float):
+    """Fig. 4.4's quantised centre on one axis: the lattice coordinate floor(root) +
+    trunc(offset), the neighbouring lattice coordinate a jitter of the offset could reach
+    (step ±1) and the jitter's weight on it (0 unless |offset| is within σ/2 of an integer)."""
+    whole = jnp.trunc(lax.stop_gradient(offset))
+    frac = jnp.abs(offset) - jnp.abs(whole)  # in [0, 1), differentiable in the offset
+    sign = jnp.where(lax.stop_gradient(offset) >= 0, 1.0, -1.0)
+    outward = frac > 0.5
+    away = _step(frac - 1.0, sigma)  # towards |whole| + 1
+    back = (1.0 - _step(frac, sigma)) * (jnp.abs(whole) >= 1)  # towards |whole| − 1 (trunc is flat through 0)
+    return jnp.floor(root) + whole, jnp.where(outward, sign, -sign), jnp.where(outward, away, back)
+
+
+def _pad_shells(a, shells: int, fill):
+    empty = shells - a.shape[0]
+    return jnp.concatenate([a, jnp.broadcast_to(jnp.asarray(fill, a.dtype), (empty,) + a.shape[1:])], axis=0)
 
 
 def soft_shell_maps(
@@ -166,99 +206,223 @@ def soft_shell_maps(
     settings: GeneratorSettings = GeneratorSettings(),
     sigma: float = DEFAULT_SIGMA,
     mode: str = "soft",
-    placement: Int[Array, "max_hairs"] | None = None,
+    placement=None,
     count_width: float = DEFAULT_COUNT_WIDTH,
 ) -> SoftMaps:
     """Soft shell maps of the fur ``params`` drawn from ``key`` (see the module docstring).
 
-    ``sigma``: edge width of the coverage in texels (static); ``mode``: ``"soft"`` or
-    ``"straight_through"`` (static); ``placement``: per hair the attempt the discrete
-    generator accepted, or −1 where it dropped the hair (``place_hairs``; treated as a
-    constant), ``None`` to use every hair's first attempt; ``count_width``: width in hairs
-    of the soft count test. Returns maps of shape (S, size, size).
+    ``sigma``: jitter width in texels, in (0, 1] (static); ``mode``: ``"soft"`` or
+    ``"straight_through"`` (static); ``placement``: the discrete generator's
+    ``place_hairs(key, params, settings=settings)`` (or its ``attempt`` array, (max_hairs,)
+    int, −1 = not placed), treated as a constant; ``None`` uses every hair's first
+    attempt. ``count_width``: jitter width of eq. 4.1's count in hairs (static).
+    Returns maps of shape (S, size, size).
     """
-    _check_options(sigma, mode, count_width)
+    _check_options(settings, sigma, mode, count_width)
     S, N, M = settings.shells, settings.size, settings.max_hairs
     drawn = drawn_shell_count(settings)
     K = window_size(settings, sigma)
-    half = K // 2
+    soft = mode == "soft"
 
+    count = jnp.asarray(hair_count(params, M))
+    hard_count = jnp.floor(lax.stop_gradient(count) + 1e-3)  # the generator's floor(eq. 4.1), float32-safe
+    index = jnp.arange(M, dtype=count.dtype)
     if placement is None:
         hairs = jax.tree.map(lambda a: a[0], sample_hairs(key, params, settings=settings, attempts=1))
-        placed = jnp.ones(M, bool)
+        present = jnp.ones(M, bool)
     else:
-        placement = lax.stop_gradient(jnp.asarray(placement))
-        if placement.shape != (M,):
-            raise InvalidInput(f"placement must have one attempt index per hair ({M},), got {placement.shape}")
-        hairs = _select_attempts(sample_hairs(key, params, settings=settings, attempts=settings.retries + 1), placement)
-        placed = placement >= 0
+        attempt = lax.stop_gradient(jnp.asarray(getattr(placement, "attempt", placement), jnp.int32))
+        if attempt.shape != (M,):
+            raise InvalidInput(f"placement must give one attempt per hair ({M},), got shape {attempt.shape}")
+        hairs = _select_attempts(sample_hairs(key, params, settings=settings, attempts=settings.retries + 1), jnp.maximum(attempt, 0))
+        # −1 below the count: dropped by collision; above it: never requested (its first
+        # attempt stands in, so the soft count can still reach it).
+        present = (attempt >= 0) | (index >= hard_count)
+    soft_present = _step(count - index - 1.0, count_width)
+    hard_present = (index < hard_count).astype(count.dtype)
+    presence = soft_present if soft else soft_present + lax.stop_gradient(hard_present - soft_present)
+    presence = presence * present
 
     heights = shell_heights(S)[:drawn]
-    centre, radius = shellify(hairs, heights)  # (M, drawn, 2), (M, drawn)
-    normal = hair_normals(hairs, heights, S)  # (M, drawn, 3)
+    centre, radius = shellify(hairs, heights)  # (M, drawn, 2) float texels, (M, drawn)
+    direction = hair_directions(centre, settings.stack_height / S)  # (M, drawn, 3)
 
-    count = hair_count(params, M)
-    index = jnp.arange(M, dtype=radius.dtype)
-    soft_active = jax.nn.sigmoid((count - 0.5 - index) / count_width)
-    hard_active = (index < jnp.floor(count)).astype(radius.dtype)
-    active = soft_active if mode == "soft" else soft_active + lax.stop_gradient(hard_active - soft_active)
-    active = active * placed
+    # The (hair, shell) entries that can hold a disc: shell l only reaches hairs at least
+    # l/S long, a key-only (parameter-free) subset — the longest first, up to a static
+    # capacity (see _entry_capacities).
+    by_length = jnp.argsort(-hairs.length, stable=True)
+    hair_of = jnp.concatenate([by_length[:cap] for cap in _entry_capacities(settings)])
+    shell_of = jnp.concatenate([jnp.full(cap, l, jnp.int32) for l, cap in enumerate(_entry_capacities(settings))])
+    # Materialised, or XLA:CPU fuses the draw (threefry, sines) into every per-texel
+    # consumer below and recomputes it there.
+    centre, radius, direction, root = (_materialise(a) for a in (centre[hair_of, shell_of], radius[hair_of, shell_of, None], direction[hair_of, shell_of], hairs.root[hair_of]))
+    radius = radius[:, 0]
 
-    # Window texel j (per axis) spans [j, j+1); the window starts so that it holds every
-    # texel centre within half - 1 texels of the hair's centre.
-    start = jnp.floor(lax.stop_gradient(centre) - 0.5).astype(jnp.int32) - (half - 1)  # (M, drawn, 2)
-    steps = jnp.arange(K)
-    dx = (start[..., 0, None] + steps + 0.5) - centre[..., 0, None]  # (M, drawn, K) along x
-    dy = (start[..., 1, None] + steps + 0.5) - centre[..., 1, None]
-    rho = jnp.sqrt(dx[..., None, :] ** 2 + dy[..., :, None] ** 2 + 1e-12)  # (M, drawn, K_y, K_x)
-    R = radius[..., None, None]
-    exists = R > 0
-    soft_cover = jnp.where(exists, _smoothstep((R - rho) / sigma + 0.5), 0.0)
-    if mode == "soft":
-        cover = soft_cover
+    # Per entry, the values the fill spreads: variance and dominance as the generator
+    # stores them, (int)(value · 255), and the encoded hair direction's x and y.
+    variance = jnp.floor(hairs.variance * 255.0) / 255.0
+    hair_dominance = dominance(count, M, settings.dominance_range).astype(count.dtype)
+    hair_dominance = hair_dominance + lax.stop_gradient(jnp.floor(hair_dominance * 255.0) / 255.0 - hair_dominance)
+    values = _materialise(jnp.stack([variance[hair_of], hair_dominance[hair_of], 0.5 * (direction[:, 0] + 1.0), 0.5 * (direction[:, 1] + 1.0)], axis=-1))
+    presence = presence[hair_of, None, None]
+
+    if settings.thin_hairs:
+        cover, fill, start = _thin_windows(centre, radius, K)
     else:
-        hard_cover = (exists & (rho <= R)).astype(rho.dtype)
-        cover = soft_cover + lax.stop_gradient(hard_cover - soft_cover)
-    opacity = active[:, None, None, None] * cover
-    log_clear = jnp.log1p(-opacity * (1.0 - 1e-6))
-
-    shell_index = jnp.broadcast_to(jnp.arange(drawn, dtype=jnp.int32), (M, drawn))
-    scatter_at = jnp.stack([shell_index, start[..., 1] % N, start[..., 0] % N], axis=-1).reshape(-1, 3)
-    numbers = lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(0,), scatter_dims_to_operand_dims=(0, 1, 2))
-    padded = lax.scatter_add(jnp.zeros((drawn, N + K, N + K), rho.dtype), scatter_at, log_clear.reshape(-1, K, K), numbers)
-    alpha = 1.0 - jnp.exp(_fold(padded, N, "add"))
-
-    # Owner: nearest disc edge (0 inside), ties to the later hair; only hairs that exist.
-    gap = lax.stop_gradient(jnp.clip(rho - R, 0.0, (_DISTANCE_LEVELS - 1) / _DISTANCE_STEPS))
-    closeness = (_DISTANCE_LEVELS - 1) - jnp.round(gap * _DISTANCE_STEPS).astype(jnp.int32)
-    owner_key = (closeness << _INDEX_BITS) | jnp.arange(M, dtype=jnp.int32)[:, None, None, None]
-    owns = exists & (lax.stop_gradient(active)[:, None, None, None] > 0.01)
-    owner_key = jnp.where(owns, owner_key, -1)
-    padded_key = lax.scatter_max(jnp.full((drawn, N + K, N + K), -1, jnp.int32), scatter_at, owner_key.reshape(-1, K, K), numbers)
-    owner_key = _fold(padded_key, N, "max")
-    owned = owner_key >= 0
-    owner = jnp.where(owned, owner_key & ((1 << _INDEX_BITS) - 1), 0)  # (drawn, N, N)
-
-    hair_dominance = dominance(count, M, settings.dominance_range).astype(radius.dtype)
-    shell_of = jnp.arange(drawn)[:, None, None]
-    variance = jnp.where(owned, hairs.variance[owner], 0.0)
-    dominance_map = jnp.where(owned, hair_dominance[owner], 0.0)
-    encoded = 0.5 * (normal[owner, shell_of] + 1.0)
-    normals = jnp.where(owned[..., None], encoded, jnp.asarray(_EMPTY_NORMAL, encoded.dtype))
-
-    empty = S - drawn
-
-    def pad(a, fill=0.0):
-        return jnp.concatenate([a, jnp.broadcast_to(jnp.asarray(fill, a.dtype), (empty,) + a.shape[1:])], axis=0)
-
+        cover, fill, start = _lattice_windows(root, centre, radius, K, sigma, soft)
+    opacity = presence * cover
+    alpha_term = opacity if settings.thin_hairs else jnp.log1p(-opacity * (1.0 - 1e-6))
+    # One single-channel scatter per map, each of a materialised window array: XLA:CPU's
+    # scatter is a serial loop that would otherwise recompute its fused producers per
+    # element (and a multi-channel window scatters slowly).
+    alpha_term, fill = _materialise(alpha_term), _materialise(presence * fill)
+    channels = [alpha_term, fill] + [fill * values[:, c, None, None] for c in range(values.shape[-1])]
+    total = jnp.stack([_fold(_scatter(jnp.zeros((drawn, N + K, N + K), cover.dtype), shell_of, start, channel, N), N) for channel in channels], axis=1)
+    alpha = jnp.minimum(total[:, 0], 1.0) if settings.thin_hairs else 1.0 - jnp.exp(total[:, 0])
+    weight = total[:, 1]
+    owned = weight > 0
+    filled = jnp.where(owned[:, None], total[:, 2:] / jnp.where(owned, weight, 1.0)[:, None], jnp.asarray((0.0, 0.0, 0.5, 0.5), cover.dtype)[:, None, None])
+    # The normal's z from x and y: the fill blends unit vectors only between equidistant hairs.
+    lean = 2.0 * filled[:, 2:] - 1.0
+    up = jnp.sqrt(jnp.maximum(1.0 - jnp.sum(lean**2, axis=1, keepdims=True), 0.0))
+    normals = jnp.moveaxis(jnp.concatenate([filled[:, 2:], 0.5 * (up + 1.0)], axis=1), 1, -1)
+    empty_normal = jnp.asarray(_EMPTY_NORMAL, cover.dtype)
     return SoftMaps(
-        alpha=pad(alpha),
-        variance=pad(variance),
-        dominance=pad(dominance_map),
-        normals=pad(normals, jnp.asarray(_EMPTY_NORMAL, normals.dtype)),
-        density=jnp.asarray(params.density, radius.dtype),
+        alpha=_pad_shells(alpha, S, 0.0),
+        variance=_pad_shells(filled[:, 0], S, 0.0),
+        dominance=_pad_shells(filled[:, 1], S, 0.0),
+        normals=_pad_shells(normals, S, empty_normal),
+        density=jnp.asarray(params.density, count.dtype),
         drawn_shells=drawn,
     )
+
+
+def _entry_capacities(settings: GeneratorSettings) -> tuple[int, ...]:
+    """Per drawn shell l, how many of the longest hairs are splatted there: all hairs on
+    shell 0; above it the hairs reaching s_l = l/S, whose number is Binomial(max_hairs,
+    p_l) with p_l = P(length ≥ s_l) for table 4.1's uniform length, bounded by its mean
+    + 7 standard deviations + 8 (exceeded with probability below 1e-11 per shell; a hair
+    beyond the bound would lose only its disc on that shell, near its tip)."""
+    low, high = settings.length_range
+    M = settings.max_hairs
+    capacities = []
+    for l in range(drawn_shell_count(settings)):
+        p = min(max((high - l / settings.shells) / max(high - low, 1e-12), 0.0), 1.0)
+        capacities.append(M if p >= 1.0 else min(M, math.ceil(M * p + 7.0 * math.sqrt(M * p * (1.0 - p)) + 8)))
+    return tuple(capacities)
+
+
+def _scatter(base, shell, start, windows, size: int):
+    """Add each entry's K × K window (``windows`` (H, K, K)) into the padded maps
+    ``base`` (drawn, size + K, size + K) of its ``shell`` (H,) at its wrapped start texel
+    ``start`` (H, 2) (x, y)."""
+    K = windows.shape[-1]
+    at = jnp.stack([shell, start[:, 1] % size, start[:, 0] % size], axis=-1)
+    numbers = lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(0,), scatter_dims_to_operand_dims=(0, 1, 2))
+    return lax.scatter_add(base, at, windows, numbers)
+
+
+#: Fill weights of a hair on its disc and on the one and two rings around it: far below
+#: any coverage, so that they decide only texels no hair covers (the 1-NN fill), yet
+#: nonzero, so that the filled values change continuously.
+_FILL_WEIGHTS = (1.0, 1e-3, 1e-6)
+
+
+@functools.lru_cache(maxsize=16)
+def _disc_tables(largest: int) -> tuple[np.ndarray, ...]:
+    """Window tables (K × K, row y, column x; the window starts largest + 2 texels before
+    the lattice point), indexed by m + 1 for m = −1 … largest:
+
+    ``disc[m + 1]``: texels of rings ≤ m (ring k: ⌈δ⌉ = k, δ the distance from the texel
+    centre to the lattice point — a disc of integer radius n covers rings ≤ n; δ² = i + ½
+    is never a square, so ⌈δ⌉ is exact); ``ring[m + 1]``: ring m + 1; ``fill_disc`` and
+    ``fill_ring``: the same dilated by j = 0, 1, 2 rings and summed with ``_FILL_WEIGHTS``.
+    """
+    K = 2 * largest + 4
+    offset = np.arange(K) - (largest + 2) + 0.5
+    ring = np.ceil(np.hypot(offset[:, None], offset[None, :]))
+    m = np.arange(-1, largest + 1)[:, None, None]
+
+    def within(n):
+        return (ring <= n).astype(np.float32)
+
+    def exactly(n):
+        return (ring == n).astype(np.float32)
+
+    fill_disc = sum(f * within(m + j) for j, f in enumerate(_FILL_WEIGHTS))
+    fill_ring = sum(f * exactly(m + j + 1) for j, f in enumerate(_FILL_WEIGHTS))
+    return within(m), exactly(m + 1), fill_disc, fill_ring
+
+
+def _materialise(x):
+    """``x``, computed once: a product with the identity is a fusion boundary that XLA:CPU
+    keeps (it drops ``optimization_barrier`` here), so the elementwise work that made
+    ``x`` is not fused into — and repeated for every element of — each consumer."""
+    return jnp.einsum("...i,ij->...j", x, jnp.eye(x.shape[-1], dtype=x.dtype))
+
+
+def _shift(x, step, axis: int):
+    """``x`` (..., K, K) moved by one texel along ``axis`` (−1: x, −2: y), forwards where
+    ``step`` > 0 and backwards elsewhere; texels moved in from outside are 0."""
+    K = x.shape[axis]
+    ahead, behind = [(0, 0)] * x.ndim, [(0, 0)] * x.ndim
+    ahead[axis], behind[axis] = (1, 0), (0, 1)
+    forward = jnp.pad(lax.slice_in_dim(x, 0, K - 1, axis=axis), ahead)
+    backward = jnp.pad(lax.slice_in_dim(x, 1, K, axis=axis), behind)
+    return jnp.where(step > 0, forward, backward)
+
+
+def _lattice_windows(root, centre, radius, K: int, sigma: float, soft: bool):
+    """For the lattice rule: coverage and fill-weight windows (H, K, K) of the entries
+    (``root``, ``centre`` (H, 2), ``radius`` (H,)) and window starts (H, 2).
+
+    With σ ≤ 1 at most one ring of a disc is partly covered: rings ≤ m = ⌊R − σ/2⌋ fully,
+    ring m + 1 by c = S((R − m − 1)/σ), so the disc about the lattice point is two table
+    rows, ``disc[m] + c·ring[m + 1]`` (and likewise the fill weight); the jittered path
+    blends it with its copies moved by the neighbouring lattice steps."""
+    largest = (K - 4) // 2
+    lattice, step, weight = _lattice_axis(root, centre - root, sigma)  # (H, 2) each
+    step, weight = _materialise(step), _materialise(weight)
+    start = lattice.astype(jnp.int32) - (largest + 2)
+    tables = jnp.asarray(np.stack(_disc_tables(largest)), radius.dtype)  # (4, rows, K, K)
+    rows = tables.shape[1]
+
+    def pick(index):
+        """The table rows of ``index`` (H,) as a one-hot product (a gather of whole rows is
+        far slower on XLA:CPU): (H, 4, K, K)."""
+        return jnp.einsum("hr,trab->htab", jax.nn.one_hot(index, rows, dtype=radius.dtype), tables)
+
+    inner = jnp.clip(jnp.floor(lax.stop_gradient(radius) - 0.5 * sigma), -1, largest).astype(jnp.int32) + 1
+    partial = _step(radius - inner.astype(radius.dtype), sigma)[..., None, None, None]  # ring m + 1 = inner
+    picked = pick(inner)
+    windows = picked[:, 0::2] + partial * picked[:, 1::2]  # (H, 2, K, K): coverage, fill weight
+    if not soft:
+        whole = jnp.clip(jnp.floor(lax.stop_gradient(radius)), -1, largest).astype(jnp.int32) + 1
+        windows = windows + lax.stop_gradient(pick(whole)[:, 0::2] - windows)
+        weight = weight - lax.stop_gradient(weight)  # the hard path does not move
+    windows = _materialise(windows)
+    wx = weight[..., 0, None, None, None]
+    wy = weight[..., 1, None, None, None]
+    sx = step[..., 0, None, None, None]
+    sy = step[..., 1, None, None, None]
+    moved_x = _shift(windows, sx, -1)
+    windows = (1 - wy) * ((1 - wx) * windows + wx * moved_x) + wy * ((1 - wx) * _shift(windows, sy, -2) + wx * _shift(moved_x, sy, -2))
+    return windows[:, 0], windows[:, 1], start
+
+
+def _thin_windows(centre, radius, K: int):
+    """As :func:`_lattice_windows` for ``thin_hairs``: the generator's float discs,
+    coverage clip(r + ½ − δ, 0, 1)·min(1, 4r²)."""
+    start = jnp.floor(lax.stop_gradient(centre)).astype(jnp.int32) - (K // 2 - 1)
+    steps = jnp.arange(K, dtype=radius.dtype) + 0.5
+    dx = start[..., 0, None] + steps - centre[..., 0, None]
+    dy = start[..., 1, None] + steps - centre[..., 1, None]
+    distance = jnp.sqrt(dy[..., :, None] ** 2 + dx[..., None, :] ** 2 + 1e-12)
+    R = radius[..., None, None]
+    reach = jnp.minimum(1.0, 4.0 * R * R)
+    cover = jnp.clip(R + 0.5 - distance, 0.0, 1.0) * reach
+    fill = sum(f * jnp.clip(R + j + 0.5 - distance, 0.0, 1.0) * reach for j, f in enumerate(_FILL_WEIGHTS))
+    return cover, fill, start
 
 
 def sample_wrapped(maps: Float[Array, "shells n n c"], coords: Float[Array, "shells h w 2"]) -> Float[Array, "shells h w c"]:

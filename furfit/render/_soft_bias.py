@@ -1,0 +1,134 @@
+"""The soft renderer's bias, measured: the fitter's image statistics on soft renders
+against the same statistics on discrete-generator + GL renders (``generate_typeset`` then
+``render_patch_gl``), seed by seed, on a grid of fur parameters.
+
+For each grid point and statistic, z = (soft mean − GL mean) / (GL seed-to-seed standard
+deviation), over ``seeds`` keys a side. By default both sides use the same keys
+(``jax.random.key(seed)``, seeds 0 … n−1): the soft twin then draws the same hairs as the
+generator, so the difference of the means carries far less noise than either mean and z
+measures the bias itself (a biased twin is no less biased for sharing keys). With
+``independent=True`` the soft side uses keys ``10_000 + seed`` instead, the harder test
+in which each mean's own noise also enters z (for an unbiased twin |z| is then about
+√(2/n)·|N(0, 1)|: 0.4 on average at 8 seeds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model._bend import THESIS_BEND, BendCoefficients
+from ..model._params import FurParams, GeneratorSettings
+from ._patch import PatchView
+from ._shading import LightingWeights
+from ._soft import DEFAULT_SIGMA, soft_render_patch
+
+#: The default grid: (d, t, c) at the corners of [0.3, 0.8]³.
+SMALL_GRID = tuple(itertools.product((0.3, 0.8), (0.3, 0.8), (0.3, 0.8)))
+#: 27 points over [0.2, 0.9]³, the fitting benchmark's box.
+FULL_GRID = tuple(itertools.product((0.2, 0.55, 0.9), repeat=3))
+_STD_FLOOR = 1e-6  # relative: statistics that do not vary between seeds at all
+
+
+@dataclasses.dataclass(frozen=True)
+class BiasRow:
+    """One grid point: the soft and GL statistics' means, the GL spread and z per statistic."""
+
+    params: tuple[float, float, float]
+    soft_mean: np.ndarray
+    gl_mean: np.ndarray
+    gl_std: np.ndarray
+    z: np.ndarray
+
+    def summary(self, names: Sequence[str]) -> dict:
+        worst = int(np.argmax(np.abs(self.z)))
+        return {
+            "density": self.params[0],
+            "thickness": self.params[1],
+            "curliness": self.params[2],
+            "mean_abs_z": float(np.mean(np.abs(self.z))),
+            "max_abs_z": float(np.abs(self.z[worst])),
+            "worst_statistic": names[worst],
+        }
+
+
+def default_statistics() -> tuple[Callable, tuple[str, ...]]:
+    """The fitter's statistics (``furfit.fit._stats``) as (image → vector, names)."""
+    from ..fit import _stats
+
+    names = tuple(f"{group}.{name}" for group, name in _stats.statistic_names())
+    return (lambda image: _stats.flatten_statistics(_stats.texture_statistics(image))), names
+
+
+def measure_bias(
+    points: Sequence[tuple[float, float, float]] = SMALL_GRID,
+    *,
+    seeds: int = 8,
+    settings: GeneratorSettings = GeneratorSettings(),
+    view: PatchView = PatchView(),
+    weights: LightingWeights = LightingWeights(),
+    bend: BendCoefficients = THESIS_BEND,
+    mode: str = "soft",
+    sigma: float = DEFAULT_SIGMA,
+    collisions: bool = True,
+    independent: bool = False,
+    statistics: tuple[Callable, Sequence[str]] | None = None,
+    progress: Callable | None = None,
+) -> tuple[list[BiasRow], tuple[str, ...]]:
+    """The bias table over ``points`` (see the module docstring). ``collisions``: give the
+    soft renderer the discrete generator's placement (``place_hairs``) for its key, as the
+    fitter does, or leave collisions out. ``progress`` wraps the iterable of grid points.
+    Returns (rows, statistic names)."""
+    from ..model._generator import generate_typeset, place_hairs
+    from ._gl import render_patch_gl
+
+    stat_fn, names = statistics or default_statistics()
+    stat_jit = jax.jit(stat_fn)
+
+    @jax.jit
+    def soft_stats(key, params, placement):
+        image = soft_render_patch(key, params, view, settings=settings, weights=weights, bend=bend, mode=mode, sigma=sigma, placement=placement)
+        return stat_fn(image)
+
+    @jax.jit
+    def soft_stats_free(key, params):
+        return stat_fn(soft_render_patch(key, params, view, settings=settings, weights=weights, bend=bend, mode=mode, sigma=sigma))
+
+    rows = []
+    for point in progress(points) if progress else points:
+        params = FurParams(*point)
+        gl, soft = [], []
+        for seed in range(seeds):
+            key = jax.random.key(seed)
+            typeset = generate_typeset(key, params, settings=settings)
+            gl.append(np.asarray(stat_jit(jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=bend)))))
+            soft_key = jax.random.key(10_000 + seed) if independent else key
+            if collisions:
+                placement = place_hairs(soft_key, params, settings=settings).attempt
+                soft.append(np.asarray(soft_stats(soft_key, params, jnp.asarray(placement))))
+            else:
+                soft.append(np.asarray(soft_stats_free(soft_key, params)))
+        gl, soft = np.stack(gl).astype(np.float64), np.stack(soft).astype(np.float64)
+        gl_mean, soft_mean = gl.mean(axis=0), soft.mean(axis=0)
+        gl_std = np.maximum(gl.std(axis=0, ddof=1), _STD_FLOOR * (1.0 + np.abs(gl_mean)))
+        rows.append(BiasRow(tuple(float(x) for x in point), soft_mean, gl_mean, gl_std, (soft_mean - gl_mean) / gl_std))
+    return rows, tuple(names)
+
+
+def bias_report(rows: Sequence[BiasRow], names: Sequence[str]) -> dict:
+    """``bias_max_z``, ``bias_mean_z`` over all statistics and points, the per-point
+    table and the statistics with the largest mean |z| over the grid."""
+    z = np.abs(np.stack([row.z for row in rows]))
+    by_statistic = z.mean(axis=0)
+    order = np.argsort(by_statistic)[::-1][:8]
+    return {
+        "bias_max_z": float(z.max()),
+        "bias_mean_z": float(z.mean()),
+        "table": [row.summary(names) for row in rows],
+        "worst_statistics": [{"statistic": names[i], "mean_abs_z": float(by_statistic[i]), "max_abs_z": float(z[:, i].max())} for i in order],
+    }
