@@ -140,8 +140,6 @@ def load_image(
                     f"{source}: image is {width}x{height} = {width * height:,} pixels, more than the limit of {bound:,}",
                     hint=_BIG_HINT,
                 )
-            if min(width, height) < min_size:
-                raise InvalidInput(f"{source}: image is {width}x{height} pixels; at least {min_size}x{min_size} is needed")
             try:
                 image.load()
                 upright = ImageOps.exif_transpose(image)
@@ -152,6 +150,8 @@ def load_image(
                 raise ResourceLimit(f"{source}: not enough memory to decode a {width}x{height} image") from None
             except Exception as error:  # truncated data, bad checksums, broken EXIF …
                 raise _corrupt(source, error) from None
+    if min(data.shape[:2]) < min_size:  # after decoding, so a damaged small file is called corrupt
+        raise InvalidInput(f"{source}: image is {data.shape[1]}x{data.shape[0]} pixels; at least {min_size}x{min_size} is needed")
     return _to_rgb(data, background)
 
 

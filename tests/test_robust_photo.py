@@ -35,8 +35,10 @@ def _textured(tmp_path, size=64):
 
 def _refused(image, error, **kwargs):
     start = time.perf_counter()
+    import jax
+
     with pytest.raises(error) as caught:
-        fit.fit_photo(image, **kwargs)
+        fit.fit_photo(image, key=jax.random.key(0), **kwargs)
     assert time.perf_counter() - start < 5.0, "the photo must be checked before the fit starts"
     return caught.value
 
