@@ -16,10 +16,6 @@ from make_fuzz_corpus import CORPUS, EXPECTED, png_bytes
 import furfit
 from furfit._cli import build_parser, main
 
-fit = pytest.importorskip("furfit.fit")
-if not hasattr(fit, "fit_photo"):
-    pytest.skip("furfit.fit.fit_photo is not in this checkout yet", allow_module_level=True)
-
 HAS_CLI = "fit" in build_parser()._subparsers._group_actions[0].choices
 BAD_IMAGES = sorted(name for name, outcome in EXPECTED.items() if name.startswith("image-") and outcome != "ok")
 #: Valid files of every mode, but 6x8 pixels: too small to fit.
@@ -34,11 +30,15 @@ def _textured(tmp_path, size=64):
 
 
 def _refused(image, error, **kwargs):
-    start = time.perf_counter()
     import jax
 
+    import furfit.fit
+
+    if not hasattr(furfit.fit, "fit_photo"):
+        pytest.skip("furfit.fit.fit_photo is not in this checkout yet")
+    start = time.perf_counter()
     with pytest.raises(error) as caught:
-        fit.fit_photo(image, key=jax.random.key(0), **kwargs)
+        furfit.fit.fit_photo(image, key=jax.random.key(0), **kwargs)
     assert time.perf_counter() - start < 5.0, "the photo must be checked before the fit starts"
     return caught.value
 
