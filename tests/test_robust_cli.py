@@ -246,3 +246,53 @@ def test_corpus_typesets_through_inspect(tmp_path, name):
     code, out, err = _main(["inspect", str(path), "--sheet", str(tmp_path / "sheet.png")])
     assert code == 2 and err.count("\n") == 1 and name in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+STDERR_CHILD = """
+import contextlib, io, json, sys
+from furfit._cli import main
+results = []
+for argv in json.loads(sys.argv[1]):
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(argv)
+    results.append((argv, code, err.getvalue()))
+print(json.dumps(results))
+"""
+
+
+def _outside_pytest(cases: list[list[str]]) -> list:
+    """Run ``main`` on each argv in one child interpreter: pytest captures warnings, so
+    only there do Python warnings reach stderr as a user would see them."""
+    import json
+    import subprocess
+    import sys
+
+    child = subprocess.run([sys.executable, "-c", STDERR_CHILD, json.dumps(cases)], cwd=Path(__file__).parent.parent, capture_output=True, text=True, timeout=300)
+    assert child.returncode == 0, child.stderr
+    return json.loads(child.stdout)
+
+
+@pytest.mark.xfail(strict=True, reason="furfit/model/_mesh.py FurModel.__post_init__ casts to float32 without np.errstate: "
+                   "'RuntimeWarning: overflow encountered in cast' lines precede the error for a .fo with a 1e300 coordinate")
+def test_stderr_is_one_line_outside_pytest(bad_inputs):
+    folder, _ = bad_inputs
+    lines = (folder / "box.fo").read_text().splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith("v "))
+    fields = lines[first].split()
+    lines[first] = " ".join([fields[0], "1e300", *fields[2:]])  # finite, but beyond float32
+    (folder / "far.fo").write_text("\n".join(lines))
+    cases = [[str(a).format(tmp=folder) for a in argv] for argv in BAD_RUNS.values() if argv[0] != "bend"]
+    cases.append(["inspect", str(folder / "far.fo")])
+    for argv, code, err in _outside_pytest(cases):
+        assert code == 2 and err.count("\n") == 1, (argv, err)
+
+
+@pytest.mark.xfail(strict=True, reason="furfit/model/_mesh.py load_mesh passes on trimesh's reason for undecodable text, "
+                   "\"No module named 'charset_normalizer'\" (trimesh's optional encoding detector), instead of saying the file is not valid text")
+def test_undecodable_mesh_message_names_the_problem(tmp_path):
+    path = tmp_path / "junk.obj"
+    path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n\xff\xfe\n")
+    code, out, err = _main(["prepare", str(path), "-o", str(tmp_path / "x.fo")])
+    assert code == 2 and "junk.obj" in err
+    assert "No module named" not in err, err
