@@ -273,8 +273,6 @@ def _outside_pytest(cases: list[list[str]]) -> list:
     return json.loads(child.stdout)
 
 
-@pytest.mark.xfail(strict=True, reason="furfit/model/_mesh.py FurModel.__post_init__ casts to float32 without np.errstate: "
-                   "'RuntimeWarning: overflow encountered in cast' lines precede the error for a .fo with a 1e300 coordinate")
 def test_stderr_is_one_line_outside_pytest(bad_inputs):
     folder, _ = bad_inputs
     lines = (folder / "box.fo").read_text().splitlines()
@@ -288,8 +286,6 @@ def test_stderr_is_one_line_outside_pytest(bad_inputs):
         assert code == 2 and err.count("\n") == 1, (argv, err)
 
 
-@pytest.mark.xfail(strict=True, reason="furfit/model/_mesh.py load_mesh passes on trimesh's reason for undecodable text, "
-                   "\"No module named 'charset_normalizer'\" (trimesh's optional encoding detector), instead of saying the file is not valid text")
 def test_undecodable_mesh_message_names_the_problem(tmp_path):
     path = tmp_path / "junk.obj"
     path.write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n\xff\xfe\n")

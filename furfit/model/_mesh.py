@@ -161,17 +161,19 @@ class FurModel:
     skin_image: np.ndarray | None = None
 
     def __post_init__(self):
-        positions = np.array(self.positions, dtype=np.float32)
+        with np.errstate(over="ignore"):  # beyond float32 becomes inf, refused just below
+            positions = np.array(self.positions, dtype=np.float32)
         if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) == 0:
             raise InvalidInput(f"FurModel.positions must have shape (V, 3) with V >= 1, got {positions.shape}")
         if not np.isfinite(positions).all():
-            raise InvalidInput("FurModel.positions has NaN or infinite values")
+            raise InvalidInput("FurModel.positions has NaN, infinite or beyond-float32 values")
         V = len(positions)
         faces = np.asarray(self.faces)
         if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
             raise InvalidInput(f"FurModel.faces must have shape (F, 3) with F >= 1, got {faces.shape}")
         F = len(faces)
-        tex = np.array(self.tex_coords, dtype=np.float32)
+        with np.errstate(over="ignore"):
+            tex = np.array(self.tex_coords, dtype=np.float32)
         if tex.ndim != 2 or tex.shape[1] != 4 or len(tex) == 0:
             raise InvalidInput(f"FurModel.tex_coords must have shape (T, 4) with T >= 1, got {tex.shape}")
         tex = _float_array("tex_coords", tex, tex.shape)
@@ -872,7 +874,11 @@ def load_mesh(path: str | os.PathLike) -> MeshInput:
     try:
         loaded = trimesh.load(source, force="mesh", process=False)
     except Exception as error:  # trimesh raises many kinds on bad bytes
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        if isinstance(error, (ImportError, UnicodeError)):
+            # trimesh reaches for an optional encoding detector on undecodable text.
+            reason = "its text is not valid UTF-8"
+        else:
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise CorruptFile(f"{source}: not a mesh trimesh can read ({reason})") from None
     return from_trimesh(loaded, name=source.name)
 
