@@ -52,22 +52,27 @@ FUR_DEPTH_BIAS = 2e-5
 FORCE_TEXTURE_WIDTH = 1024
 
 
-def glsl_source(name: str) -> str:
-    """The text of ``glsl/<name>`` with each ``#include "file"`` line replaced by that file."""
+def glsl_source(name: str, defines: tuple[str, ...] = ()) -> str:
+    """The text of ``glsl/<name>`` with each ``#include "file"`` line replaced by that file,
+    and a ``#define NAME`` line after the ``#version`` line for each of ``defines``."""
     path = GLSL_DIR / name
-    text = path.read_text(encoding="utf-8")
-    return _INCLUDE.sub(lambda match: glsl_source(match.group(1)), text)
+    text = _INCLUDE.sub(lambda match: glsl_source(match.group(1)), path.read_text(encoding="utf-8"))
+    if defines:
+        version, _, rest = text.partition("\n")
+        text = "\n".join([version, *(f"#define {d}" for d in defines), rest])
+    return text
 
 
 _PROGRAMS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def program(ctx, vertex: str, fragment: str):
-    """The program linked from ``glsl/<vertex>`` and ``glsl/<fragment>``, cached per context."""
+def program(ctx, vertex: str, fragment: str, defines: tuple[str, ...] = ()):
+    """The program linked from ``glsl/<vertex>`` and ``glsl/<fragment>`` (both compiled with
+    ``defines``), cached per context."""
     cache = _PROGRAMS.setdefault(ctx, {})
-    key = (vertex, fragment)
+    key = (vertex, fragment, tuple(defines))
     if key not in cache:
-        cache[key] = ctx.program(vertex_shader=glsl_source(vertex), fragment_shader=glsl_source(fragment))
+        cache[key] = ctx.program(vertex_shader=glsl_source(vertex, defines), fragment_shader=glsl_source(fragment, defines))
     return cache[key]
 
 
@@ -95,6 +100,32 @@ def default_context():
 
         _DEFAULT_CONTEXT = create_context()
     return _DEFAULT_CONTEXT
+
+
+_LAYOUT_TOKEN = re.compile(r"^(\d*)([fiu])$")
+
+
+def vertex_content(prog, buffer, layout: str, *names: str) -> tuple:
+    """``(buffer, layout, *names)`` for ``ctx.vertex_array`` with the attributes ``prog``
+    does not use (the linker drops them, e.g. the tangents of the per-vertex-lit fur)
+    turned into padding. ModernGL's ``skip_errors`` is no substitute: it binds a missing
+    name to location −1 (the program's ``gl_InstanceID`` entry), a GL_INVALID_VALUE.
+    ``layout`` is 4-byte tokens (``3f``, ``1i``) with an optional ``/i`` or ``/v`` at the end."""
+    body, slash, divisor = layout.partition("/")
+    tokens = body.split()
+    if len(tokens) != len(names):
+        raise ValueError(f"layout {layout!r} has {len(tokens)} attributes, {len(names)} names given")
+    kept_tokens, kept_names = [], []
+    for token, name in zip(tokens, names):
+        match = _LAYOUT_TOKEN.match(token)
+        if match is None:
+            raise ValueError(f"layout token {token!r} is not a count of 4-byte values")
+        if name in prog:
+            kept_tokens.append(token)
+            kept_names.append(name)
+        else:
+            kept_tokens.append(f"{4 * int(match.group(1) or 1)}x")
+    return (buffer, " ".join(kept_tokens) + slash + divisor, *kept_names)
 
 
 def set_uniform(prog, name: str, value) -> None:
@@ -131,17 +162,32 @@ def _stretch_fin(fin: np.ndarray, height: int, width: int) -> np.ndarray:
     return fin[rows.astype(int)[:, None], cols.astype(int)[None, :]]
 
 
-def _layers_in_use(shells: np.ndarray, fin: np.ndarray) -> int:
-    """Layers 0 … n−1 hold every texel with alpha > 0: the shells with hair, and the
-    sub-fins (layer l spans heights [(l − 1)/S, l/S]) up to the fin map's highest hair
-    row plus one row of bilinear spread."""
+def _layers_in_use(shells: np.ndarray, fin: np.ndarray) -> tuple[int, int]:
+    """(shell layers, fin layers): shells 0 … n−1 hold every shell texel with alpha > 0;
+    sub-fins are drawn with layers 1 … m−1 (layer l spans heights [(l − 1)/S, l/S]; layer 0's
+    would have no height) up to the fin map's highest hair row plus one row of bilinear
+    spread. Either is 0 when its map has no hair."""
     count, fin_rows = shells.shape[0], fin.shape[0]
     filled = np.flatnonzero(shells[..., 2].reshape(count, -1).any(axis=1))
     rows = np.flatnonzero(fin[..., 2].any(axis=1))
-    need = int(filled[-1]) + 1 if len(filled) else 0
-    if len(rows):
-        need = max(need, int(np.ceil(count * (rows[-1] + 2) / fin_rows)) + 1)
-    return int(min(max(need, 1), count))
+    shell_layers = int(filled[-1]) + 1 if len(filled) else 0
+    fin_layers = min(int(np.ceil(count * (rows[-1] + 2) / fin_rows)) + 1, count) if len(rows) else 0
+    return shell_layers, fin_layers
+
+
+def layer_draws(shell_layers: int, fin_layers: int) -> list[tuple[int, int, bool, bool]]:
+    """The instanced draws of one fur type's layers, in order: (first layer, layer count,
+    with sub-fins, with shells). Layer l of a draw draws its sub-fins, then its shell (the
+    thesis's per-layer order); the layers are split where the shells or the sub-fins run
+    out, so no draw rasterises an empty shell or a sub-fin of no height."""
+    top = max(shell_layers, fin_layers)
+    cuts = sorted({c for c in (0, 1, shell_layers, fin_layers) if c < top} | {top})
+    draws = []
+    for first, end in zip(cuts, cuts[1:]):
+        fins, shells = 1 <= first and end <= fin_layers, end <= shell_layers
+        if fins or shells:
+            draws.append((first, end - first, fins, shells))
+    return draws
 
 
 def roots_texture(ctx, root_alphas: list[np.ndarray]):
@@ -185,9 +231,10 @@ class TypeSetTextures:
     ``normals (S, H, W, 3)``, ``fin (FH, FW, 3)``, ``fin_normals (FH, FW, 3)`` uint8 arrays and
     ``manifest['density']``.
 
-    ``layers`` is how many layers a frame must draw: above the highest shell (and the fin
-    map's highest row) with any alpha every layer is empty, and drawing it would change no
-    pixel (FurMak's hairs reach at most half the stack, table 4.1). ``root_alpha`` (H, W)
+    ``shell_layers`` and ``fin_layers`` are how many layers a frame must draw (see
+    :func:`layer_draws`): above the highest shell (and the fin map's highest row) with any
+    alpha every layer is empty, and drawing it would change no pixel (FurMak's hairs reach
+    at most half the stack, table 4.1); ``layers`` is the larger. ``root_alpha`` (H, W)
     is shell 0's alpha, the skin's pores.
     """
 
@@ -204,7 +251,8 @@ class TypeSetTextures:
         self.shell_count, height, width, _ = shells.shape
         self.size = (width, height)
         self.density = typeset_density(typeset)
-        self.layers = _layers_in_use(shells, fin)
+        self.shell_layers, self.fin_layers = _layers_in_use(shells, fin)
+        self.layers = max(self.shell_layers, self.fin_layers)
         self.root_alpha = shells[0, ..., 2]
         make_current(ctx)
         self.shells = self._array(ctx, shells, fin, mipmaps)
@@ -378,9 +426,9 @@ def render_patch_gl(
         forces = keep(force_texture(ctx, np.asarray(view.wind, dtype=np.float32)[None]))
         indices = keep(ctx.buffer(_QUAD.tobytes()))
         skin_prog = program(ctx, "skin.vert", "skin.frag")
-        fur_prog = program(ctx, "fur.vert", "fur.frag")
-        skin_vao = keep(ctx.vertex_array(skin_prog, [(keep(ctx.buffer(skin_vertices.tobytes())), *SKIN_FORMAT)], indices))
-        fur_vao = keep(ctx.vertex_array(fur_prog, [(keep(ctx.buffer(fur_vertices.tobytes())), *FUR_FORMAT)], indices))
+        fur_prog = program(ctx, "fur.vert", "fur.frag", ("PER_PIXEL",))
+        skin_vao = keep(ctx.vertex_array(skin_prog, [vertex_content(skin_prog, keep(ctx.buffer(skin_vertices.tobytes())), *SKIN_FORMAT)], indices))
+        fur_vao = keep(ctx.vertex_array(fur_prog, [vertex_content(fur_prog, keep(ctx.buffer(fur_vertices.tobytes())), *FUR_FORMAT)], indices))
 
         fbo.use()
         ctx.viewport = (0, 0, *size)
@@ -420,7 +468,9 @@ def render_patch_gl(
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.depth_mask = False
-        fur_vao.render(moderngl.TRIANGLES, instances=textures.layers)
+        set_uniform(fur_prog, "first_layer", 0)
+        if textures.shell_layers:
+            fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers)
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
         return read_rgb(fbo)

@@ -68,6 +68,7 @@ from ._gl import (
     TypeSetTextures,
     check_bend,
     force_texture,
+    layer_draws,
     make_current,
     program,
     read_rgb,
@@ -75,6 +76,7 @@ from ._gl import (
     set_uniform,
     set_weights,
     solid_texture,
+    vertex_content,
 )
 from ._shading import LightingWeights
 
@@ -494,6 +496,7 @@ class ModelRenderer:
         colour_map=None,
         whiskers: Whiskers | None = None,
         dynamics: bool = True,
+        per_pixel_lighting: bool = False,
         mipmaps: bool = False,
         background=(1.0, 1.0, 1.0),
     ):
@@ -524,6 +527,7 @@ class ModelRenderer:
         self.show_skin = self.show_shells = self.show_fins = self.show_whiskers = True
         self.dynamics = bool(dynamics) and _dynamics_available()
         self.floor = False
+        self.per_pixel_lighting = bool(per_pixel_lighting)
         self.last_fin_count = 0
         self._colour_map = _colour_map(ctx, colour_map)
         self._roots = roots_texture(ctx, [t.root_alpha for t in self.textures])
@@ -580,20 +584,21 @@ class ModelRenderer:
 
     def _vao(self, kind: str, k: int = 0):
         """The vertex array of ``kind`` (skin, fur per type, whiskers) for the current
-        program set (full or floor)."""
+        program set (full or floor; fur lit per vertex or per pixel)."""
         fragment = "floor.frag" if self.floor else None
-        key = (kind, k, self.floor)
+        defines = ("PER_PIXEL",) if self.per_pixel_lighting and kind == "fur" else ()
+        key = (kind, k, self.floor, defines)
         if key not in self._vaos:
             ctx = self.ctx
             if kind == "skin":
                 prog = program(ctx, "skin.vert", fragment or "skin.frag")
-                vao = ctx.vertex_array(prog, [(self._skin_vbo, *SKIN_FORMAT)], self._skin_ibo, skip_errors=True)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT)], self._skin_ibo)
             elif kind == "fur":
-                prog = program(ctx, "fur.vert", fragment or "fur.frag")
-                vao = ctx.vertex_array(prog, [(self._fur_vbo, *FUR_FORMAT)], self._type_ibos[k][0], index_element_size=4, skip_errors=True)
+                prog = program(ctx, "fur.vert", fragment or "fur.frag", defines)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._fur_vbo, *FUR_FORMAT)], self._type_ibos[k][0], index_element_size=4)
             else:
                 prog = program(ctx, "whisker.vert", fragment or "whisker.frag")
-                vao = ctx.vertex_array(prog, [(self._whisker_vbo, *Whiskers.FORMAT)], skip_errors=True)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._whisker_vbo, *Whiskers.FORMAT)])
             self._vaos[key] = vao
         return self._vaos[key]
 
@@ -607,7 +612,6 @@ class ModelRenderer:
             self.forces = np.broadcast_to(self.wind, self.geometry.positions.shape).copy()
 
     def _common_uniforms(self, prog, view_projection, eye) -> None:
-        check_bend(self.bend)
         set_uniform(prog, "view_projection", view_projection)
         set_uniform(prog, "eye", eye)
         set_uniform(prog, "light", self.light)
@@ -624,6 +628,7 @@ class ModelRenderer:
 
         ctx = self.ctx
         make_current(ctx)
+        check_bend(self.bend)
         fbo = target if target is not None else self._own_fbo
         if fbo is None:
             raise InvalidInput("render() needs a target framebuffer (or use render_image)")
@@ -671,9 +676,7 @@ class ModelRenderer:
             self.last_fin_count += len(type_fins)
             if len(fin_indices):
                 buffer.write(fin_indices.tobytes(), offset=(fin_room - len(fin_indices)) * 4)
-            first = fin_room - len(fin_indices)
-            count = len(fin_indices) + (shell_count if self.show_shells else 0)
-            if count == 0:
+            if not len(fin_indices) and not (self.show_shells and shell_count):
                 continue
             vao = self._vao("fur", k)
             prog = vao.program
@@ -689,7 +692,12 @@ class ModelRenderer:
             set_uniform(prog, "depth_bias", FUR_DEPTH_BIAS)
             set_uniform(prog, "fur_colour", self.fur_colours[k])
             set_uniform(prog, "density", textures.density)
-            vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=textures.layers)
+            for first_layer, layers, with_fins, with_shells in layer_draws(textures.shell_layers, textures.fin_layers):
+                fin_count = len(fin_indices) if with_fins else 0
+                count = fin_count + (shell_count if with_shells and self.show_shells else 0)
+                if count:
+                    set_uniform(prog, "first_layer", first_layer)
+                    vao.render(moderngl.TRIANGLES, vertices=count, first=fin_room - fin_count, instances=layers)
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
 

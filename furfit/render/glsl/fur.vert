@@ -1,9 +1,18 @@
 #version 330 core
-// Shells and fins of one fur type in ONE instanced draw (instance l = layer l of S):
-// the index buffer holds the sub-fins (sorted far to near) first and the shell triangles
-// after them, so GL draws, layer by layer, the sub-fins below shell l and then shell l --
-// the thesis's per-layer order (ch. 5.2.3, fig. 5.7) without per-shell CPU work.
+// Shells and fins of one fur type in instanced draws (instance i = layer first_layer + i
+// of S): the index buffer holds the sub-fins (sorted far to near) first and the shell
+// triangles after them, so GL draws, layer by layer, the sub-fins below shell l and then
+// shell l -- the thesis's per-layer order (ch. 5.2.3, fig. 5.7) without per-shell CPU work.
+// A type needs one to three such draws (layer_draws in _gl.py): where its shells or its
+// sub-fins run out, the draw is split rather than rasterising empty layers.
 // Bend: eqs. 2.12, 3.14-3.16 through shading.glsl's bend_offset (coefficients a uniform).
+//
+// Two lightings, chosen when the program is linked:
+// * default, the appendix listing's: the light (eqs. 2.1-2.4, 3.3, 3.4, 5.1) is computed
+//   here per vertex with T the bent hair direction, and fur.frag does one shell-map fetch,
+//   the colour multiply and eq. 3.5's alpha test;
+// * PER_PIXEL: T per fragment from the type set's normal map (what the thesis left
+//   unfinished, ch. 5.3.1), the path the fitted patch (render_patch_gl) uses.
 #include "shading.glsl"
 
 uniform mat4 view_projection;
@@ -11,11 +20,18 @@ uniform vec4 eye;        // w = 1: eye position; w = 0: unit direction to an ort
 uniform vec4 light;      // w = 1: light position; w = 0: unit direction to the light
 uniform vec4 bend;       // (a, b, c, d): Wx = a f - b f^2, Hx = 1 - c f - d f^2
 uniform int shells;      // S, the number of shell layers
+uniform int first_layer; // the layer of instance 0 (a draw covers layers first_layer ...)
 uniform float fur_type;  // the type drawn by this pass, 1..3
 uniform sampler2D forces;  // RGB32F, the force on model vertex i at texel (i % width, i / width)
 uniform float depth_bias;  // clip-space nudge towards the eye, so shell 0 passes LEQUAL over the skin
 uniform sampler2D colour_map;  // RGB fur colour over the colour coordinates
 uniform vec3 fur_colour;
+#ifndef PER_PIXEL
+uniform vec3 light_colour;
+uniform float density;   // the type set's density, eq. 3.4
+uniform float exposure;
+uniform LightingWeights weights;
+#endif
 
 in vec3 in_position;    // the skin point
 in vec3 in_direction;   // T, the combed hair direction (unit)
@@ -28,22 +44,27 @@ in float in_type;       // the model vertex's fur type, 0 = bald
 in float in_kind;       // 0 shell vertex, 1 top of a sub-fin, 2 bottom of a sub-fin
 in int in_vertex;       // model vertex index, for the force
 
-out vec3 v_tex;         // (u, v, array layer): shells layer l, fins layer S (the fin map)
+out vec2 v_uv;          // (u, v) in the layer: shells fur uv, fins (x along the fin, height)
+flat out float v_layer; // texture-array layer: shell l, or S (the fin map)
+out vec3 v_state;       // (existence e, height h = layer fraction, fin fade)
+out vec3 v_colour;      // per pixel: fur colour (colour map, read per vertex, ch. 3.2.3) * fur_colour;
+                        // per vertex: that times the light and the exposure
+#ifdef PER_PIXEL
 out vec3 v_tangent_u;
 out vec3 v_tangent_v;
 out vec3 v_hair;        // bent hair direction at this height (eq. 3.16's derivative)
 out vec3 v_to_light;    // unit, per vertex: over one triangle it turns by < 1/50 rad, so the
 out vec3 v_to_eye;      // interpolated vector's length differs from 1 by < 1e-4
-out vec3 v_state;       // (existence e, height h = layer fraction, fin fade)
-out vec3 v_colour;      // fur colour: colour map (read per vertex, ch. 3.2.3) * fur_colour
 flat out float v_fin;
+#endif
 
 void main() {
     int width = textureSize(forces, 0).x;
     vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
-    float fin = in_kind > 0.5 ? 1.0 : 0.0;
+    bool fin = in_kind > 0.5;
+    int layer = gl_InstanceID + first_layer;
     // A sub-fin drawn with layer l spans [(l - 1)/S, l/S]: the fin below shell l (ch. 3.4.3).
-    float u = max(float(gl_InstanceID) - (in_kind > 1.5 ? 1.0 : 0.0), 0.0) / float(shells);
+    float u = max(float(layer) - (in_kind > 1.5 ? 1.0 : 0.0), 0.0) / float(shells);
     vec3 p = in_position + bend_offset(in_direction, wind, u, in_length, bend);
     gl_Position = view_projection * vec4(p, 1.0);
     gl_Position.z -= depth_bias * gl_Position.w;
@@ -51,19 +72,26 @@ void main() {
     vec3 b; float f;
     local_bend(wind, in_direction, b, f);
     vec2 ends = bend_end_point(f, bend);
-    v_hair = bent_hair_direction(in_direction, b, u, ends.x, ends.y);
-    v_tangent_u = in_tangent_u;
-    v_tangent_v = in_tangent_v;
-    v_to_light = safe_normalize(light.w > 0.5 ? light.xyz - p : light.xyz);
-    v_to_eye = safe_normalize(eye.w > 0.5 ? eye.xyz - p : eye.xyz);
-    vec3 V = v_to_eye;
+    vec3 hair = bent_hair_direction(in_direction, b, u, ends.x, ends.y);
+    vec3 L = safe_normalize(light.w > 0.5 ? light.xyz - p : light.xyz);
+    vec3 V = safe_normalize(eye.w > 0.5 ? eye.xyz - p : eye.xyz);
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
-    float fade = fin > 0.5 ? clamp(1.0 - abs(3.0 * dot(in_direction, V)), 0.0, 1.0) : 1.0;
+    float fade = fin ? clamp(1.0 - abs(3.0 * dot(in_direction, V)), 0.0, 1.0) : 1.0;
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
     v_state = vec3(existence, u, fade);
-    v_tex = fin > 0.5 ? vec3(in_fur_uv.x, u, float(shells)) : vec3(in_fur_uv, float(gl_InstanceID));
+    v_uv = fin ? vec2(in_fur_uv.x, u) : in_fur_uv;
+    v_layer = fin ? float(shells) : float(layer);
     // Per vertex: fur colour maps are smooth (the thesis even dropped exact colour mapping,
     // ch. 3.2.3), and a per-fragment read would cost a texture fetch on every shell fragment.
     v_colour = fur_colour * textureLod(colour_map, in_colour_uv, 0.0).rgb;
-    v_fin = fin;
+#ifdef PER_PIXEL
+    v_hair = hair;
+    v_tangent_u = in_tangent_u;
+    v_tangent_v = in_tangent_v;
+    v_to_light = L;
+    v_to_eye = V;
+    v_fin = fin ? 1.0 : 0.0;
+#else
+    v_colour *= fur_light(hair, L, V, u, density, weights, light_colour, fin) * exposure;
+#endif
 }
