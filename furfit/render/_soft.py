@@ -72,7 +72,7 @@ from ._shading import LightingWeights, bent_hair_direction, decode_normal, fur_l
 
 MODES = ("soft", "straight_through")
 #: Default jitter width σ (texels) of the radius and path; docs/soft-renderer.md measures its bias.
-DEFAULT_SIGMA = 0.5
+DEFAULT_SIGMA = 0.1
 #: Default jitter width (hairs) of the count test.
 DEFAULT_COUNT_WIDTH = 1.0
 #: Encoded normal of a texel no hair owns: straight along the hair, (0, 0, 1).
@@ -219,6 +219,17 @@ def soft_shell_maps(
     Returns maps of shape (S, size, size).
     """
     _check_options(settings, sigma, mode, count_width)
+    attempt = None
+    if placement is not None:
+        attempt = jnp.asarray(getattr(placement, "attempt", placement), jnp.int32)
+        if attempt.shape != (settings.max_hairs,):
+            raise InvalidInput(f"placement must give one attempt per hair ({settings.max_hairs},), got shape {attempt.shape}")
+    return _soft_shell_maps(key, params, attempt, settings=settings, sigma=float(sigma), mode=mode, count_width=float(count_width))
+
+
+@functools.partial(jax.jit, static_argnames=("settings", "sigma", "mode", "count_width"))
+def _soft_shell_maps(key, params: FurParams, attempt, *, settings: GeneratorSettings, sigma: float, mode: str, count_width: float) -> SoftMaps:
+    """:func:`soft_shell_maps` after its checks (jitted once per settings and options)."""
     S, N, M = settings.shells, settings.size, settings.max_hairs
     drawn = drawn_shell_count(settings)
     K = window_size(settings, sigma)
@@ -227,13 +238,11 @@ def soft_shell_maps(
     count = jnp.asarray(hair_count(params, M))
     hard_count = jnp.floor(lax.stop_gradient(count) + 1e-3)  # the generator's floor(eq. 4.1), float32-safe
     index = jnp.arange(M, dtype=count.dtype)
-    if placement is None:
+    if attempt is None:
         hairs = jax.tree.map(lambda a: a[0], sample_hairs(key, params, settings=settings, attempts=1))
         present = jnp.ones(M, bool)
     else:
-        attempt = lax.stop_gradient(jnp.asarray(getattr(placement, "attempt", placement), jnp.int32))
-        if attempt.shape != (M,):
-            raise InvalidInput(f"placement must give one attempt per hair ({M},), got shape {attempt.shape}")
+        attempt = lax.stop_gradient(attempt)
         hairs = _select_attempts(sample_hairs(key, params, settings=settings, attempts=settings.retries + 1), jnp.maximum(attempt, 0))
         # −1 below the count: dropped by collision; above it: never requested (its first
         # attempt stands in, so the soft count can still reach it).
@@ -325,7 +334,7 @@ def _scatter(base, shell, start, windows, size: int):
 #: Fill weights of a hair on its disc and on the one and two rings around it: far below
 #: any coverage, so that they decide only texels no hair covers (the 1-NN fill), yet
 #: nonzero, so that the filled values change continuously.
-_FILL_WEIGHTS = (1.0, 1e-3, 1e-6)
+_FILL_WEIGHTS = (1.0, 1e-5, 1e-10)
 
 
 @functools.lru_cache(maxsize=16)
@@ -449,6 +458,7 @@ def sample_wrapped(maps: Float[Array, "shells n n c"], coords: Float[Array, "she
     return top * (1.0 - fy) + bottom * fy
 
 
+@jax.jit
 def render_patch_soft(
     maps: SoftMaps,
     view: PatchView,
@@ -510,9 +520,27 @@ def soft_render_patch(
     bend: BendCoefficients = THESIS_BEND,
     mode: str = "soft",
     sigma: float = DEFAULT_SIGMA,
-    placement: Int[Array, "max_hairs"] | None = None,
+    placement="generator",
 ) -> Float[Array, "h w 3"]:
     """:func:`soft_shell_maps` then :func:`render_patch_soft`: the soft twin of
-    ``render_patch_gl(generate_typeset(key, params, settings=settings), view)``."""
+    ``render_patch_gl(generate_typeset(key, params, settings=settings), view)``.
+
+    ``placement``: ``"generator"`` (default) runs the discrete generator's collision
+    rejection (``place_hairs``) for this key and these parameters first — on concrete
+    values only, as it is numpy work on the host (under ``jit``/``vmap`` pass its
+    ``attempt`` array, computed outside, instead); an attempt array uses that one;
+    ``None`` leaves collisions out (cheaper, biased for dense fur: see
+    ``docs/soft-renderer.md``)."""
+    if isinstance(placement, str):
+        if placement != "generator":
+            raise InvalidInput(f"placement must be 'generator', an attempt array or None, got {placement!r}")
+        if any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((key, params))):
+            raise InvalidInput(
+                "placement='generator' needs a concrete key and parameters; under jit or vmap pass "
+                "placement=place_hairs(key, params, settings=settings).attempt computed outside (or None)"
+            )
+        from ..model._generator import place_hairs
+
+        placement = jnp.asarray(place_hairs(key, params, settings=settings).attempt)
     maps = soft_shell_maps(key, params, settings=settings, sigma=sigma, mode=mode, placement=placement)
     return render_patch_soft(maps, view, weights=weights, bend=bend)

@@ -97,7 +97,7 @@ def measure_bias(
 
     @jax.jit
     def soft_stats_free(key, params):
-        return stat_fn(soft_render_patch(key, params, view, settings=settings, weights=weights, bend=bend, mode=mode, sigma=sigma))
+        return stat_fn(soft_render_patch(key, params, view, settings=settings, weights=weights, bend=bend, mode=mode, sigma=sigma, placement=None))
 
     rows = []
     for point in progress(points) if progress else points:
