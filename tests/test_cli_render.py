@@ -61,6 +61,16 @@ def test_render_patch_writes_png_and_json(fake_fts, tmp_path, capsys):
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
 
 
+def test_render_model_per_pixel_lighting(fake_model, fake_fts, tmp_path, capsys):
+    images = {}
+    for flags in ([], ["--per-pixel"]):
+        out = tmp_path / f"m{len(flags)}.png"
+        assert cli(["render", str(fake_model), "--types", str(fake_fts), "--size", "64x48", *flags, "-o", str(out), "--json"]) == 0
+        images[json.loads(capsys.readouterr().out)["lighting"]] = np.asarray(Image.open(out), np.float64)
+    assert set(images) == {"vertex", "pixel"}
+    assert 0 < np.abs(images["vertex"] - images["pixel"]).mean() < 10  # the same fur, shaded differently
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -137,4 +147,6 @@ def test_bench_viewer_rows(monkeypatch, capsys):
     assert result["renderer"] and result["target_met"] is None
     (row,) = result["rows"]
     assert row["model"] == "sphere" and row["size"] == "48x32" and row["faces"] == 80
-    assert row["fps"] > 0 and row["floor_fps"] > 0 and row["types"] == 3
+    assert row["fps"] > 0 and row["floor_fps"] > 0 and row["types"] == 3 and row["lighting"] == "vertex"
+    assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--per-pixel", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["rows"][0]["lighting"] == "pixel"

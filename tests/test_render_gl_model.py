@@ -236,3 +236,38 @@ def test_renders_on_its_own_context_when_another_is_current(renderer, gl_ctx):
     assert other.error == "GL_NO_ERROR" and gl_ctx.error == "GL_NO_ERROR"
     make_current(gl_ctx)
     gl_ctx.fbo.use()  # what the next user of the context re-binds is still a framebuffer
+
+
+def test_vertex_and_pixel_lighting_differ_only_in_shading(gl_ctx, model):
+    """The default path (lit per vertex, the appendix listing) and per-pixel Kajiya–Kay draw
+    the same fur: unlit (exposure 0) the images are identical (same geometry, alpha test and
+    blending); lit they differ only where fur is; the vertex path never reads the normal
+    maps, the pixel path does, and with flat normal maps (T_pixel = the bent hair direction)
+    the two differ only by interpolating the light across triangles."""
+    images = {}
+    for normals in ("flat", "random"):
+        typesets = [synthetic_typeset(shells=8, size=64, hairs=120, seed=s, normals=normals) for s in range(3)]
+        renderer = ModelRenderer(gl_ctx, model, typesets, dynamics=False, wind=(0.5, 0.2, 0.0))
+        renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, yaw=0.4, pitch=0.3)
+        try:
+            for exposure in (0.0, 1.0):
+                renderer.exposure = exposure
+                for per_pixel in (False, True):
+                    renderer.per_pixel_lighting = per_pixel
+                    images[normals, exposure, per_pixel] = renderer.render_image((128, 96))
+            renderer.show_shells = renderer.show_fins = False
+            images[normals, "skin"] = renderer.render_image((128, 96))
+        finally:
+            renderer.release()
+    for normals in ("flat", "random"):
+        np.testing.assert_array_equal(images[normals, 0.0, False], images[normals, 0.0, True])
+    np.testing.assert_array_equal(images["flat", 1.0, False], images["random", 1.0, False])
+    fur = np.abs(images["flat", 1.0, False] - images["flat", "skin"]).max(axis=-1) > 1.5 / 255
+    assert fur.sum() > 1000
+    mean = {}
+    for normals in ("flat", "random"):
+        difference = np.abs(images[normals, 1.0, False] - images[normals, 1.0, True]).max(axis=-1)
+        assert difference[~fur].max() <= 1.5 / 255  # skin and background alike in both
+        mean[normals] = difference[fur].mean()
+    assert mean["flat"] < 0.01
+    assert mean["random"] > 2.0 * mean["flat"]

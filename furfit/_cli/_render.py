@@ -60,6 +60,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--fps", type=number(1.0, 1000.0), default=30.0, help="model: simulated frames per second (default 30)")
     parser.add_argument("--gif", type=Path, metavar="OUT.gif", help="model: also write the N frames as an animated GIF")
     parser.add_argument("--no-fins", action="store_true", help="model: leave out the fins")
+    parser.add_argument("--per-pixel", action="store_true", help="model: per-pixel lighting from the type sets' normal maps (default: lit per vertex, as the thesis's listing; a patch is always per pixel)")
     parser.add_argument("--exposure", type=number(0.0, 100.0), default=1.0, help="model: multiply the rendered light (default 1)")
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the PNG to write")
 
@@ -205,7 +206,7 @@ def _run_model(args) -> dict:
     width, height = args.size or (640, 480)
     ctx = create_context()
     start = time.perf_counter()
-    renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0))
+    renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0), per_pixel_lighting=args.per_pixel)
     try:
         geometry = renderer.geometry
         yaw, pitch, distance = args.camera or (30.0, 20.0, 3.0)
@@ -242,6 +243,7 @@ def _run_model(args) -> dict:
         "fins": int(fins),
         "types": len(typesets),
         "dynamics": renderer.dynamics,
+        "lighting": "pixel" if renderer.per_pixel_lighting else "vertex",
         "seconds": time.perf_counter() - start,
         "render_seconds_per_frame": render_seconds / len(frames),
     }

@@ -21,7 +21,7 @@ TARGET_FPS, TARGET_FLOOR_SHARE = 25.0, 0.5
 
 _CONTROLS = (
     "controls (full table: docs/viewer.md): left drag rotate, right drag zoom, Ctrl+left drag spin, "
-    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; arrows and "
+    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; P per-pixel lighting; arrows and "
     "PgUp/PgDn wind, G strength, Space calm; R reset camera; E edit mode (click selects a vertex, drag combs, "
     "I/J/K/L comb, C uncomb, right drag or +/- length, 0-3 fur type, [ ] brush); W whisker mode (click adds or "
     "removes, right drag or +/- length); Ctrl+S save; Esc leaves a mode, Esc or Q quits."
@@ -84,6 +84,7 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument("--bunny", type=Path, default=BUNNY, metavar="OBJ", help="the Stanford bunny (skipped when absent)")
     parser.add_argument("--frames", type=number(2, 1000, int), default=8, help="frames per timed round (default 8)")
     parser.add_argument("--rounds", type=number(1, 20, int), default=3, help="timed rounds per mode; the best is kept (default 3)")
+    parser.add_argument("--per-pixel", action="store_true", help="time per-pixel lighting from the normal maps (default: lit per vertex, the viewer's default)")
 
 
 def _bench_typesets(paths):
@@ -134,7 +135,7 @@ def run_bench(args) -> dict:
     models = list(_bench_models(args.bunny))
     bar = progress(total=len(models) * len(SIZES), desc="viewer bench")
     for name, model in models:
-        renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2))
+        renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2), per_pixel_lighting=args.per_pixel)
         try:
             for width, height in SIZES:
                 fbo = renderer.framebuffer((width, height))
@@ -156,6 +157,8 @@ def run_bench(args) -> dict:
                     "faces": int(renderer.geometry.face_count),
                     "shells": renderer.shell_count,
                     "layers_drawn": [t.layers for t in renderer.textures],
+                    "shell_layers": [t.shell_layers for t in renderer.textures],
+                    "lighting": "pixel" if renderer.per_pixel_lighting else "vertex",
                     "types": len(typesets),
                     "fins": int(fins),
                     "dynamics": renderer.dynamics,

@@ -73,6 +73,7 @@ CONTROLS = (
     ("scroll", "all", "zoom (up: closer)"),
     ("B / S / F / V", "all", "toggle base (skin), shells, fins, whiskers"),
     ("D", "all", "toggle dynamics (off: the wind alone bends the fur)"),
+    ("P", "all", "toggle per-pixel lighting from the normal maps (off: lit per vertex, as the thesis's listing)"),
     ("arrows", "all", "wind towards the screen's left/right/top/bottom (again: off)"),
     ("Page Up / Page Down", "all", "wind away from / towards the viewer (again: off)"),
     ("G", "all", f"cycle wind strength {', '.join(f'{s:g}' for s in WIND_STRENGTHS)}"),
@@ -298,7 +299,7 @@ _WIND_KEYS = {
     "PAGE_UP": (0.0, 0.0, -1.0),
     "PAGE_DOWN": (0.0, 0.0, 1.0),
 }
-_TOGGLES = {"B": "show_skin", "S": "show_shells", "F": "show_fins", "V": "show_whiskers", "D": "dynamics"}
+_TOGGLES = {"B": "show_skin", "S": "show_shells", "F": "show_fins", "V": "show_whiskers", "D": "dynamics", "P": "per_pixel_lighting"}
 _COMB_KEYS = {"I": (0.0, -1.0), "J": (-1.0, 0.0), "K": (0.0, 1.0), "L": (1.0, 0.0)}  # screen (dx, dy)
 _TYPE_KEYS = {f"{prefix}_{k}": k for prefix in ("NUMBER", "NUMPAD") for k in range(4)}
 
@@ -415,7 +416,7 @@ class ViewerControls:
             return False
         if name in _TOGGLES:
             setattr(renderer, _TOGGLES[name], not getattr(renderer, _TOGGLES[name]))
-            self.say(f"{_TOGGLES[name].replace('show_', '')} {'on' if getattr(renderer, _TOGGLES[name]) else 'off'}")
+            self.say(f"{_TOGGLES[name].replace('show_', '').replace('_', ' ')} {'on' if getattr(renderer, _TOGGLES[name]) else 'off'}")
             return True
         if name in _WIND_KEYS:
             if self.wind_key == name:
