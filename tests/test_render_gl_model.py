@@ -271,3 +271,28 @@ def test_vertex_and_pixel_lighting_differ_only_in_shading(gl_ctx, model):
         mean[normals] = difference[fur].mean()
     assert mean["flat"] < 0.01
     assert mean["random"] > 2.0 * mean["flat"]
+
+
+def test_empty_layers_are_skipped_without_changing_a_pixel(gl_ctx, model):
+    """Shells above the last one with hair, sub-fins above the fin map's last hair row and
+    the zero-height sub-fins of layer 0 are dropped in the vertex program: the image equals
+    the one that draws every layer."""
+    typesets = [synthetic_typeset(shells=8, size=64, fin_height=16, hairs=120, seed=s) for s in range(3)]
+    for t in typesets:
+        t.shells[5:] = 0  # hair in shells 0..4; the fin map's rows 0..7 reach sub-fin layer 5
+    renderer = ModelRenderer(gl_ctx, model, typesets, wind=(0.6, 0.0, 0.3))
+    try:
+        assert [(t.shell_layers, t.fin_layers, t.layers) for t in renderer.textures] == [(5, 6, 6)] * 3
+        renderer.step(0.1)
+        for per_pixel in (False, True):
+            renderer.per_pixel_lighting = per_pixel
+            for t in renderer.textures:
+                t.shell_layers, t.fin_layers, t.layers = 5, 6, 6
+            used = renderer.render_image((128, 96))
+            for t in renderer.textures:
+                t.shell_layers = t.fin_layers = t.layers = 8
+            everything = renderer.render_image((128, 96))
+            np.testing.assert_array_equal(used, everything)
+            assert renderer.last_fin_count > 0 and changed(used).mean() > 0.1
+    finally:
+        renderer.release()

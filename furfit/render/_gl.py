@@ -165,29 +165,14 @@ def _stretch_fin(fin: np.ndarray, height: int, width: int) -> np.ndarray:
 def _layers_in_use(shells: np.ndarray, fin: np.ndarray) -> tuple[int, int]:
     """(shell layers, fin layers): shells 0 … n−1 hold every shell texel with alpha > 0;
     sub-fins are drawn with layers 1 … m−1 (layer l spans heights [(l − 1)/S, l/S]; layer 0's
-    would have no height) up to the fin map's highest hair row plus one row of bilinear
-    spread. Either is 0 when its map has no hair."""
+    has no height) up to the fin map's highest hair row plus one row of bilinear spread.
+    Either is 0 when its map has no hair."""
     count, fin_rows = shells.shape[0], fin.shape[0]
     filled = np.flatnonzero(shells[..., 2].reshape(count, -1).any(axis=1))
     rows = np.flatnonzero(fin[..., 2].any(axis=1))
     shell_layers = int(filled[-1]) + 1 if len(filled) else 0
     fin_layers = min(int(np.ceil(count * (rows[-1] + 2) / fin_rows)) + 1, count) if len(rows) else 0
     return shell_layers, fin_layers
-
-
-def layer_draws(shell_layers: int, fin_layers: int) -> list[tuple[int, int, bool, bool]]:
-    """The instanced draws of one fur type's layers, in order: (first layer, layer count,
-    with sub-fins, with shells). Layer l of a draw draws its sub-fins, then its shell (the
-    thesis's per-layer order); the layers are split where the shells or the sub-fins run
-    out, so no draw rasterises an empty shell or a sub-fin of no height."""
-    top = max(shell_layers, fin_layers)
-    cuts = sorted({c for c in (0, 1, shell_layers, fin_layers) if c < top} | {top})
-    draws = []
-    for first, end in zip(cuts, cuts[1:]):
-        fins, shells = 1 <= first and end <= fin_layers, end <= shell_layers
-        if fins or shells:
-            draws.append((first, end - first, fins, shells))
-    return draws
 
 
 def roots_texture(ctx, root_alphas: list[np.ndarray]):
@@ -231,11 +216,12 @@ class TypeSetTextures:
     ``normals (S, H, W, 3)``, ``fin (FH, FW, 3)``, ``fin_normals (FH, FW, 3)`` uint8 arrays and
     ``manifest['density']``.
 
-    ``shell_layers`` and ``fin_layers`` are how many layers a frame must draw (see
-    :func:`layer_draws`): above the highest shell (and the fin map's highest row) with any
-    alpha every layer is empty, and drawing it would change no pixel (FurMak's hairs reach
-    at most half the stack, table 4.1); ``layers`` is the larger. ``root_alpha`` (H, W)
-    is shell 0's alpha, the skin's pores.
+    ``shell_layers`` and ``fin_layers`` say which layers a frame must draw (shells
+    0 … shell_layers − 1, sub-fins 1 … fin_layers − 1): above the highest shell (and the fin
+    map's highest row) with any alpha every layer is empty, and drawing it would change no
+    pixel (FurMak's hairs reach at most half the stack, table 4.1); ``layers`` is the
+    larger, the instance count of a type's draw. ``root_alpha`` (H, W) is shell 0's alpha,
+    the skin's pores.
     """
 
     def __init__(self, ctx, typeset, *, mipmaps: bool = False):
@@ -468,7 +454,8 @@ def render_patch_gl(
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.depth_mask = False
-        set_uniform(fur_prog, "first_layer", 0)
+        set_uniform(fur_prog, "shell_layers", textures.shell_layers)
+        set_uniform(fur_prog, "fin_layers", 0)
         if textures.shell_layers:
             fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers)
         ctx.depth_mask = True

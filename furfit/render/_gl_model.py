@@ -68,7 +68,6 @@ from ._gl import (
     TypeSetTextures,
     check_bend,
     force_texture,
-    layer_draws,
     make_current,
     program,
     read_rgb,
@@ -676,7 +675,9 @@ class ModelRenderer:
             self.last_fin_count += len(type_fins)
             if len(fin_indices):
                 buffer.write(fin_indices.tobytes(), offset=(fin_room - len(fin_indices)) * 4)
-            if not len(fin_indices) and not (self.show_shells and shell_count):
+            first = fin_room - len(fin_indices)
+            count = len(fin_indices) + (shell_count if self.show_shells else 0)
+            if count == 0:
                 continue
             vao = self._vao("fur", k)
             prog = vao.program
@@ -692,12 +693,9 @@ class ModelRenderer:
             set_uniform(prog, "depth_bias", FUR_DEPTH_BIAS)
             set_uniform(prog, "fur_colour", self.fur_colours[k])
             set_uniform(prog, "density", textures.density)
-            for first_layer, layers, with_fins, with_shells in layer_draws(textures.shell_layers, textures.fin_layers):
-                fin_count = len(fin_indices) if with_fins else 0
-                count = fin_count + (shell_count if with_shells and self.show_shells else 0)
-                if count:
-                    set_uniform(prog, "first_layer", first_layer)
-                    vao.render(moderngl.TRIANGLES, vertices=count, first=fin_room - fin_count, instances=layers)
+            set_uniform(prog, "shell_layers", textures.shell_layers)
+            set_uniform(prog, "fin_layers", textures.fin_layers)
+            vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=textures.layers)
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
 
