@@ -1,0 +1,185 @@
+"""The gallery and benchmark scripts (``bench/make_gallery.py``, ``bench/run_benchmarks.py``):
+argument checks, dry runs, the page writers and the keep-what-was-there rules, with
+``furfit`` itself replaced by a fake so that nothing slow runs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+
+import pytest
+
+from conftest import REPO
+
+MACHINE = {"date": "2000-01-01 00:00 UTC", "cores": 2, "cpu": "Test CPU", "gl_renderer": "test GL", "python": "3.11", "commit": "abc1234", "load_average": [1.0, 2.0, 3.0]}
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up while it executes
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def gallery():
+    return _load("make_gallery")
+
+
+@pytest.fixture(scope="module")
+def benchmarks():
+    return _load("run_benchmarks")
+
+
+def _fake_furfit(runner, calls, results):
+    """A stand-in for ``_runner.run_furfit``: records argv, writes a PNG where a command
+    would write one, returns ``results[command]`` (a failure when it is an exception)."""
+
+    def run(argv, *, timeout, env=None):
+        from PIL import Image
+
+        calls.append(list(argv))
+        for flag in ("--plot", "--sheet", "-o"):
+            if flag in argv and argv[argv.index(flag) + 1].endswith(".png"):
+                Image.new("RGB", (8, 8), "red").save(argv[argv.index(flag) + 1])
+        result = results.get(argv[0], {})
+        if isinstance(result, Exception):
+            return runner.Outcome(argv, 2, 0.1, None, str(result))
+        return runner.Outcome(argv, 0, 0.1, result, None)
+
+    return run
+
+
+# ---------------------------------------------------------------------- make_gallery
+
+
+def test_gallery_dry_run_lists_every_image(gallery, tmp_path, capsys):
+    assert gallery.main(["--dry-run", "--out", str(tmp_path / "g")]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    names = [step.name for step in gallery.STEPS]
+    assert len(names) == len(set(names)) == len(listed)
+    assert {"typeset-sheet.png", "presets.png", "bend.png", "creature-checker.png", "bunny.png", "wind.png", "turntable.gif"} <= set(names)
+    assert {f"fit-{photo}.png" for photo in gallery.PHOTOS} <= set(names)
+    assert all(line.startswith(str(tmp_path / "g")) for line in listed)
+    assert not (tmp_path / "g").exists()  # a dry run writes nothing
+
+
+def test_gallery_refuses_quick_images_in_the_docs(gallery, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        gallery.parse_args(["--quick"])
+    assert exit_.value.code == 2
+    assert "--quick" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        gallery.parse_args(["--only", "no-such.png"])
+
+
+def test_gallery_run_records_commands_and_keeps_notes(gallery, monkeypatch, tmp_path):
+    calls = []
+    bend = {"shells": 16, "index_base": 1, **{name: {"max_endpoint_error": e} for name, e in (("thesis", 0.02654), ("refit", 0.0112), ("better", 9.2e-5))}}
+    monkeypatch.setattr(gallery, "run_furfit", _fake_furfit(sys.modules["_runner"], calls, {"bend": bend}))
+    monkeypatch.setattr(gallery, "machine", lambda renderer=None: dict(MACHINE, gl_renderer=renderer))
+    out, doc = tmp_path / "g", tmp_path / "g.md"
+    assert gallery.main(["--only", "bend.png", "--out", str(out)]) == 0
+    assert calls == [["bend", "--plot", str((out / "bend.png").resolve())]]
+    text = doc.read_text()
+    assert "![" in text and "(g/bend.png)" in text
+    assert "furfit bend --plot" in text and "thesis 0.027, refit 0.011, better 9.2e-05" in text
+    assert "_Not generated yet._" in text  # the images not asked for
+
+    # A person's note survives the next run; a failing command is reported, not raised.
+    doc.write_text(text.replace("_What this image shows right and wrong: not yet looked at._", "Curves look right.", 1))
+    monkeypatch.setattr(gallery, "run_furfit", _fake_furfit(sys.modules["_runner"], calls, {"bend": RuntimeError("bend broke")}))
+    assert gallery.main(["--only", "bend.png", "--out", str(out)]) == 1
+    text = doc.read_text()
+    assert "Curves look right." in text
+    assert "bend broke" in text
+    assert json.loads((out / "gallery.json").read_text())["images"]["bend.png"]["error"].endswith("bend broke")
+
+
+def test_gallery_budget_shrinks_big_pngs(gallery, tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    ramp = np.linspace(0, 200, 600)[None, :, None] + np.linspace(0, 50, 600)[:, None, None]
+    image = np.clip(ramp + rng.integers(0, 6, (600, 600, 3)), 0, 255).astype(np.uint8)
+    path = tmp_path / "big.png"
+    Image.fromarray(image).save(path)
+    assert path.stat().st_size > gallery.PNG_BUDGET
+    assert gallery.within_budget(path) is not None
+    assert path.stat().st_size <= gallery.PNG_BUDGET
+    assert Image.open(path).size == (600, 600)
+    assert gallery.within_budget(path) is None  # already small: left alone
+
+
+# ---------------------------------------------------------------------- run_benchmarks
+
+
+def test_benchmarks_dry_run_and_bad_arguments(benchmarks, capsys):
+    assert benchmarks.main(["--dry-run", "--args", "fit=--targets 3", "--timeout", "fit=5"]) == 0
+    out = capsys.readouterr().out
+    for name in ("generate", "prepare", "soft", "fit", "viewer"):
+        assert f"furfit bench {name}" in out
+    assert "furfit bench fit --targets 3 --json  (timeout 5 s)" in out
+    assert "bend --index-base 1" in out and "bend --index-base 0" in out
+    for bad in (["--only", "nope"], ["--args", "nope=1"], ["--timeout", "fit=soon"], ["--from-json", "fit=/no/such.json"]):
+        with pytest.raises(SystemExit) as exit_:
+            benchmarks.parse_args(bad)
+        assert exit_.value.code == 2
+
+
+GENERATE = {
+    "first_call_seconds": 2.0,
+    "repeats": 5,
+    "note": "a note",
+    "rows": [{"density": 0.8, "thickness": 0.2, "curliness": 0.2, "seconds": 0.1, "cpu_seconds": 0.05, "fast_seconds": 0.09, "thin_seconds": 0.2, "encode_seconds": 0.1,
+              "hairs_placed": 1032, "hairs_dropped": 0, "thesis_fast_seconds": 1.987, "thesis_complete_seconds": 378}],
+}  # fmt: skip
+BEND = {
+    "shells": 16, "index_base": 1, "fit": "endpoint", "family": "poly", "fit_range": [0.0, 1.0], "samples": 101,
+    "thesis": {"coefficients": {"a": 0.861986, "b": 0.176676, "c": 0.04743, "d": 0.36726}, "max_endpoint_error": 0.0265, "rms_endpoint_error": 0.0103, "max_curve_error": 0.0663, "max_length_error": 0.0078},
+    "refit": {"coefficients": {"a": 0.8982, "b": 0.2222, "c": 0.0318, "d": 0.3705}, "max_endpoint_error": 0.0112, "rms_endpoint_error": 0.0045, "max_curve_error": 0.0649, "max_length_error": 0.0018},
+    "better": {"family": "poly", "coefficients": {"wind": [[0.0] * 4] * 3, "hair": [[0.0] * 4] * 3}, "max_endpoint_error": 9.2e-5, "rms_endpoint_error": 3.7e-5, "max_curve_error": 1.3e-4, "max_length_error": 5.9e-5},
+}  # fmt: skip
+
+
+def test_benchmark_tables_put_the_thesis_beside_ours(benchmarks):
+    generate = "\n".join(benchmarks.format_generate(GENERATE))
+    assert "| 0.8, 0.2, 0.2 | 0.1 | 0.05 | 0.09 | 0.2 | 0.1 | 1032/0 | 1.99 | 378 | 3.78e+03× |" in generate
+    bend = "\n".join(benchmarks.format_bend({"1": BEND}))
+    assert "| thesis (eqs. 3.14/3.15) | 0.8620, 0.1767, 0.0474, 0.3673 | 0.0265 |" in bend
+    assert "| better (poly) | poly: 24 numbers | 9.2e-05 |" in bend
+
+
+def test_benchmarks_run_keeps_other_sections_and_reports_failures(benchmarks, monkeypatch, tmp_path):
+    calls = []
+    monkeypatch.setattr(benchmarks, "machine", lambda renderer=None: dict(MACHINE))
+    monkeypatch.setattr(benchmarks, "run_furfit", _fake_furfit(sys.modules["_runner"], calls, {"bench": GENERATE, "bend": BEND}))
+    page = tmp_path / "b.md"
+    assert benchmarks.main(["--only", "generate", "bend", "--out", str(page)]) == 0
+    assert calls == [["bench", "generate"], ["bend", "--index-base", "1"], ["bend", "--index-base", "0"]]
+    text = page.read_text()
+    assert "furfit bench generate --json" in text and "Test CPU" in text and "378" in text
+    assert "<!-- bench:bend -->" in text and "i = 1..N" in text
+
+    # A later run of another bench keeps these sections; its failure is reported in its own.
+    monkeypatch.setattr(benchmarks, "run_furfit", _fake_furfit(sys.modules["_runner"], calls, {"bench": RuntimeError("viewer: no GL")}))
+    assert benchmarks.main(["--only", "viewer", "--out", str(page)]) == 1
+    text = page.read_text()
+    assert "378" in text and "<!-- bench:bend -->" in text
+    assert "**Failed: viewer: no GL.**" in text
+    assert text.index("bench:generate") < text.index("bench:viewer") < text.index("bench:bend")  # the page's order
+
+
+def test_benchmarks_from_json_and_unknown_layouts(benchmarks, monkeypatch, tmp_path):
+    saved = tmp_path / "fit.json"
+    saved.write_text(json.dumps({"something": "else"}))
+    monkeypatch.setattr(benchmarks, "machine", lambda renderer=None: dict(MACHINE))
+    monkeypatch.setattr(benchmarks, "run_furfit", _fake_furfit(sys.modules["_runner"], [], {}))
+    page = tmp_path / "b.md"
+    assert benchmarks.main(["--only", "prepare", "--from-json", f"fit={saved}", "--out", str(page)]) == 0  # prepare's fake JSON has no rows
+    text = page.read_text()
+    assert f"From a result saved earlier, `{saved}`" in text
+    assert text.count("raw JSON below") == 2 and '"something": "else"' in text
