@@ -30,16 +30,26 @@ Fur types (ch. 3.3, eq. 3.5): a type's pass draws every face and edge with a ver
 that type; existence e is 1 at the type's vertices and 0 elsewhere, interpolated over the
 face, and a texel at layer fraction u is drawn where u ≤ max(2 − 2(1 − e)/d, 0).
 
-Speed (measured on Mesa llvmpipe, 2 cores; ``furfit bench viewer``): fill dominates. Of a
-shell draw's rasterised fragments typically < 10 % survive the alpha test, but llvmpipe runs
-the whole fragment shader for every 8-pixel group, masked (a heavy tail after ``discard``
-or inside an ``if`` costs as much as with none), so ``discard`` saves only the blend; one
-bilinear fetch alone costs ~2.5× a blended constant write. What helps and is exact: layers
-above a type set's last hair are not drawn (``TypeSetTextures.layers``: about 9 of 16 for
-FurMak maps), fins with zero alpha at both ends are not selected, the fur colour map is
-read per vertex, the skin reads all types' pores in one fetch, L and V are normalised per
-vertex, and every drawn triangle is small (llvmpipe sets up ~1 µs per triangle, on one
-thread; culled ones are free).
+Lighting (ch. 5.3): by default as the appendix listing, per vertex: ``fur.vert`` computes
+eqs. 2.1–2.4 with the Lambert and ambient terms, 3.3, 3.4 and 5.1 for T the bent hair
+direction, and ``fur.frag`` does one fetch of the packed (variance, dominance, alpha) shell
+map, the colour multiply and eq. 3.5's alpha test. ``per_pixel_lighting=True`` instead
+lights each fragment with T from the type set's normal map (what the thesis left
+unfinished; the flat patch of ``render_patch_gl`` always does). Both draw the same
+geometry, alpha and blending.
+
+Speed (Mesa llvmpipe, 2 cores; ``furfit bench viewer``, figures in ``docs/viewer.md``):
+fill dominates. Of a shell draw's rasterised fragments < 10 % survive the alpha test, but
+llvmpipe shades every fragment of a covered 8-pixel group, so the cost is per rasterised
+fragment: one bilinear fetch about doubles a blended constant write, and per-pixel
+lighting (a second fetch and the light) doubles it again. What helps and is exact: the
+listing's per-vertex light; layers above a type set's last hair, and layer 0's zero-height
+sub-fins, are clipped away in ``fur.vert`` (``TypeSetTextures.shell_layers``/``fin_layers``:
+about 8 of 16 for FurMak maps) rather than rasterised empty; fins with zero alpha at both
+ends are not selected; the fur colour map is read per vertex and the skin reads all types'
+pores in one fetch. Triangles cost too (llvmpipe sets each up on one thread; culled ones
+pass through the pipeline as well): the bunny's ~13k fins × 8 sub-fin layers × 4 triangles
+make it geometry-bound.
 
 Conventions shared with the flat patch (``render_patch_gl``): shell l at u = l/S (the
 thesis's loop drew map l at (l + 1)/S; furfit keeps shell 0 on the skin so that the model
