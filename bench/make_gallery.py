@@ -127,10 +127,10 @@ class Gallery:
         self.once("creature", lambda: self.furfit("prepare", "--creature", "-o", path))
         return path
 
-    def render(self, model: Path, types: list[Path], output: Path, *, size: str, camera: str = "30,20,3", wind: str | None = None, frames: int = 30) -> Path:
+    def render(self, model: Path, types: list[Path], output: Path, *, size: str, camera: str, light: str | None = None, wind: str | None = None, frames: int = 30) -> Path:
         """A still after ``frames`` frames of dynamics (the fur settles under gravity)."""
         size = "160x120" if self.quick else size
-        flags = ["--wind", wind] if wind else []
+        flags = (["--wind", wind] if wind else []) + ([f"--light={light}"] if light else [])
         self.furfit("render", model, "--types", *types, "--size", size, "--camera", camera, "--frames", str(frames), *flags, "-o", output)
         return output
 
@@ -222,9 +222,13 @@ def _checker(g: Gallery, output: Path) -> str:
 @step("creature.png", "The demo creature with three type sets")
 def _creature(g: Gallery, output: Path) -> str:
     types = g.creature_types()
-    views = [g.render(g.creature(), types, g.work / f"creature-{yaw}.png", size="480x360", camera=f"{yaw},20,3") for yaw in (30, 200)]
+    # The back view is lit from behind too: with the default light (10, 10, 10) it is in shadow.
+    views = [
+        g.render(g.creature(), types, g.work / f"creature-{yaw}.png", size="480x360", camera=f"{yaw},20,2.5", light=light)
+        for yaw, light in ((30, None), (200, "-10,10,-10"))
+    ]
     g.commands.append("# composited side by side by bench/make_gallery.py")
-    side_by_side(views, ["front (yaw 30°)", "back (yaw 200°)"], output)
+    side_by_side(views, ["front (yaw 30°)", "back (yaw 200°, light behind)"], output)
     return (
         f"Body: rabbit preset; tail: d {TAIL[0]}, t {TAIL[1]}, c {TAIL[2]}; inner ears: d {EARS[0]}, t {EARS[1]}, c {EARS[2]} "
         "(the variants `furfit demo` derives from its fitted fur); 30 frames of dynamics at rest, 16 shells, fins, whiskers."
@@ -234,7 +238,7 @@ def _creature(g: Gallery, output: Path) -> str:
 @step("creature-furs.png", "One creature, three body furs")
 def _furs(g: Gallery, output: Path) -> str:
     bodies = ("rabbit", "border-collie", "synthetic")
-    stills = [g.render(g.creature(), g.creature_types(body), g.work / f"furs-{body}.png", size="320x240", camera="40,15,2.6") for body in bodies]
+    stills = [g.render(g.creature(), g.creature_types(body), g.work / f"furs-{body}.png", size="320x240", camera="40,15,2.5") for body in bodies]
     g.commands.append("# composited side by side by bench/make_gallery.py")
     side_by_side(stills, list(bodies), output)
     return "Fur type 1 (the body) from three presets; tail and ears as above."
@@ -262,10 +266,27 @@ def _heights(obj: Path, fractions: tuple[float, ...]) -> list[float]:
 @step("wind.png", "Wind off and on (dynamics, eqs. 3.7–3.13, and the bend, eqs. 3.14–3.16)")
 def _wind(g: Gallery, output: Path) -> str:
     types = g.creature_types()
-    pair = [g.render(g.creature(), types, g.work / f"wind-{label}.png", size="400x300", camera="90,10,2.2", wind=wind, frames=45) for label, wind in (("off", None), ("on", "3,0,0"))]
-    g.commands.append("# composited side by side by bench/make_gallery.py")
-    side_by_side(pair, ["no wind", "wind 3,0,0 (towards +x)"], output)
-    return "The creature from its side after 45 frames (1.5 s) of dynamics, without and with a world-space wind of 3 (gravity is about 0.45)."
+    # Seen from +x, world +z is the screen's left: this wind blows from the tail to the head,
+    # against the comb, where the change is largest.
+    pair = [g.render(g.creature(), types, g.work / f"wind-{label}.png", size="400x300", camera="90,10,2.6", wind=wind, frames=45) for label, wind in (("off", None), ("on", "0,0,3"))]
+    difference = g.work / "wind-difference.png"
+    _difference(*pair, difference, gain=4)
+    g.commands.append("# composited side by side, with |on − off| × 4 (inverted) as the third panel, by bench/make_gallery.py")
+    side_by_side([*pair, difference], ["no wind", "wind 0,0,3 (towards the head)", "difference x 4"], output)
+    return (
+        "The creature from its side after 45 frames (1.5 s) of dynamics, without and with a world-space wind of 3 "
+        "towards the head (gravity is about 0.45); the third panel shows where the two differ (darker: more)."
+    )
+
+
+def _difference(first: Path, second: Path, output: Path, *, gain: float) -> None:
+    """|second − first| × gain per pixel, inverted so that no change is white."""
+    import numpy as np
+    from PIL import Image
+
+    a, b = (np.asarray(Image.open(path).convert("RGB"), dtype=np.float32) for path in (first, second))
+    change = np.clip(np.abs(b - a).max(axis=2) * gain, 0, 255)
+    save_png(Image.fromarray((255 - change).astype(np.uint8)).convert("RGB"), output)
 
 
 @step("turntable.gif", "A turntable (the renderer's API)")
@@ -275,7 +296,7 @@ def _turntable(g: Gallery, output: Path) -> str:
     model = g.creature()
     g.commands.append(
         f"# python: ModelRenderer(create_context(), load_fo('work/creature.fo'), [load_typeset(p) for p in ({', '.join(repr(_relative_work(g, p)) for p in types)})]),"
-        f" camera = OrbitCamera.framing(center, radius, yaw=2πk/{frames}, pitch=15°, distance=3), step(1/12 s), render_image({size[0]}, {size[1]}); {frames} frames at 12 fps"
+        f" camera = OrbitCamera.framing(center, radius, yaw=2πk/{frames}, pitch=15°, distance=2.4), step(1/12 s), render_image({size[0]}, {size[1]}); {frames} frames at 12 fps"
     )
     g.renderer = g.seen_renderer = _turntable_gif(model, types, output, frames=frames, size=size)
     return f"{frames} frames, {size[0]}×{size[1]}, one turn with dynamics on (the fur swings as the camera moves: the thesis's view-space movement force)."
@@ -302,7 +323,7 @@ def _turntable_gif(model_path: Path, type_paths: list[Path], output: Path, *, fr
         images = []
         for index in range(frames):
             geometry = renderer.geometry
-            renderer.camera = OrbitCamera.framing(geometry.center, geometry.radius, yaw=2 * math.pi * index / frames + 0.5, pitch=math.radians(15), distance=3.0)
+            renderer.camera = OrbitCamera.framing(geometry.center, geometry.radius, yaw=2 * math.pi * index / frames + 0.5, pitch=math.radians(15), distance=2.4)
             renderer.step(1.0 / 12.0)
             images.append(Image.fromarray(np.round(np.clip(renderer.render_image(size), 0, 1) * 255).astype(np.uint8)))
     finally:

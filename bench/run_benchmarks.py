@@ -56,7 +56,7 @@ def ratio(slow: float | None, fast: float | None) -> str | None:
     if not slow or not fast:
         return None
     value = slow / fast
-    return f"{value:.3g}×"
+    return f"{value:,.0f}×" if value >= 100 else f"{value:.3g}×"
 
 
 # ---------------------------------------------------------------------- formatters
@@ -129,11 +129,11 @@ def format_soft(result: dict) -> list[str]:
             f"(|z|) of the fitter's {result.get('statistics', '?')} statistics, {result.get('seeds')} seeds a side: "
             f"mean |z| {result['bias_mean_z']:.3g}, max |z| {result['bias_max_z']:.3g}.",
             "",
-            *table(["d, t, c", "mean |z|", "max |z|", "worst statistic"], bias),
+            *table(["d, t, c", r"mean \|z\|", r"max \|z\|", "worst statistic"], bias),
             "",
             "The statistics with the largest mean |z| over the grid:",
             "",
-            *table(["statistic", "mean |z|", "max |z|"], worst),
+            *table(["statistic", r"mean \|z\|", r"max \|z\|"], worst),
         ]
     return [*lines, "", "Thesis: none; the thesis had no differentiable renderer (its fits were made by hand, ch. 6.2.1)."]
 
@@ -163,7 +163,7 @@ def format_fit(result: dict) -> list[str]:
 def format_viewer(result: dict) -> list[str]:
     rows = [
         [r["model"], r["size"], f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"], r["floor_share"], r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"],
-         "15–25 (6 at worst)" if r["model"] == "stanford bunny" and r["size"] == "1280x960" else None]
+         _thesis_fps(r)]
         for r in result["rows"]
     ]  # fmt: skip
     target = result.get("target", {})
@@ -180,6 +180,14 @@ def format_viewer(result: dict) -> list[str]:
         "Radeon 9600XT GPU (6 fps at worst), and aimed at ≥ 30 fps for a 1,000-polygon model. Ours is a software "
         "rasteriser (Mesa llvmpipe) on shared CPU cores, not a GPU: the rows compare the work, not the hardware.",
     ]
+
+
+def _thesis_fps(row: dict) -> str | None:
+    """The thesis's frame rate for a bench row: its bunny at 1280×960, or its target for
+    a model of about 1,000 polygons."""
+    if row["model"] == "stanford bunny":
+        return "15–25 (6 at worst)" if row["size"] == "1280x960" else None
+    return "target ≥ 30 (1,000 polygons)" if row["faces"] < 5000 else None
 
 
 def format_bend(results: dict) -> list[str]:
@@ -279,7 +287,7 @@ def section(bench: Bench, result: dict | None, commands: list[str], error: str |
             *commands,
             "```",
             "",
-            f"Run {info['date']} on: {machine_line({**info, 'load_average': timing.get('load_before', info['load_average'])})}; "
+            f"Ran on: {machine_line({**info, 'load_average': timing.get('load_before', info['load_average'])})}; "
             f"load average after: {after or '—'}; {timing.get('seconds', 0):.0f} s in all.",
             "",
         ]

@@ -147,7 +147,7 @@ BEND = {
 
 def test_benchmark_tables_put_the_thesis_beside_ours(benchmarks):
     generate = "\n".join(benchmarks.format_generate(GENERATE))
-    assert "| 0.8, 0.2, 0.2 | 0.1 | 0.05 | 0.09 | 0.2 | 0.1 | 1032/0 | 1.99 | 378 | 3.78e+03× |" in generate
+    assert "| 0.8, 0.2, 0.2 | 0.1 | 0.05 | 0.09 | 0.2 | 0.1 | 1032/0 | 1.99 | 378 | 3,780× |" in generate
     bend = "\n".join(benchmarks.format_bend({"1": BEND}))
     assert "| thesis (eqs. 3.14/3.15) | 0.8620, 0.1767, 0.0474, 0.3673 | 0.0265 |" in bend
     assert "| better (poly) | poly: 24 numbers | 9.2e-05 |" in bend
