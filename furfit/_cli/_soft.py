@@ -27,6 +27,7 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument("--no-collisions", action="store_true", help="leave collisions out of the soft side (no placement from the generator)")
     parser.add_argument("--compare-collisions", action="store_true", help="also measure the bias without collisions")
     parser.add_argument("--independent", action="store_true", help="soft seeds independent of the GL seeds (default: the same keys)")
+    parser.add_argument("--null", action="store_true", help="calibration: GL renders of independent seeds in the soft renderer's place (what seed noise alone gives)")
     parser.add_argument("--repeats", type=number(1, 1000, int), default=10, metavar="N", help="timed value-and-gradient runs; the median is reported (default 10)")
     parser.add_argument("--size", type=number(16, 4096, int), default=256, metavar="PX", help="shell map size (default 256)")
     parser.add_argument("--image", type=number(16, 2048, int), default=128, metavar="PX", help="rendered patch size (default 128)")
@@ -110,7 +111,8 @@ def run_bench(args: argparse.Namespace) -> dict:
         "sigma": sigma,
         "collisions": not args.no_collisions,
         "seeds": args.seeds,
-        "independent_seeds": args.independent,
+        "independent_seeds": args.independent or args.null,
+        "null": args.null,
         "settings": {"size": settings.size, "shells": settings.shells, "max_hairs": settings.max_hairs},
         "image": [view.height, view.width],
         "device": str(jax.devices()[0]),
@@ -125,7 +127,7 @@ def run_bench(args: argparse.Namespace) -> dict:
             runs.append((args.no_collisions, "_without_collisions" if not args.no_collisions else "_with_collisions"))
         for collisions, suffix in runs:
             bar = lambda grid: progress(grid, total=len(grid), desc=f"bench soft{suffix.replace('_', ' ')}", enabled=not args.json)  # noqa: E731
-            rows, names = measure_bias(points, seeds=args.seeds, settings=settings, view=view, mode=args.mode, sigma=sigma, collisions=collisions, independent=args.independent, progress=bar)
+            rows, names = measure_bias(points, seeds=args.seeds, settings=settings, view=view, mode=args.mode, sigma=sigma, collisions=collisions, independent=args.independent, null=args.null, progress=bar)
             report = bias_report(rows, names)
             result.update({f"{key}{suffix}": value for key, value in report.items()})
         result["statistics"] = len(names)

@@ -34,15 +34,24 @@ discrete generator's own rejection, a constant under the gradient) every hair us
 attempt the discrete generator accepted and dropped hairs are absent.
 ``docs/soft-renderer.md`` measures both.
 
-Variance, dominance and normals take the value of each texel's *owner*: the hair covering
-it, else the hair with the nearest covered texel (the generator's "complete" 1-NN fill,
-which matters because bilinear sampling mixes edge texels with their neighbours). Owners
-are piecewise constant; values flow through them (dominance through the count, normals
-through curliness and thickness) and alpha carries the coverage gradients.
+Variance, dominance and the normal map take the values of the texel's nearest hair, as
+the generator's "complete" 1-NN fill does (it matters: bilinear sampling mixes edge
+texels with their empty neighbours). To keep them continuous, each hair spreads its
+values with weight 1 on its disc and 10⁻⁵, 10⁻¹⁰ on the one and two rings around it,
+and each texel takes the weighted mean: the covering hair, else the nearest (equidistant
+hairs are averaged where the generator picks one — the image is linear in the variance,
+so on average alike). The normal map holds the generator's hair direction (the path's
+shift from the shell below against ``settings.stack_height / S``, fig. 4.4).
 
-Memory is bounded: each hair splats a K × K window per shell (K = 2⌊R_max + σ/2⌋ + 4; 14 at
-the thesis's 6-texel radius), never a pixels × hairs × shells tensor; shells above the
-longest possible hair (``settings.length_range``) are empty and skipped.
+Memory is bounded: each (hair, shell) entry splats a K × K window (K = 2⌊R_max + σ/2⌋ + 4;
+12 at the thesis's 6-texel radius and σ = 0.1), never a pixels × hairs × shells tensor;
+shells above the longest possible hair (``settings.length_range``) are empty and skipped,
+and shell l only visits the hairs long enough to reach it (a key-only subset, taken
+longest first up to a static capacity, see ``_entry_capacities``). The disc of an entry
+is two rows of a small table (full rings and the one partial ring) blended with its
+copies moved by a lattice step. XLA:CPU fuses cheap-looking producers into every consumer
+and into its serial scatter loop; the code materialises intermediates at those points
+(``_materialise``), which made it several times faster.
 
 ``mode="straight_through"``: the forward pass is the discrete rule (σ → 0, hard count), the
 backward pass that of ``"soft"`` — the maps then equal the discrete generator's for the
@@ -502,11 +511,18 @@ def render_patch_soft(
     # Shell 0 lies on the skin (u = 0), so its texel coordinates are the skin's.
     skin = jnp.asarray(view.skin_colour) * skin_light(jnp.array([0.0, 0.0, 1.0], alpha.dtype), L, alpha[0], weights) * view.exposure
 
+    return composite(skin, alpha, fur)
+
+
+def composite(base: Float[Array, "h w 3"], alpha: Float[Array, "shells h w"], fur: Float[Array, "shells h w 3"]) -> Float[Array, "h w 3"]:
+    """Layers blended innermost to outermost over ``base`` with SRC_ALPHA,
+    ONE_MINUS_SRC_ALPHA in float, then clipped to [0, 1] (the GL read-back)."""
+
     def over(colour, layer):
         a, rgb = layer
         return a[..., None] * rgb + (1.0 - a[..., None]) * colour, None
 
-    colour, _ = lax.scan(over, skin, (alpha, fur))
+    colour, _ = lax.scan(over, base, (alpha, fur))
     return jnp.clip(colour, 0.0, 1.0)
 
 

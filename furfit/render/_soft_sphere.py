@@ -30,12 +30,11 @@ import math
 
 import equinox as eqx
 import jax.numpy as jnp
-from jax import lax
 from jaxtyping import Array, Float
 
 from .._errors import InvalidInput
 from ._shading import LightingWeights, decode_normal, fur_light, hair_tangent, normalize, skin_light
-from ._soft import SoftMaps, sample_wrapped
+from ._soft import SoftMaps, composite, sample_wrapped
 
 
 class SphereView(eqx.Module):
@@ -128,9 +127,4 @@ def render_sphere_soft(
     skin = jnp.asarray(view.skin_colour) * skin_light(skin_normal, L, alpha[0], weights) * view.exposure
     start = jnp.where(skin_hit[..., None], skin, jnp.asarray(view.background, dtype))
 
-    def over(colour, layer):
-        a, rgb = layer
-        return a[..., None] * rgb + (1.0 - a[..., None]) * colour, None
-
-    colour, _ = lax.scan(over, start, (alpha, fur))
-    return jnp.clip(colour, 0.0, 1.0)
+    return composite(start, alpha, fur)
