@@ -231,6 +231,24 @@ def texture_statistics(
     }
 
 
+def shading_statistics(image: Float[Array, "h w 3"], *, blocks: int = 4) -> Float[Array, "n"]:
+    """Mean RGB of each of ``blocks`` × ``blocks`` equal blocks of ``image``, flattened
+    (row-major, then channel): the image's absolute brightness and its smooth shading,
+    which the texture statistics deliberately ignore. Fitting lighting weights needs
+    them; on a furry sphere they trace the shading over the normals. A partial last block
+    row/column is dropped."""
+    _check_image(image)
+    h, w, _ = image.shape
+    bh, bw = h // blocks, w // blocks
+    cropped = jnp.asarray(image, jnp.float32)[: bh * blocks, : bw * blocks]
+    return jnp.mean(cropped.reshape(blocks, bh, blocks, bw, 3), axis=(1, 3)).reshape(-1)
+
+
+def shading_names(*, blocks: int = 4) -> tuple[tuple[str, str], ...]:
+    """(group, name) of each entry of :func:`shading_statistics`."""
+    return tuple(("shading", f"block{i}_{j}_{c}") for i in range(blocks) for j in range(blocks) for c in "rgb")
+
+
 def flatten_statistics(stats: dict[str, Float[Array, "_"]]) -> Float[Array, "n"]:
     """Concatenate the groups of :func:`texture_statistics` in :data:`GROUPS` order
     (leading batch axes are kept)."""
@@ -261,23 +279,29 @@ def statistic_names(
 def group_index(names: tuple[tuple[str, str], ...] | None = None) -> np.ndarray:
     """Index into :data:`GROUPS` of each flattened statistic (numpy int array)."""
     names = statistic_names() if names is None else names
-    return np.array([GROUPS.index(group) for group, _ in names])
+    known = GROUPS + ("shading",)
+    return np.array([known.index(group) for group, _ in names])
 
 
 def statistic_scales(
     samples: Float[Array, "points seeds n"],
     *,
+    spread_samples: Float[Array, "m n"] | None = None,
     groups: np.ndarray | None = None,
-    floor: float = 0.1,
+    noise_floor: float = 0.5,
+    spread_floor: float = 0.02,
 ) -> Float[Array, "n"]:
     """Per-statistic scales for the residuals, from statistics of generator samples:
     ``samples[p, s]`` = statistics of the render of parameter point ``p`` with seed ``s``.
 
-    Each scale is sqrt(noise² + (floor · spread_g)²): ``noise`` the seed-to-seed standard
-    deviation (pooled over points; needs seeds ≥ 2) and ``spread_g`` the median, over the
-    statistic's group, of the statistics' spread across all points. The floor keeps
-    statistics with (near) zero noise — for instance dark quantiles of background-only
-    images — from dominating, and puts every group on its own parameter-driven scale.
+    Each scale is sqrt(noise² + (noise_floor · noise_g)² + (spread_floor · spread_g)²):
+    ``noise`` the statistic's seed-to-seed standard deviation (pooled over points; needs
+    seeds ≥ 2), ``noise_g`` the median noise of its group and ``spread_g`` the median,
+    over its group, of the statistics' spread across all points (or across
+    ``spread_samples``, statistics at other parameter points, when given). So each
+    residual is in units of seed-to-seed noise — the weights of a per-seed (diagonal)
+    covariance — and the two floors keep statistics with (near) zero noise, such as the
+    dark quantiles of an image that is mostly background, from dominating the loss.
     """
     samples = jnp.asarray(samples)
     if samples.ndim != 3 or samples.shape[1] < 2:
@@ -286,9 +310,12 @@ def statistic_scales(
     if groups.shape != (samples.shape[-1],):
         raise InvalidInput(f"groups must give one group per statistic ({samples.shape[-1]}), got shape {groups.shape}")
     noise = jnp.sqrt(jnp.mean(jnp.var(samples, axis=1, ddof=1), axis=0))
-    spread = jnp.std(samples.reshape(-1, samples.shape[-1]), axis=0)
+    pool = samples.reshape(-1, samples.shape[-1]) if spread_samples is None else jnp.asarray(spread_samples)
+    spread = jnp.std(pool, axis=0)
+    group_noise = jnp.zeros_like(noise)
     group_spread = jnp.zeros_like(spread)
     for g in np.unique(groups):
-        member = groups == g
-        group_spread = jnp.where(jnp.asarray(member), jnp.median(spread[member]), group_spread)
-    return jnp.sqrt(noise**2 + (floor * group_spread) ** 2 + 1e-12)
+        member = jnp.asarray(groups == g)
+        group_noise = jnp.where(member, jnp.median(noise[groups == g]), group_noise)
+        group_spread = jnp.where(member, jnp.median(spread[groups == g]), group_spread)
+    return jnp.sqrt(noise**2 + (noise_floor * group_noise) ** 2 + (spread_floor * group_spread) ** 2 + 1e-12)

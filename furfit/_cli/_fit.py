@@ -1,0 +1,234 @@
+"""``furfit fit PHOTO… -o OUTDIR`` (fit fur to photos) and ``furfit bench fit`` (the
+no-inverse-crime validation of issue 6)."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import time
+from pathlib import Path
+
+from .._errors import InvalidInput
+from ._common import add_command, number, progress
+
+#: Image file suffixes taken from a folder given to ``furfit fit DIR``.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".gif", ".webp")
+
+
+def _crop(text: str) -> tuple[int, int, int, int]:
+    try:
+        values = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,W,H (four integers), got {text!r}") from None
+    if len(values) != 4 or values[0] < 0 or values[1] < 0 or values[2] <= 0 or values[3] <= 0:
+        raise argparse.ArgumentTypeError(f"expected X,Y,W,H with X, Y >= 0 and W, H > 0, got {text!r}")
+    return values
+
+
+def _fix(text: str) -> tuple[str, object]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE (e.g. pixels_per_texel=0.3 or fur_colour=0.8,0.6,0.4), got {text!r}")
+    try:
+        numbers = [float(part) for part in value.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--fix {name}: expected a number or comma-separated numbers, got {value!r}") from None
+    return name.strip(), numbers[0] if len(numbers) == 1 else numbers
+
+
+def _add_fit_options(parser) -> None:
+    parser.add_argument("--starts", type=number(1, 64, int), default=3, metavar="K", help="refined starts, the screen's best K (default 3)")
+    parser.add_argument("--screen", type=number(0, 4096, int), default=32, metavar="N", help="quasi-random screen points (default 32)")
+    parser.add_argument("--steps", type=number(1, 1000, int), default=6, metavar="N", help="Levenberg-Marquardt steps per round (default 6)")
+    parser.add_argument("--rounds", type=number(1, 20, int), default=2, metavar="N", help="rounds, collisions re-placed before each (default 2)")
+    parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
+    parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
+
+
+def add_parser(subparsers) -> None:
+    parser = add_command(
+        subparsers, "fit", run, help="fit density, thickness, curliness (and colour, lighting) to fur photos",
+        description="Fit the fur generator's parameters to photos of fur by matching texture statistics of the "
+        "soft renderer's flat patch (docs/fitting.md). Writes fitted.json, fitted.fts, render.png, compare.png and "
+        "loss.png into OUTDIR (one sub-folder per photo when there are several).",
+    )  # fmt: skip
+    parser.add_argument("photos", nargs="+", type=Path, metavar="PHOTO", help="photo files, or folders whose images are all fitted")
+    parser.add_argument("--crop", type=_crop, metavar="X,Y,W,H", help="fit only this rectangle of each photo (pixels)")
+    parser.add_argument("--what", choices=("fur", "lighting", "all"), default="fur", help="fur parameters and nuisance (default), lighting weights, or both")
+    parser.add_argument("--fix", type=_fix, action="append", default=[], metavar="NAME=VALUE", help="hold a parameter (repeatable), e.g. pixels_per_texel=0.3, comb_tilt=1.2, fur_colour=0.8,0.6,0.4")
+    parser.add_argument("--fit-view", action="store_true", help="also fit the view elevation (otherwise the patch view's 0.6 rad)")
+    _add_fit_options(parser)
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR", help="folder to write (replaced atomically)")
+
+
+def add_bench(bench_subparsers) -> None:
+    parser = add_command(
+        bench_subparsers, "fit", run_bench, help="validate the fitter on discrete-generator + GL targets (no inverse crime)",
+        description="Fit >= 27 targets made by the discrete generator and the GL renderer with seeds the fitter never "
+        "sees, (d, t, c) on a 3x3x3 grid over [0.2, 0.9]^3; print the error per parameter, the share within 0.05, the "
+        "fitted loss over the seed-to-seed noise floor and the seconds per fit.",
+    )  # fmt: skip
+    parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
+    parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours) instead of giving their true values")
+    parser.add_argument("--lighting", action="store_true", help="also validate the lighting-weight fit on furry-sphere targets")
+    _add_fit_options(parser)
+
+
+# ----------------------------------------------------------------------------- furfit fit
+
+
+def _photo_paths(paths: list[Path]) -> list[Path]:
+    found: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            images = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+            if not images:
+                raise InvalidInput(f"{path}: folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            found += images
+        else:
+            found.append(path)
+    return found
+
+
+def _options(args) -> dict:
+    return dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, fit_size=args.fit_size)
+
+
+def _folder_names(paths: list[Path]) -> list[str]:
+    names, seen = [], {}
+    for path in paths:
+        stem = path.stem or "photo"
+        seen[stem] = seen.get(stem, 0) + 1
+        names.append(stem if seen[stem] == 1 else f"{stem}-{seen[stem]}")
+    return names
+
+
+def run(args) -> dict:
+    import jax
+
+    from .._images import load_image
+    from .._io import atomic_directory, check_readable
+    from ..fit import _photo
+    from ..render import create_context
+
+    paths = _photo_paths(args.photos)
+    if args.output.exists() and not args.output.is_dir():
+        raise InvalidInput(f"cannot write folder {args.output}: a file of that name exists")
+    # Every input is read and checked before any fitting, and GL before any writing.
+    crops = [_photo.crop_image(load_image(check_readable(path, what="photo"), min_size=16), args.crop) for path in paths]
+    fixed = dict(args.fix)
+    ctx = create_context()
+    bar = progress(total=len(crops) * (args.rounds + 2), desc="fit", enabled=not args.json)
+
+    def report(stage, done, total):
+        bar.set_postfix_str(stage)
+        bar.update(1 if stage != "prepare" else 0)
+
+    try:
+        results = _photo.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, progress=report, **_options(args))
+        bar.set_postfix_str("writing")
+        with atomic_directory(args.output) as folder:
+            names = _folder_names(paths)
+            summaries = []
+            for path, crop, result, name in zip(paths, crops, results, names):
+                out = folder if len(results) == 1 else folder / name
+                out.mkdir(exist_ok=True)
+                summary = write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
+                summaries.append(summary)
+    finally:
+        bar.close()
+    if len(summaries) == 1:
+        return {**summaries[0], "output": str(args.output)}
+    return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "fits": summaries}
+
+
+def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, crop_box=None) -> dict:
+    """Write ``fitted.json``, ``fitted.fts``, ``render.png``, ``compare.png`` and
+    ``loss.png`` of ``result`` (a :class:`~furfit.fit.FitResult` for ``photo``, the crop
+    it was fitted to) into ``folder``; returns the JSON summary."""
+    import json
+
+    import numpy as np
+
+    from .._images import save_png
+    from .._io import write_text_atomic
+    from ..fit import _photo
+    from ..model import generate_typeset, save_typeset
+
+    typeset = generate_typeset(seed, result.params, settings=result.problem.settings)
+    save_typeset(typeset, folder / "fitted.fts")
+    gl = _photo.gl_render(typeset, result, ctx=ctx)
+    soft = _photo.soft_render(result)
+    save_png(folder / "render.png", gl)
+    save_png(folder / "compare.png", side_by_side([photo, soft, gl]))
+    from .._io import write_bytes_atomic
+
+    write_bytes_atomic(folder / "loss.png", loss_figure(result))
+    summary = result.as_dict()
+    summary.update(photo=None if source is None else str(source), crop=None if crop_box is None else list(crop_box), typeset_seed=seed)
+    write_text_atomic(folder / "fitted.json", json.dumps(summary, indent=2, default=lambda v: np.asarray(v).tolist()))
+    return summary
+
+
+def side_by_side(images, gap: int = 4):
+    """Images of equal height, left to right with a white ``gap``-pixel border."""
+    import numpy as np
+
+    height = max(image.shape[0] for image in images)
+    parts = []
+    for image in images:
+        padded = np.ones((height, image.shape[1], 3), np.float32)
+        padded[: image.shape[0]] = np.clip(image, 0, 1)
+        parts += [padded, np.ones((height, gap, 3), np.float32)]
+    return np.concatenate(parts[:-1], axis=1)
+
+
+def loss_figure(result) -> bytes:
+    """PNG bytes: the loss along each fitted fur parameter through the fit (1-D slices,
+    the fit's hair pools and collision outcome held) and the residual RMS per group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..fit import _photo
+
+    slices = _photo.loss_slices(result)
+    groups = result.as_dict()["residual_rms_by_group"]
+    fig, axes = plt.subplots(1, len(slices) + 1, figsize=(3.2 * (len(slices) + 1), 2.8), dpi=100)
+    for ax, (name, (values, losses)) in zip(axes, slices.items()):
+        ax.plot(values, losses, "o-", ms=3)
+        ax.axvline(result.values[name], color="k", lw=0.8, ls="--")
+        ax.set_xlabel(name)
+        ax.set_ylabel("loss (mean r²)")
+    ax = axes[-1]
+    ax.barh(list(groups), list(groups.values()))
+    ax.set_xlabel("residual RMS")
+    ax.set_title(f"loss {result.loss:.3g}, {result.result}", fontsize=8)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+# ----------------------------------------------------------------------------- bench fit
+
+
+def run_bench(args) -> dict:
+    from ..fit import _identify
+
+    t0 = time.perf_counter()
+    bar = progress(total=None, desc="bench fit", enabled=not args.json)
+    try:
+        table = _identify.validate(
+            count=args.targets, nuisance=args.nuisance, progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args), seed=args.seed,
+        )
+        if args.lighting:
+            table["lighting"] = _identify.validate_lighting(progress=lambda stage, done, total: bar.set_postfix_str(f"lighting {stage} {done}/{total}"))
+    finally:
+        bar.close()
+    table["bench_seconds"] = time.perf_counter() - t0
+    if not args.json:
+        print(_identify.format_table(table))
+    return table

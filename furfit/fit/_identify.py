@@ -1,0 +1,203 @@
+"""Validation of the photo fitter without inverse crime, and what its statistics identify.
+
+Targets are made by the DISCRETE generator (``generate_typeset``) through the GL renderer
+(``render_patch_gl``) with seeds the fitter never sees; the fitter only ever renders with
+the soft renderer and its own key. :func:`validate` runs ``furfit bench fit``;
+:func:`identifiability` reports, from the Jacobian of the normalised statistics, which
+parameters one view pins down (condition numbers and Cramér–Rao standard deviations).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..model._params import FurParams, GeneratorSettings
+from ..render._patch import PatchView
+from . import _photo, _stats
+
+#: The bench's scene: 64×64 pixels at 0.5 pixels per texel (a quarter of the 256-texel
+#: tile's area), hairs combed 1 rad from the normal, seen 0.6 rad from the normal, dark
+#: skin under lighter fur (as in a photo of fur) and the exposure doubled to suit it.
+BENCH_VIEW = PatchView(height=64, width=64, pixels_per_texel=0.5, skin_colour=jnp.array([0.12, 0.08, 0.06]), exposure=2.0)
+#: (d, t, c) of the bench grid: 3 × 3 × 3 over [0.2, 0.9]³.
+GRID_LEVELS = (0.2, 0.55, 0.9)
+#: Target seeds start here; the seed-to-seed floor uses a second set. The fitter's own
+#: key is ``jax.random.key(--seed)`` (default 0), never one of these.
+TARGET_SEED, FLOOR_SEED, WARMUP_SEED = 10_000, 20_000, 30_000
+
+
+def bench_grid(count: int) -> list[tuple[float, float, float]]:
+    """``count`` (d, t, c) targets: the 27-point grid, repeated (with new seeds) if longer."""
+    grid = list(itertools.product(GRID_LEVELS, repeat=3))
+    return [grid[i % len(grid)] for i in range(count)]
+
+
+def gl_target(params: FurParams, seed: int, *, view: PatchView = BENCH_VIEW, settings: GeneratorSettings = _photo.FIT_SETTINGS, ctx=None) -> np.ndarray:
+    """A target image: the discrete type set of ``params`` for ``seed`` drawn by GL."""
+    from ..model._generator import generate_typeset
+    from ..render._gl import render_patch_gl
+
+    return render_patch_gl(generate_typeset(seed, params, settings=settings), view, ctx=ctx)
+
+
+def _nuisance_truth(view: PatchView) -> dict:
+    return {
+        "comb_tilt": float(view.comb_tilt),
+        "comb_azimuth": float(view.comb_azimuth),
+        "fur_length": float(view.fur_length),
+        "pixels_per_texel": float(view.pixels_per_texel),
+        "fur_colour": np.asarray(view.fur_colour, np.float64),
+        "skin_colour": np.asarray(view.skin_colour, np.float64),
+    }
+
+
+def validate(
+    *,
+    count: int = 27,
+    nuisance: bool = False,
+    view: PatchView = BENCH_VIEW,
+    seed: int = 0,
+    progress: Callable[[str, int, int], None] | None = None,
+    **options,
+) -> dict:
+    """Fit ``count`` GL targets of :func:`bench_grid` and measure the fitter.
+
+    With ``nuisance`` False the scene's comb, fur length, scale and colours are given their
+    true values (fitting d, t, c); with True they are fitted too. ``options`` go to
+    :func:`~furfit.fit.fit_photos` (``supersample`` is 1: the GL targets are not
+    antialiased). One extra target is fitted first to compile (its time is reported as
+    ``compile_seconds``, not counted in ``seconds_per_fit``).
+
+    Returns a JSON-able dict: ``mae`` and ``within_0.05`` per parameter, ``seconds_per_fit``,
+    ``loss_over_floor`` (median of the fitted loss over the loss between two GL seeds of
+    the same parameters, with the fit's scales), and ``rows``.
+    """
+    from ..render import create_context
+
+    report = progress or (lambda stage, done, total: None)
+    ctx = create_context()
+    truths = bench_grid(count)
+    settings = _photo.FIT_SETTINGS
+    targets, floors = [], []
+    for i, dtc in enumerate(truths):
+        report("targets", i, count)
+        params = FurParams(*dtc)
+        targets.append(gl_target(params, TARGET_SEED + i, view=view, settings=settings, ctx=ctx))
+        floors.append(gl_target(params, FLOOR_SEED + i, view=view, settings=settings, ctx=ctx))
+    fixed = {} if nuisance else _nuisance_truth(view)
+    options = {"supersample": 1, "fit_size": max(view.height, view.width), **options}
+    key = jax.random.key(seed)
+
+    report("compile", 0, 1)
+    t0 = time.perf_counter()
+    warm = gl_target(FurParams(0.5, 0.5, 0.5), WARMUP_SEED, view=view, settings=settings, ctx=ctx)
+    _photo.fit_photos([warm], key=key, fixed=fixed, view=view, settings=settings, **options)
+    warm_seconds = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    results = _photo.fit_photos(targets, key=key, fixed=fixed, view=view, settings=settings, progress=report, **options)
+    seconds = (time.perf_counter() - t0) / count
+
+    rows = []
+    image_stats = _photo._compiled(results[0].problem).image_stats
+    floor_stats = np.asarray(image_stats(jnp.asarray(np.stack(floors))))
+    for dtc, result, floor in zip(truths, results, floor_stats):
+        fitted = [result.values[name] for name in _photo.FUR]
+        floor_loss = float(np.mean(((floor - result.target) / result.scales) ** 2))
+        rows.append(
+            {
+                "truth": list(dtc),
+                "fitted": fitted,
+                "error": [f - t for f, t in zip(fitted, dtc)],
+                "loss": result.loss,
+                "floor": floor_loss,
+                "result": result.result,
+                "steps": result.steps,
+            }
+        )
+    errors = np.abs(np.array([row["error"] for row in rows]))
+    return {
+        "targets": count,
+        "nuisance_fitted": nuisance,
+        "view": {"height": view.height, "width": view.width, "pixels_per_texel": float(view.pixels_per_texel), "view_elevation": float(view.view_elevation), "comb_tilt": float(view.comb_tilt)},
+        "options": {k: v for k, v in options.items()},
+        "mae": {name: float(errors[:, i].mean()) for i, name in enumerate(_photo.FUR)},
+        "within_0.05": {name: float((errors[:, i] <= 0.05).mean()) for i, name in enumerate(_photo.FUR)},
+        "max_error": {name: float(errors[:, i].max()) for i, name in enumerate(_photo.FUR)},
+        "loss_over_floor": float(np.median([row["loss"] / max(row["floor"], 1e-9) for row in rows])),
+        "seconds_per_fit": seconds,
+        "compile_seconds": max(0.0, warm_seconds - seconds),
+        "devices": [str(d) for d in jax.devices()],
+        "rows": rows,
+    }
+
+
+def format_table(table: dict) -> str:
+    """The bench result as a human-readable table."""
+    lines = [f"{'truth d t c':>17}  {'fitted d t c':>20}  {'loss':>6} {'floor':>6}  result"]
+    for row in table["rows"]:
+        truth = " ".join(f"{v:.2f}" for v in row["truth"])
+        fitted = " ".join(f"{v:6.3f}" for v in row["fitted"])
+        lines.append(f"{truth:>17}  {fitted:>20}  {row['loss']:6.2f} {row['floor']:6.2f}  {row['result']}")
+    lines.append("")
+    lines.append(f"{'':12}{'density':>10}{'thickness':>11}{'curliness':>11}")
+    for label, key in (("MAE", "mae"), ("within 0.05", "within_0.05"), ("max error", "max_error")):
+        lines.append(f"{label:12}" + "".join(f"{table[key][name]:>10.3f} " for name in _photo.FUR))
+    lines.append(f"loss / seed-to-seed floor (median): {table['loss_over_floor']:.2f}")
+    lines.append(f"seconds per fit: {table['seconds_per_fit']:.2f} (compile {table['compile_seconds']:.1f} s once), devices {table['devices']}")
+    return "\n".join(lines)
+
+
+def identifiability(
+    params: FurParams,
+    *,
+    free: tuple[str, ...] = _photo.FUR,
+    view: PatchView = BENCH_VIEW,
+    seeds: int = 8,
+    key=None,
+    settings: GeneratorSettings = _photo.FIT_SETTINGS,
+    ctx=None,
+) -> dict:
+    """What one view's statistics identify at ``params``.
+
+    J = ∂(statistics)/∂(parameters) of the soft render (the fitter's own model, at its
+    collision outcome, averaged over two hair pools), each row divided by that statistic's
+    seed-to-seed standard deviation over ``seeds`` discrete-generator + GL renders (with a
+    1 % floor of its spread). Returns the condition number of that matrix, the
+    Cramér–Rao standard deviation of each parameter (sqrt of the diagonal of (JᵀJ)⁻¹: the
+    best any unbiased fit can do from this view) and the correlation matrix.
+    """
+    key = jax.random.key(0) if key is None else key
+    problem = _photo.Problem(shape=(view.height, view.width), free=free, settings=settings, pools=2, view=view)
+    full = _photo._defaults(view, problem.weights)
+    for name in _photo.FUR:
+        full[_photo.NAMES.index(name)] = float(getattr(params, name))
+    base = jnp.asarray(_photo._Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), float(view.exposure)).vector())
+    index = problem.free_index()
+    placements = jnp.asarray(problem.placements(key, full))
+
+    def stats_of(values):
+        return problem.model_statistics(key, jnp.asarray(full).at[index].set(values), base, placements)
+
+    values = jnp.asarray(full[index])
+    J = np.asarray(jax.jit(jax.jacfwd(stats_of))(values))
+    image_stats = jax.jit(problem.statistics)
+    samples = np.stack([np.asarray(image_stats(jnp.asarray(gl_target(params, TARGET_SEED + 500 + s, view=view, settings=settings, ctx=ctx)))) for s in range(seeds)])
+    noise = samples.std(axis=0, ddof=1)
+    noise = np.sqrt(noise**2 + (0.01 * np.median(noise)) ** 2)
+    A = J / noise[:, None]
+    cov = np.linalg.pinv(A.T @ A)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return {
+        "params": params.as_dict(),
+        "free": list(free),
+        "condition": float(np.linalg.cond(A)),
+        "sd": {name: float(v) for name, v in zip(free, sd)},
+        "correlation": (cov / np.outer(sd, sd)).round(3).tolist(),
+    }

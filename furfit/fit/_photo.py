@@ -1,0 +1,1027 @@
+"""Fitting fur parameters, colour and lighting weights to a photo (issue 6).
+
+The fitter renders the flat fur patch (:class:`~furfit.render.PatchView`) with the soft,
+differentiable renderer (issue 5) and moves the parameters until the render's texture
+statistics (:mod:`furfit.fit._stats`) match the photo's:
+
+1. **Target.** The photo (or crop) is box-filtered down to at most ``fit_size`` pixels on
+   its longer side; its statistics are the target. The fur and skin colours start from
+   the photo itself (mean colour of its brightest and darkest pixels).
+2. **Parameters.** Every parameter lives in a bounded interval and is fitted through an
+   unconstrained variable (logistic, or log-logistic for scales; angles that wrap are
+   left free): density, thickness and curliness in [0, 1]; the nuisance parameters a photo
+   needs — comb tilt and direction, fur length (texels), scale (pixels per texel), a tint
+   of the fur colour and a gain of the skin colour; optionally the view elevation; and
+   for lighting the weights of the shading listing (ambient, Kajiya–Kay diffuse eq. 2.2,
+   Lambert, specular eq. 2.4 and its exponent) and the light direction. Anything in
+   ``fixed`` is held at its value. Exposure is not fitted: the statistics are blind to it
+   (by design, so that it cannot pose as density) and it is solved in closed form at the
+   end — except for lighting, where the image's absolute brightness is the signal and the
+   exposure and fur colour must be known.
+3. **Residuals.** (statistics(render) − statistics(photo)) / scale, one entry per
+   statistic. The scales come from generator samples: the seed-to-seed noise of each
+   statistic with a floor tied to its group's spread over the screen's parameter samples
+   (:func:`~furfit.fit._stats.statistic_scales`).
+4. **Global screen.** ``screen`` quasi-random (scrambled Sobol) parameter points in the
+   free box are rendered and scored by loss; the best ``starts`` distinct points seed
+5. **refinement**: Levenberg–Marquardt (optimistix) on the residual vector for every start
+   at once under ``vmap``, ``throw=False``; each start reports its optimistix result, and
+   a start that fails or returns a non-finite loss is ranked last and never replaces a
+   finite one. The best start is the fit; :class:`FitResult` keeps every start.
+
+Several photos are fitted together (:func:`fit_photos`): targets are stacked and the
+screen and refinement run batched, sharded over the available JAX devices when there are
+several.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Callable, Mapping, NamedTuple, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .._errors import FitFailed, InvalidInput, check_range
+from ..model._bend import THESIS_BEND, BendCoefficients
+from ..model._params import FurParams, GeneratorSettings
+from ..render._patch import PatchView
+from ..render._shading import LightingWeights
+from . import _stats
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclasses.dataclass(frozen=True)
+class Bound:
+    """How a fitted value maps to an unconstrained variable x.
+
+    ``logistic``: value = low + (high − low)·σ(x); ``log``: the same on log(value);
+    ``angle``: value = x (radians; the patch is periodic in it).
+    """
+
+    low: float
+    high: float
+    kind: str = "logistic"
+
+    def to_value(self, x):
+        if self.kind == "angle":
+            return x
+        s = jax.nn.sigmoid(x)
+        if self.kind == "log":
+            return jnp.exp(math.log(self.low) + (math.log(self.high) - math.log(self.low)) * s)
+        return self.low + (self.high - self.low) * s
+
+    def to_free(self, value) -> np.ndarray:
+        value = np.asarray(value, np.float64)
+        if self.kind == "angle":
+            return np.angle(np.exp(1j * value))
+        if self.kind == "log":
+            value, low, high = np.log(value), math.log(self.low), math.log(self.high)
+        else:
+            low, high = self.low, self.high
+        s = np.clip((value - low) / (high - low), 1e-4, 1 - 1e-4)
+        return np.log(s) - np.log1p(-s)
+
+    def screen_range(self) -> tuple[float, float]:
+        return (-math.pi, math.pi) if self.kind == "angle" else (self.low, self.high)
+
+
+#: Every parameter the fitter knows, in the order of its internal vectors.
+BOUNDS: dict[str, Bound] = {
+    "density": Bound(0.0, 1.0),
+    "thickness": Bound(0.0, 1.0),
+    "curliness": Bound(0.0, 1.0),
+    "comb_tilt": Bound(0.1, 1.45),  # radians from the skin normal
+    "comb_azimuth": Bound(-math.pi, math.pi, "angle"),
+    "fur_length": Bound(4.0, 160.0, "log"),  # texels
+    "pixels_per_texel": Bound(0.05, 4.0, "log"),  # fit-image pixels
+    "view_elevation": Bound(0.0, 1.35),  # radians from the normal
+    "fur_tint_red": Bound(-1.0, 1.0),  # log of the red/green ratio change
+    "fur_tint_blue": Bound(-1.0, 1.0),  # log of the blue/green ratio change
+    "skin_gain": Bound(0.1, 3.0, "log"),  # multiplies the skin colour
+    "ambient": Bound(0.0, 1.0),
+    "diffuse": Bound(0.0, 1.0),
+    "lambert": Bound(0.0, 1.0),
+    "specular": Bound(0.0, 1.0),
+    "exponent": Bound(1.0, 400.0, "log"),
+    "light_polar": Bound(0.0, 1.5),
+    "light_azimuth": Bound(-math.pi, math.pi, "angle"),
+}
+NAMES: tuple[str, ...] = tuple(BOUNDS)
+FUR = ("density", "thickness", "curliness")
+NUISANCE = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "fur_tint_red", "fur_tint_blue", "skin_gain")
+LIGHTING = ("ambient", "diffuse", "lambert", "specular", "exponent", "light_polar", "light_azimuth")
+#: Parameters fitted by default for each ``what`` (minus those fixed).
+WHAT = {"fur": FUR + NUISANCE, "lighting": LIGHTING, "all": FUR + NUISANCE + LIGHTING}
+#: Screen sub-ranges where the full bound is wider than a sensible first look.
+_SCREEN_RANGES = {
+    "comb_tilt": (0.4, 1.4),
+    "fur_length": (10.0, 80.0),
+    "fur_tint_red": (-0.2, 0.2),
+    "fur_tint_blue": (-0.2, 0.2),
+    "skin_gain": (0.6, 1.6),
+    "exponent": (5.0, 200.0),
+}
+#: The generator settings the fitter assumes by default: the thesis's, but with thin hairs
+#: kept (``thin_hairs``) — the thesis's generator draws no fur below thickness ≈ 0.3, so
+#: fine fur (and thickness in [0.2, 0.3]) could not be fitted at all.
+FIT_SETTINGS = GeneratorSettings(thin_hairs=True)
+#: Names accepted in ``fixed`` besides :data:`NAMES`.
+VECTOR_FIXES = ("fur_colour", "skin_colour", "light_direction", "exposure")
+_LUMA = np.asarray(_stats.LUMA)
+
+
+def _polar_azimuth(direction) -> tuple[float, float]:
+    d = np.asarray(direction, np.float64)
+    d = d / max(np.linalg.norm(d), 1e-12)
+    return float(np.arccos(np.clip(d[2], -1.0, 1.0))), float(np.arctan2(d[1], d[0]))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Base:
+    """Numbers every render needs that are not in the parameter vector: the colours the
+    tint and gain act on, and the exposure. ``vector`` is [fur rgb, skin rgb, exposure]."""
+
+    fur_colour: tuple[float, float, float]
+    skin_colour: tuple[float, float, float]
+    exposure: float
+
+    def vector(self) -> np.ndarray:
+        return np.asarray([*self.fur_colour, *self.skin_colour, self.exposure], np.float32)
+
+
+def _defaults(view: PatchView, weights: LightingWeights) -> np.ndarray:
+    """The full parameter vector at ``view`` and ``weights`` (fur parameters at 0.5)."""
+    polar, azimuth = _polar_azimuth(view.light_direction)
+    values = {
+        "density": 0.5,
+        "thickness": 0.5,
+        "curliness": 0.5,
+        "comb_tilt": float(view.comb_tilt),
+        "comb_azimuth": float(view.comb_azimuth),
+        "fur_length": float(view.fur_length),
+        "pixels_per_texel": float(view.pixels_per_texel),
+        "view_elevation": float(view.view_elevation),
+        "fur_tint_red": 0.0,
+        "fur_tint_blue": 0.0,
+        "skin_gain": 1.0,
+        "ambient": float(weights.ambient),
+        "diffuse": float(weights.diffuse),
+        "lambert": float(weights.lambert),
+        "specular": float(weights.specular),
+        "exponent": float(weights.exponent),
+        "light_polar": polar,
+        "light_azimuth": azimuth,
+    }
+    return np.asarray([values[name] for name in NAMES], np.float32)
+
+
+def _colours(full, base):
+    """Fur and skin colour (RGB) from the tint/gain parameters and the base colours: the
+    tint changes the fur's red/green and blue/green ratios keeping its luminance."""
+    v = dict(zip(NAMES, full))
+    base_fur, base_skin = base[0:3], base[3:6]
+    tinted = base_fur * jnp.stack([jnp.exp(v["fur_tint_red"]), 1.0, jnp.exp(v["fur_tint_blue"])])
+    fur = tinted * (base_fur @ _LUMA) / jnp.maximum(tinted @ _LUMA, 1e-6)
+    return fur, base_skin * v["skin_gain"]
+
+
+def scene(full: Float[Array, "p"], base: Float[Array, "7"], view: PatchView, weights: LightingWeights):
+    """(FurParams, PatchView, LightingWeights) for the full parameter vector ``full``
+    (order :data:`NAMES`) and the base vector of :class:`_Base` (traceable)."""
+    v = dict(zip(NAMES, full))
+    params = FurParams(density=v["density"], thickness=v["thickness"], curliness=v["curliness"])
+    fur, skin = _colours(full, base)
+    polar, azimuth = v["light_polar"], v["light_azimuth"]
+    light = jnp.stack([jnp.sin(polar) * jnp.cos(azimuth), jnp.sin(polar) * jnp.sin(azimuth), jnp.cos(polar)])
+    view = eqx.tree_at(
+        lambda p: (p.comb_tilt, p.comb_azimuth, p.fur_length, p.pixels_per_texel, p.view_elevation, p.fur_colour, p.skin_colour, p.exposure, p.light_direction),
+        view,
+        (v["comb_tilt"], v["comb_azimuth"], v["fur_length"], v["pixels_per_texel"], v["view_elevation"], fur, skin, base[6], light),
+        is_leaf=lambda x: x is None,
+    )
+    weights = eqx.tree_at(
+        lambda w: (w.ambient, w.diffuse, w.lambert, w.specular, w.exponent),
+        weights,
+        (v["ambient"], v["diffuse"], v["lambert"], v["specular"], v["exponent"]),
+    )
+    return params, view, weights
+
+
+# --------------------------------------------------------------------------- the problem
+
+
+def soft_patch_renderer(key, params: FurParams, view: PatchView, weights: LightingWeights, *, settings: GeneratorSettings, bend: BendCoefficients, placement=None):
+    """The fitter's forward model: the soft renderer's flat patch (issue 5). ``placement``:
+    the discrete generator's collision outcome for ``key`` (``place_hairs``), or ``None``
+    (every hair its first attempt, overlaps allowed)."""
+    from ..render._soft import soft_render_patch
+
+    return soft_render_patch(key, params, view, settings=settings, weights=weights, bend=bend, placement=placement)
+
+
+def _box_downsample(image, factor: int):
+    if factor == 1:
+        return image
+    h, w, c = image.shape
+    return jnp.mean(image.reshape(h // factor, factor, w // factor, factor, c), axis=(1, 3))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Problem:
+    """Everything static about a fit (hashable: one compilation per distinct problem).
+
+    ``shape`` (height, width) of the fit image; ``free`` the fitted names; ``pools`` how
+    many independent hair pools each render averages its statistics over; ``steps``
+    Levenberg–Marquardt steps per round; ``collisions`` whether each round corrects the
+    smooth model by the discrete generator's collision outcome (see :func:`fit_photo`);
+    ``supersample`` renders ``s``·``s`` samples per pixel (a photo's pixel integrates
+    light; a GL render without MSAA does not); ``shading`` adds block-mean colours
+    (absolute brightness: needed to fit lighting weights);
+    ``renderer(key, params, view, weights, *, settings, bend, placement) -> (H, W, 3)``.
+    """
+
+    shape: tuple[int, int]
+    free: tuple[str, ...]
+    settings: GeneratorSettings = GeneratorSettings()
+    pools: int = 1
+    steps: int = 6
+    supersample: int = 1
+    collisions: bool = True
+    shading: bool = False
+    renderer: Callable = soft_patch_renderer
+    view: PatchView = dataclasses.field(default_factory=PatchView)
+    weights: LightingWeights = dataclasses.field(default_factory=LightingWeights)
+    bend: BendCoefficients = THESIS_BEND
+
+    def __post_init__(self):
+        if (self.view.height, self.view.width) != tuple(self.shape):
+            raise InvalidInput(f"the view is {self.view.height}×{self.view.width} pixels but the fit image is {self.shape[0]}×{self.shape[1]}")
+        # The view, weights and bend are traced into the compiled functions as constants,
+        # so two problems are the same only if their numbers are.
+        leaves = jax.tree_util.tree_leaves((self.view, self.weights, self.bend))
+        object.__setattr__(self, "_constants", tuple(np.asarray(leaf, np.float64).round(9).tobytes() for leaf in leaves))
+
+    def _key(self):
+        return (self.shape, self.free, self.settings, self.pools, self.steps, self.supersample, self.collisions, self.shading, self.renderer, self._constants)
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def __eq__(self, other):
+        return isinstance(other, Problem) and self._key() == other._key()
+
+    def free_index(self) -> np.ndarray:
+        return np.array([NAMES.index(name) for name in self.free], dtype=np.int32)
+
+    def values(self, x: Float[Array, "f"], full: Float[Array, "p"]) -> Float[Array, "p"]:
+        """The full parameter vector: ``full`` with the free entries from ``x``."""
+        if not self.free:
+            return full
+        free = jnp.stack([BOUNDS[name].to_value(x[i]) for i, name in enumerate(self.free)])
+        return full.at[self.free_index()].set(free)
+
+    def render(self, key, full, base, placement=None) -> Float[Array, "h w 3"]:
+        """The soft render of the scene ``full``/``base`` at the fit image's size."""
+        params, view, weights = scene(full, base, self.view, self.weights)
+        s = self.supersample
+        if s > 1:
+            view = dataclasses.replace(view, height=view.height * s, width=view.width * s, pixels_per_texel=view.pixels_per_texel * s)
+        image = self.renderer(key, params, view, weights, settings=self.settings, bend=self.bend, placement=placement)
+        return _box_downsample(image, s)
+
+    def statistics(self, image) -> Float[Array, "n"]:
+        flat = _stats.flatten_statistics(_stats.texture_statistics(image))
+        if self.shading:
+            flat = jnp.concatenate([flat, _stats.shading_statistics(image)])
+        return flat
+
+    def pool_keys(self, key):
+        return jax.random.split(key, self.pools)
+
+    def model_statistics(self, key, full, base, placements=None) -> Float[Array, "n"]:
+        """Statistics of the soft render averaged over the ``pools`` hair pools;
+        ``placements`` (pools, max_hairs) or ``None`` (every hair's first attempt)."""
+        if placements is None:
+            stats = jax.vmap(lambda k: self.statistics(self.render(k, full, base)))(self.pool_keys(key))
+        else:
+            stats = jax.vmap(lambda k, p: self.statistics(self.render(k, full, base, p)))(self.pool_keys(key), placements)
+        return jnp.mean(stats, axis=0)
+
+    def residuals(self, x, args) -> Float[Array, "n"]:
+        """(smooth model + collision offset − target) / scale at free variables ``x``;
+        ``args`` = (key, target, scales, full, base, offset)."""
+        key, target, scales, full, base, offset = args
+        r = (self.model_statistics(key, self.values(x, full), base) + offset - target) / scales
+        # A non-finite render must not poison the solve: give it a large, flat residual.
+        return jnp.where(jnp.isfinite(r), r, 1e3)
+
+    def placements(self, key, full: np.ndarray) -> np.ndarray:
+        """(pools, max_hairs) int32: the discrete generator's collision outcome
+        (``place_hairs``) for each pool's key at the parameters of ``full``."""
+        from ..model._generator import place_hairs
+
+        v = dict(zip(NAMES, np.asarray(full, np.float64)))
+        params = FurParams(**{name: float(np.clip(v[name], 0.0, 1.0)) for name in FUR})
+        return np.stack([place_hairs(k, params, settings=self.settings).attempt for k in self.pool_keys(key)]).astype(np.int32)
+
+
+def statistic_names(problem: Problem) -> tuple[tuple[str, str], ...]:
+    """(group, name) of each entry of ``problem``'s statistic vector."""
+    names = _stats.statistic_names()
+    if problem.shading:
+        names = names + _stats.shading_names()
+    return names
+
+
+# --------------------------------------------------------------------------- compiled steps
+
+
+class _Compiled(NamedTuple):
+    image_stats: Callable  # (B, H, W, 3) -> (B, n)
+    screen: Callable  # (key, xs (N, f), full (p,), base (7,)) -> (N, n) smooth-model statistics
+    placed: Callable  # (key, full, base, placements (pools, M)) -> (n,) statistics with collisions
+    refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (K, n)) -> values, losses, steps, codes
+    residuals: Callable  # (x (f,), args) -> (n,)
+    render: Callable  # (key, full, base, placement (M,) or None) -> (H, W, 3)
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(problem: Problem) -> _Compiled:
+    """The jitted steps of ``problem``, compiled once per distinct problem."""
+    import optimistix as optx
+
+    def screen(key, xs, full, base):
+        return jax.lax.map(lambda x: problem.model_statistics(key, problem.values(x, full), base), xs)
+
+    solver = optx.LevenbergMarquardt(rtol=1e-4, atol=1e-4)
+
+    def refine_one(x0, key, target, scales, full, base, offset):
+        args = (key, target, scales, full, base, offset)
+        solution = optx.least_squares(problem.residuals, solver, x0, args=args, max_steps=problem.steps, throw=False)
+        r = problem.residuals(solution.value, args)
+        # A Solution cannot leave jit: return its value, loss, step count and result code.
+        return solution.value, jnp.mean(r**2), solution.stats["num_steps"], solution.result._value
+
+    # The starts of one photo under vmap; photos go one after another (each start's
+    # Jacobian through the soft renderer holds a few hundred MB).
+    refine = jax.vmap(refine_one, in_axes=(0, None, None, None, None, None, 0))
+    return _Compiled(
+        image_stats=jax.jit(jax.vmap(problem.statistics)),
+        screen=jax.jit(screen),
+        placed=jax.jit(problem.model_statistics),
+        refine=jax.jit(refine),
+        residuals=jax.jit(problem.residuals),
+        render=jax.jit(problem.render),
+    )
+
+
+def result_name(code: int) -> str:
+    """The optimistix RESULTS name of a result code (``successful``, ``nonlinear_max_steps_reached``, …)."""
+    import optimistix as optx
+
+    for name, item in optx.RESULTS._name_to_item.items():
+        if int(item._value) == int(code):
+            return name
+    return f"unknown({code})"
+
+
+# --------------------------------------------------------------------------- photos
+
+#: The real photo crops shipped in ``data/`` (see ``data/PHOTOS.md``); the first is the default.
+BUNDLED_PHOTOS = ("chelsea-crown", "chelsea-forehead", "grass")
+
+
+def bundled_photo(name: str = BUNDLED_PHOTOS[0]):
+    """Path of a bundled photo crop (one of :data:`BUNDLED_PHOTOS`)."""
+    from importlib.resources import files
+
+    if name not in BUNDLED_PHOTOS:
+        raise InvalidInput(f"unknown bundled photo {name!r}; choose one of {', '.join(BUNDLED_PHOTOS)}")
+    return files("furfit.data").joinpath(f"{name}.png")
+
+
+def _as_image(image, what: str = "image") -> np.ndarray:
+    """A path (read with :func:`furfit._images.load_image`) or an array, checked to be
+    (H, W, 3) finite values in [0, 1], as float32."""
+    if isinstance(image, (str, bytes)) or hasattr(image, "__fspath__") or hasattr(image, "read_bytes"):
+        from .._images import load_image
+
+        return load_image(image, min_size=_stats.MIN_SIZE)
+    array = np.asarray(image)
+    if array.ndim != 3 or array.shape[-1] != 3:
+        raise InvalidInput(f"{what} must be an RGB array of shape (height, width, 3), got shape {array.shape}")
+    if not np.issubdtype(array.dtype, np.floating):
+        raise InvalidInput(f"{what} must hold floats in [0, 1], got dtype {array.dtype}")
+    array = array.astype(np.float32)
+    if not np.isfinite(array).all() or array.min() < 0.0 or array.max() > 1.0:
+        raise InvalidInput(f"{what} must hold finite values in [0, 1]")
+    return array
+
+
+def crop_image(image: np.ndarray, crop: Sequence[int] | None) -> np.ndarray:
+    """``image[y:y+h, x:x+w]`` for ``crop`` = (x, y, w, h) in pixels, which must lie
+    inside the image and be at least 16×16."""
+    if crop is None:
+        out = image
+    else:
+        if len(crop) != 4 or not all(isinstance(c, (int, np.integer)) for c in crop):
+            raise InvalidInput(f"crop must be four integers X,Y,W,H, got {crop!r}")
+        x, y, w, h = (int(c) for c in crop)
+        height, width = image.shape[:2]
+        if x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > width or y + h > height:
+            raise InvalidInput(f"crop {x},{y},{w},{h} (X,Y,W,H) lies outside the {width}×{height} image")
+        out = image[y : y + h, x : x + w]
+    if min(out.shape[:2]) < _stats.MIN_SIZE:
+        raise InvalidInput(f"the image to fit is {out.shape[1]}×{out.shape[0]} pixels; at least {_stats.MIN_SIZE}×{_stats.MIN_SIZE} is needed")
+    if float(np.ptp(out @ _LUMA)) < 1e-3:
+        raise InvalidInput("the image to fit is flat (no texture to fit)")
+    return out
+
+
+def fit_shape(shape: tuple[int, int], fit_size: int) -> tuple[int, int]:
+    """(height, width) of the fit image for a crop of ``shape``: longer side ``fit_size``
+    at most, aspect kept."""
+    h, w = shape
+    factor = max(h, w) / fit_size
+    if factor <= 1.0:
+        return h, w
+    return max(_stats.MIN_SIZE, round(h / factor)), max(_stats.MIN_SIZE, round(w / factor))
+
+
+def downsample(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Antialiased resize of ``image`` to ``shape`` (a box-like triangle filter)."""
+    if tuple(image.shape[:2]) == tuple(shape):
+        return np.asarray(image, np.float32)
+    return np.asarray(jax.image.resize(jnp.asarray(image), (*shape, 3), method="linear", antialias=True), np.float32)
+
+
+def base_colours(image: np.ndarray, view: PatchView) -> _Base:
+    """Starting fur and skin colours from a photo: the chromaticity of its brightest 30 %
+    and darkest 10 % of pixels, at the luminance of ``view``'s fur and skin colours
+    (exposure, fitted at the end, takes up the absolute brightness)."""
+    pixels = image.reshape(-1, 3)
+    order = np.argsort(pixels @ _LUMA)
+    n = len(order)
+    bright = pixels[order[int(0.7 * n) :]].mean(axis=0)
+    dark = pixels[order[: max(1, int(0.1 * n))]].mean(axis=0)
+
+    def at_luminance(colour, reference):
+        colour = np.maximum(colour, 1e-3)
+        return tuple(float(c) for c in np.clip(colour * float(np.asarray(reference) @ _LUMA) / float(colour @ _LUMA), 0.0, 1.0))
+
+    return _Base(at_luminance(bright, view.fur_colour), at_luminance(dark, view.skin_colour), 1.0)
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclasses.dataclass
+class FitResult:
+    """One photo's fit. ``values`` holds every parameter (fitted or fixed) by name plus
+    ``fur_colour``, ``skin_colour``, ``light_direction`` (lists) and ``exposure``;
+    ``pixels_per_texel`` there is in *crop* pixels (the photo's scale).
+
+    ``loss`` is the mean squared normalised residual at the fit (≈ 1–2 when the render
+    matches to within seed-to-seed noise); ``residuals`` the normalised residual of each
+    statistic (``group/name``); ``starts`` one dict per refined start (``loss``,
+    ``steps``, ``result``, ``values`` of the free parameters); ``result`` and ``steps``
+    are those of the best start; ``seconds`` the wall time of this photo's fit (a batch's
+    time shared out evenly), compilation included.
+    """
+
+    values: dict
+    free: tuple[str, ...]
+    loss: float
+    residuals: dict[str, float]
+    steps: int
+    result: str
+    starts: list[dict]
+    seconds: float
+    screen_loss: float
+    crop_shape: tuple[int, int]
+    fit_shape: tuple[int, int]
+    problem: Problem = dataclasses.field(repr=False)
+    base: _Base = dataclasses.field(repr=False)
+    full: np.ndarray = dataclasses.field(repr=False)
+    x: np.ndarray = dataclasses.field(repr=False)  # the free variables at the fit
+    key: object = dataclasses.field(repr=False)  # the fitter's key (its hair pools)
+    target: np.ndarray = dataclasses.field(repr=False)  # the photo's statistics
+    scales: np.ndarray = dataclasses.field(repr=False)  # the residual scales
+    offset: np.ndarray = dataclasses.field(repr=False)  # the collision correction at the fit
+    placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
+
+    @property
+    def params(self) -> FurParams:
+        return FurParams(**{name: float(np.clip(self.values[name], 0.0, 1.0)) for name in FUR})
+
+    @property
+    def weights(self) -> LightingWeights:
+        return scene(jnp.asarray(self.full), jnp.asarray(self.base.vector()), self.problem.view, self.problem.weights)[2]
+
+    def fit_view(self) -> PatchView:
+        """The fitted scene at the fit image's size and scale (what the soft renderer drew)."""
+        return scene(jnp.asarray(self.full), jnp.asarray(self.base.vector()), self.problem.view, self.problem.weights)[1]
+
+    def view(self, height: int | None = None, width: int | None = None) -> PatchView:
+        """The fitted scene at the photo crop's scale, ``height`` × ``width`` pixels
+        (default: the crop's size) — for the GL render of the fit."""
+        height = self.crop_shape[0] if height is None else height
+        width = self.crop_shape[1] if width is None else width
+        fitted = self.fit_view()
+        return PatchView(
+            height=height,
+            width=width,
+            pixels_per_texel=float(self.values["pixels_per_texel"]),
+            fur_length=float(fitted.fur_length),
+            comb_tilt=float(fitted.comb_tilt),
+            comb_azimuth=float(fitted.comb_azimuth),
+            view_elevation=float(fitted.view_elevation),
+            view_azimuth=float(fitted.view_azimuth),
+            light_direction=np.asarray(fitted.light_direction),
+            wind=np.asarray(fitted.wind),
+            fur_colour=np.asarray(fitted.fur_colour),
+            skin_colour=np.asarray(fitted.skin_colour),
+            exposure=float(fitted.exposure),
+        )
+
+    def as_dict(self) -> dict:
+        """JSON-able summary: ``density``, ``thickness``, ``curliness`` at the top level,
+        then everything else."""
+        out = {name: float(self.values[name]) for name in FUR}
+        out.update(
+            loss=self.loss,
+            seconds=self.seconds,
+            result=self.result,
+            steps=self.steps,
+            screen_loss=self.screen_loss,
+            free=list(self.free),
+            values={k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v)) for k, v in self.values.items()},
+            residuals=self.residuals,
+            residual_rms_by_group=_group_rms(self.residuals),
+            starts=self.starts,
+            crop_shape=list(self.crop_shape),
+            fit_shape=list(self.fit_shape),
+        )
+        return out
+
+
+def _group_rms(residuals: Mapping[str, float]) -> dict[str, float]:
+    groups: dict[str, list[float]] = {}
+    for name, value in residuals.items():
+        groups.setdefault(name.split("/")[0], []).append(value)
+    return {group: float(np.sqrt(np.mean(np.square(values)))) for group, values in groups.items()}
+
+
+# --------------------------------------------------------------------------- fitting
+
+
+def free_parameters(what: str, fixed: Mapping[str, object] = {}, *, fit_view: bool = False) -> tuple[str, ...]:
+    """The names fitted for ``what`` ("fur", "lighting" or "all") once ``fixed`` are held."""
+    if what not in WHAT:
+        raise InvalidInput(f"what must be one of {', '.join(WHAT)}, got {what!r}")
+    held = set(fixed)
+    if "fur_colour" in held:
+        held |= {"fur_tint_red", "fur_tint_blue"}
+    if "skin_colour" in held:
+        held.add("skin_gain")
+    if "light_direction" in held:
+        held |= {"light_polar", "light_azimuth"}
+    wanted = set(WHAT[what]) | ({"view_elevation"} if fit_view else set())
+    return tuple(name for name in NAMES if name in wanted and name not in held)
+
+
+def _check_fixed(fixed: Mapping[str, object]) -> dict:
+    checked = {}
+    for name, value in fixed.items():
+        if name in ("fur_colour", "skin_colour", "light_direction"):
+            try:
+                vector = np.asarray(value, np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                raise InvalidInput(f"fixed {name} must be three numbers, got {value!r}") from None
+            if vector.shape != (3,) or not np.isfinite(vector).all():
+                raise InvalidInput(f"fixed {name} must be three finite numbers, got {value!r}")
+            if name != "light_direction" and (vector.min() < 0 or vector.max() > 1):
+                raise InvalidInput(f"fixed {name} must be three numbers in [0, 1], got {value!r}")
+            if name == "light_direction" and np.linalg.norm(vector) < 1e-9:
+                raise InvalidInput("fixed light_direction must not be zero")
+            checked[name] = vector
+        elif name == "exposure":
+            checked[name] = check_range("fixed exposure", value, 1e-3, 1e3)
+        elif name in BOUNDS:
+            bound = BOUNDS[name]
+            low, high = (-1e6, 1e6) if bound.kind == "angle" else (bound.low, bound.high)
+            checked[name] = check_range(f"fixed {name}", value, low, high)
+        else:
+            raise InvalidInput(f"unknown parameter {name!r} in fixed; known: {', '.join(NAMES + VECTOR_FIXES)}")
+    return checked
+
+
+def _starting_point(image: np.ndarray, view: PatchView, weights: LightingWeights, fixed: dict, lighting: bool) -> tuple[np.ndarray, _Base]:
+    """The full parameter vector (defaults, then ``fixed``) and the base colours."""
+    full = _defaults(view, weights)
+    for name, value in fixed.items():
+        if name in BOUNDS:
+            full[NAMES.index(name)] = value
+    if "light_direction" in fixed:
+        polar, azimuth = _polar_azimuth(fixed["light_direction"])
+        full[NAMES.index("light_polar")], full[NAMES.index("light_azimuth")] = polar, azimuth
+    # Lighting needs absolute colours: take the view's (or the fixed) ones, not the photo's.
+    if lighting:
+        base = _Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), float(view.exposure))
+    else:
+        base = base_colours(image, view)
+    base = dataclasses.replace(
+        base,
+        fur_colour=tuple(float(c) for c in fixed.get("fur_colour", base.fur_colour)),
+        skin_colour=tuple(float(c) for c in fixed.get("skin_colour", base.skin_colour)),
+        exposure=float(fixed.get("exposure", base.exposure)),
+    )
+    return full, base
+
+
+def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray) -> np.ndarray:
+    """``count`` scrambled-Sobol points (free variables x) over the screen ranges, after
+    the starting point itself (the defaults and any known values)."""
+    from scipy.stats import qmc
+
+    f = len(problem.free)
+    if f == 0:
+        return np.zeros((1, 0), np.float32)
+    unit = qmc.Sobol(d=f, scramble=True, seed=seed).random_base2(math.ceil(math.log2(count)))[:count] if count else np.zeros((0, f))
+    xs = np.empty((count + 1, f))
+    for i, name in enumerate(problem.free):
+        bound = BOUNDS[name]
+        low, high = _SCREEN_RANGES.get(name, bound.screen_range())
+        if bound.kind == "log":
+            values = np.exp(np.log(low) + (np.log(high) - np.log(low)) * unit[:, i])
+        else:
+            values = low + (high - low) * unit[:, i]
+        xs[1:, i] = bound.to_free(values)
+        xs[0, i] = bound.to_free(full[NAMES.index(name)])
+    return xs.astype(np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """How hard a fit works (see :func:`fit_photo` for each field)."""
+
+    starts: int = 3
+    screen: int = 32
+    fit_size: int = 64
+    steps: int = 6
+    rounds: int = 2
+    pools: int = 1
+    supersample: int = 2
+    collisions: bool = True
+
+    def __post_init__(self):
+        def need(name, low, high):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+                raise InvalidInput(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+
+        need("starts", 1, 64)
+        need("screen", 0, 4096)
+        need("fit_size", _stats.MIN_SIZE, 512)
+        need("steps", 1, 1000)
+        need("rounds", 1, 20)
+        need("pools", 1, 16)
+        need("supersample", 1, 4)
+        if self.starts > self.screen + 1:
+            raise InvalidInput(f"starts ({self.starts}) must not exceed screen + 1 ({self.screen + 1})")
+
+
+def fit_photos(
+    images: Sequence,
+    *,
+    key,
+    what: str = "fur",
+    fixed: Mapping[str, object] | None = None,
+    view: PatchView | None = None,
+    weights: LightingWeights | None = None,
+    crop: Sequence[int] | None = None,
+    fit_view: bool = False,
+    settings: GeneratorSettings | None = None,
+    renderer: Callable = soft_patch_renderer,
+    progress: Callable[[str, int, int], None] | None = None,
+    **options,
+) -> list[FitResult]:
+    """Fit every image of ``images`` (paths or (H, W, 3) arrays in [0, 1]); arguments as
+    for :func:`fit_photo` (``crop`` applies to every image). Images of one fit shape share
+    one compilation; their refinements are dispatched round-robin over the JAX devices."""
+    t0 = time.perf_counter()
+    opts = FitOptions(**options)
+    fixed = _check_fixed(dict(fixed or {}))
+    free = free_parameters(what, fixed, fit_view=fit_view)
+    lighting = what != "fur"
+    view = PatchView() if view is None else view
+    weights = LightingWeights() if weights is None else weights
+    settings = FIT_SETTINGS if settings is None else settings
+    report = progress or (lambda stage, done, total: None)
+
+    crops = [crop_image(_as_image(image), crop) for image in images]
+    if not crops:
+        raise InvalidInput("no images to fit")
+    results: list[FitResult | None] = [None] * len(crops)
+    by_shape: dict[tuple[int, int], list[int]] = {}
+    for i, image in enumerate(crops):
+        by_shape.setdefault(fit_shape(image.shape[:2], opts.fit_size), []).append(i)
+    fit_key, noise_key, sobol_key = jax.random.split(key, 3)
+    sobol_seed = int(jax.random.randint(sobol_key, (), 0, 2**31 - 1))
+    done, total = 0, len(crops)
+    for shape, members in by_shape.items():
+        report("prepare", done, total)
+        problem = Problem(
+            shape=shape, free=free, settings=settings, pools=opts.pools, steps=opts.steps, supersample=opts.supersample,
+            collisions=opts.collisions, shading=lighting, renderer=renderer, view=dataclasses.replace(view, height=shape[0], width=shape[1]), weights=weights,
+        )
+        compiled = _compiled(problem)
+        fit_images = np.stack([downsample(crops[i], shape) for i in members])
+        # pixels_per_texel is fitted in fit-image pixels; the view's and fixed are in crop pixels.
+        zoom = np.array([shape[1] / crops[i].shape[1] for i in members])
+        starting = [_starting_point(image, problem.view, weights, fixed, lighting) for image in fit_images]
+        for (full, _), z in zip(starting, zoom):
+            full[NAMES.index("pixels_per_texel")] *= z
+        fulls = np.stack([full for full, _ in starting])
+        bases = [base for _, base in starting]
+        base_vectors = np.stack([b.vector() for b in bases])
+        targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
+
+        x0s, scales, screen_losses = _screen(problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors, lambda j: report("screen", done + j, total))
+        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, fulls, base_vectors, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
+
+        for j, i in enumerate(members):
+            losses = fit["losses"][j]
+            finite = np.isfinite(losses)
+            if not finite.any():
+                codes = ", ".join(result_name(c) for c in fit["codes"][j])
+                raise FitFailed(f"image {i}: every one of the {opts.starts} starts failed ({codes})")
+            order = np.argsort(np.where(finite, losses, np.inf), kind="stable")
+            best = order[0]
+            full = np.asarray(problem.values(jnp.asarray(fit["x"][j, best]), jnp.asarray(fulls[j])))
+            base = bases[j]
+            if not lighting and "exposure" not in fixed:
+                base = dataclasses.replace(base, exposure=_solve_exposure(problem, compiled, fit_key, full, base, fit["placements"][j, best], fit_images[j]))
+            args = (fit_key, jnp.asarray(targets[j]), jnp.asarray(scales[j]), jnp.asarray(fulls[j]), jnp.asarray(base.vector()), jnp.asarray(fit["offsets"][j, best]))
+            residual = np.asarray(compiled.residuals(jnp.asarray(fit["x"][j, best]), args))
+            fitted = {name: float(v) for name, v in zip(NAMES, full)}
+            fitted["pixels_per_texel"] = float(full[NAMES.index("pixels_per_texel")] / zoom[j])
+            fur, skin = (np.asarray(c) for c in _colours(jnp.asarray(full), jnp.asarray(base.vector())))
+            light = np.asarray(scene(jnp.asarray(full), jnp.asarray(base.vector()), problem.view, weights)[1].light_direction)
+            fitted.update(fur_colour=fur.tolist(), skin_colour=skin.tolist(), exposure=base.exposure, light_direction=light.tolist())
+            results[i] = FitResult(
+                values=fitted,
+                free=free,
+                loss=float(np.mean(residual**2)),
+                residuals={f"{g}/{n}": float(r) for (g, n), r in zip(statistic_names(problem), residual)},
+                steps=int(fit["steps"][j, best]),
+                result=result_name(fit["codes"][j, best]),
+                starts=[
+                    {
+                        "loss": float(losses[k]) if np.isfinite(losses[k]) else None,
+                        "steps": int(fit["steps"][j, k]),
+                        "result": result_name(fit["codes"][j, k]),
+                        "values": {name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(free)},
+                    }
+                    for k in order
+                ],
+                seconds=0.0,
+                screen_loss=screen_losses[j],
+                crop_shape=tuple(crops[i].shape[:2]),
+                fit_shape=tuple(shape),
+                problem=problem,
+                base=base,
+                full=full,
+                x=np.asarray(fit["x"][j, best]),
+                key=fit_key,
+                target=targets[j],
+                scales=scales[j],
+                offset=np.asarray(fit["offsets"][j, best]),
+                placement=np.asarray(fit["placements"][j, best]),
+            )
+        done += len(members)
+        report("done", done, total)
+    seconds = (time.perf_counter() - t0) / len(crops)
+    for result in results:
+        result.seconds = seconds
+    return results
+
+
+def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_vectors, report):
+    """Score the screen's quasi-random points against each target with the smooth model:
+    per target the best ``opts.starts`` points, the statistic scales and the best screen
+    loss. Targets with the same known values share their screen renders.
+
+    The scales need the seed-to-seed noise *where the target is* (near-bald points of the
+    box are far noisier): the points are first ranked with each statistic scaled by its
+    spread over the screen, then the best few are rendered again with a second hair pool
+    and :func:`~furfit.fit._stats.statistic_scales` turns the pairs into scales."""
+    x0s, scales, best_losses = [], [], []
+    cache: dict = {}
+    groups = _stats.group_index(statistic_names(problem))
+    for j in range(len(targets)):
+        xs = _screen_points(problem, opts.screen, seed, fulls[j])
+        full, base = jnp.asarray(fulls[j]), jnp.asarray(base_vectors[j])
+        signature = (fulls[j].tobytes(), base_vectors[j].tobytes())
+        if signature not in cache:
+            cache[signature] = np.asarray(compiled.screen(key, jnp.asarray(xs), full, base))
+        stats = cache[signature]
+        spread = stats.std(axis=0) + 1e-6
+        rough = np.mean(((stats - targets[j]) / spread) ** 2, axis=-1)
+        near = np.argsort(np.where(np.isfinite(rough), rough, np.inf), kind="stable")[: max(2, min(8, len(xs)))]
+        repeat = np.asarray(compiled.screen(noise_key, jnp.asarray(xs[near]), full, base))
+        scale = np.asarray(_stats.statistic_scales(np.stack([stats[near], repeat], axis=1), spread_samples=stats, groups=groups))
+        losses = np.mean(((stats - targets[j]) / scale) ** 2, axis=-1)
+        losses = np.where(np.isfinite(losses), losses, np.inf)
+        best = np.argsort(losses, kind="stable")[: opts.starts]
+        x0s.append(xs[best])
+        scales.append(scale)
+        best_losses.append(float(losses[best[0]]))
+        report(j + 1)
+    return x0s, np.stack(scales), best_losses
+
+
+def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vectors, report) -> dict:
+    """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts.
+
+    The soft renderer has no smooth form of the generator's collision rejection, so the
+    solver works on the smooth model (every hair its first attempt, overlaps allowed:
+    the density gradient intact) plus a constant offset, refreshed before each round at
+    the current parameters: the statistics *with* the discrete generator's collision
+    outcome (``place_hairs``) minus those without. At a converged round the residual is
+    that of the model with collisions. Photos are dispatched round-robin over the JAX
+    devices (asynchronously, so they run in parallel).
+
+    Returns arrays per photo and start: ``x``, ``losses`` (of the model with collisions
+    at ``x``), ``steps``, ``codes``, ``offsets``, ``placements``.
+    """
+    devices = jax.devices()
+    B, K = x0s.shape[:2]
+    x = np.array(x0s)
+    n = targets.shape[-1]
+    offsets = np.zeros((B, K, n), np.float32)
+    placements = np.zeros((B, K, problem.pools, problem.settings.max_hairs), np.int32)
+    losses = np.full((B, K), np.inf)
+    steps = np.zeros((B, K), np.int64)
+    codes = np.zeros((B, K), np.int64)
+
+    def correct(b, k):
+        """Refresh the collision offset (and placements) of start k of photo b at x[b, k]."""
+        if not problem.collisions:
+            return
+        full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
+        placements[b, k] = problem.placements(key, full)
+        base = jnp.asarray(base_vectors[b])
+        placed = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placements[b, k])))
+        smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
+        offsets[b, k] = placed - smooth
+
+    for round_ in range(opts.rounds):
+        report(round_ + 1)
+        for b in range(B):
+            for k in range(K):
+                correct(b, k)
+        pending = []
+        for b in range(B):
+            device = devices[b % len(devices)]
+            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b])]
+            pending.append(compiled.refine(args[0], key, *args[1:]))
+        for b, out in enumerate(pending):
+            x_new, _, round_steps, code = (np.asarray(a) for a in out)
+            # A start whose round went non-finite keeps its previous point.
+            ok = np.isfinite(x_new).all(axis=-1)
+            x[b] = np.where(ok[:, None], x_new, x[b])
+            codes[b] = code
+            steps[b] += round_steps
+    for b in range(B):
+        for k in range(K):
+            correct(b, k)
+            args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]))
+            loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))
+            losses[b, k] = loss if np.isfinite(loss) else np.inf
+    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements}
+
+
+def _solve_exposure(problem, compiled, key, full, base: _Base, placements, image: np.ndarray) -> float:
+    """The exposure that matches the render's mean luminance to the photo's (the
+    statistics are blind to it). Two multiplicative updates, so clipping is allowed for."""
+    exposure = base.exposure
+    target = float(np.mean(image @ _LUMA))
+    pool_key = problem.pool_keys(key)[0]
+    placement = jnp.asarray(placements[0]) if problem.collisions else None
+    for _ in range(2):
+        render = np.asarray(compiled.render(pool_key, jnp.asarray(full), jnp.asarray(dataclasses.replace(base, exposure=exposure).vector()), placement))
+        mean = float(np.mean(render @ _LUMA))
+        if not np.isfinite(mean) or mean <= 1e-6:
+            break
+        exposure = float(np.clip(exposure * target / mean, 1e-3, 1e3))
+    return exposure
+
+
+def fit_photo(
+    image,
+    *,
+    key,
+    what: str = "fur",
+    fixed: Mapping[str, object] | None = None,
+    view: PatchView | None = None,
+    weights: LightingWeights | None = None,
+    crop: Sequence[int] | None = None,
+    fit_view: bool = False,
+    settings: GeneratorSettings | None = None,
+    renderer: Callable = soft_patch_renderer,
+    progress: Callable[[str, int, int], None] | None = None,
+    **options,
+) -> FitResult:
+    """Fit density, thickness, curliness and the nuisance parameters (``what="fur"``),
+    the lighting weights (``"lighting"``) or both (``"all"``) to one photo of fur.
+
+    ``image``: a path or an (H, W, 3) float array in [0, 1]; ``crop`` (x, y, w, h) pixels;
+    ``key``: the fitter's own randomness (its hair pools and screen), never the photo's;
+    ``fixed``: values to hold (any of :data:`NAMES` or ``fur_colour``, ``skin_colour``,
+    ``light_direction``, ``exposure``; ``pixels_per_texel`` in photo pixels);
+    ``view``/``weights``: the scene's other numbers (camera azimuth, wind, …) and the
+    defaults of unfitted values; ``fit_view``: also fit the view elevation; ``settings``:
+    the generator's (default :data:`FIT_SETTINGS`); ``renderer``: the forward model
+    ``(key, params, view, weights, *, settings, bend, placement)``;
+    ``progress(stage, done, total)``: called as the fit goes.
+
+    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
+    ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
+    statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
+    collision correction refreshed before each), ``pools`` hair pools per render,
+    ``supersample`` samples per pixel side, ``collisions`` whether to correct for the
+    generator's collision rejection.
+
+    Raises :class:`~furfit.FitFailed` when every start fails.
+    """
+    return fit_photos(
+        [image], key=key, what=what, fixed=fixed, view=view, weights=weights, crop=crop, fit_view=fit_view,
+        settings=settings, renderer=renderer, progress=progress, **options,
+    )[0]
+
+
+def fit_default_photo(*, key=None, progress: Callable[[str, int, int], None] | None = None, **kwargs) -> FitResult:
+    """Fit the default bundled crop (``data/chelsea-crown.png``) — what ``furfit demo`` shows."""
+    return fit_photo(bundled_photo(), key=jax.random.key(0) if key is None else key, progress=progress, **kwargs)
+
+
+# --------------------------------------------------------------------------- renders of a fit
+
+
+def _render_at(result: FitResult, view: PatchView, render: Callable) -> np.ndarray:
+    """``render(view)`` at ``result.problem.supersample`` samples per pixel side, box-filtered to ``view``'s size."""
+    s = result.problem.supersample
+    big = dataclasses.replace(view, height=view.height * s, width=view.width * s, pixels_per_texel=float(view.pixels_per_texel) * s)
+    return np.asarray(_box_downsample(jnp.asarray(render(big)), s), np.float32)
+
+
+def soft_render(result: FitResult, height: int | None = None, width: int | None = None) -> np.ndarray:
+    """The soft render of the fit at the photo crop's scale (default size: the crop's),
+    with the fit's first hair pool and its collision outcome."""
+    problem = result.problem
+    key = problem.pool_keys(result.key)[0]
+    placement = jnp.asarray(result.placement[0]) if problem.collisions else None
+    weights = result.weights
+    return _render_at(
+        result, result.view(height, width),
+        lambda view: problem.renderer(key, result.params, view, weights, settings=problem.settings, bend=problem.bend, placement=placement),
+    )
+
+
+def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None) -> np.ndarray:
+    """The GL render (``render_patch_gl``) of ``typeset`` — the discrete type set at the
+    fit — in the fitted scene at the photo crop's scale (default size: the crop's)."""
+    from ..render._gl import render_patch_gl
+
+    weights = result.weights
+    return _render_at(result, result.view(height, width), lambda view: render_patch_gl(typeset, view, weights=weights, bend=result.problem.bend, ctx=ctx))
+
+
+def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """For each fitted fur parameter, (values, losses): the loss (mean squared residual)
+    along that parameter through the fit, everything else held (hair pools and collision
+    correction included) — a picture of how well the statistics pin it."""
+    compiled = _compiled(result.problem)
+    args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), jnp.asarray(result.full), jnp.asarray(result.base.vector()), jnp.asarray(result.offset))
+    slices = {}
+    for n, name in enumerate(result.free):
+        if name not in FUR:
+            continue
+        centre = result.values[name]
+        values = np.linspace(max(0.01, centre - half_width), min(0.99, centre + half_width), points)
+        losses = []
+        for value in values:
+            x = np.array(result.x, np.float32)
+            x[n] = BOUNDS[name].to_free(value)
+            losses.append(float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x), args)) ** 2)))
+        slices[name] = (values, np.asarray(losses))
+    return slices
