@@ -350,12 +350,13 @@ def _fit_step(photo: str) -> None:
 
 def _fit_caption(result: dict) -> str:
     """The fitted numbers of ``furfit fit --json`` that a reader of the image needs."""
-    params = result.get("params") or {}
-    fur = ", ".join(f"{name} {float(params[name]):.3f}" for name in ("density", "thickness", "curliness") if name in params)
-    extra = [f"loss {result['loss']:.3g}" if isinstance(result.get("loss"), (int, float)) else None, result.get("result")]
+    params = {**(result.get("params") or {}), **result}  # the fitted d, t, c sit at the top level
+    fur = ", ".join(f"{name} {float(params[name]):.3f}" for name in ("density", "thickness", "curliness") if isinstance(params.get(name), (int, float)))
+    extra = [fur and f"Fitted {fur}", f"loss {result['loss']:.3g}" if isinstance(result.get("loss"), (int, float)) else None, result.get("result")]
     if isinstance(result.get("seconds"), (int, float)):
         extra.append(f"{result['seconds']:.0f} s")
-    return f"Left to right: the photo crop, the soft render of the fit, the GL render of the fitted type set. Fitted {fur}" + "".join(f"; {e}" for e in extra if e) + "."
+    known = "; ".join(e for e in extra if e)
+    return "Left to right: the photo crop, the soft render of the fit, the GL render of the fitted type set." + (f" {known}." if known else "")
 
 
 for _photo in PHOTOS:

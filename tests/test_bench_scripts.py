@@ -183,3 +183,9 @@ def test_benchmarks_from_json_and_unknown_layouts(benchmarks, monkeypatch, tmp_p
     text = page.read_text()
     assert f"From a result saved earlier, `{saved}`" in text
     assert text.count("raw JSON below") == 2 and '"something": "else"' in text
+
+
+def test_gallery_fit_caption_gives_the_fitted_numbers(gallery):
+    caption = gallery._fit_caption({"density": 0.5, "thickness": 0.25, "curliness": 0.125, "loss": 1.5, "result": "successful", "seconds": 42.4})
+    assert "density 0.500, thickness 0.250, curliness 0.125; loss 1.5; successful; 42 s." in caption
+    assert gallery._fit_caption({}).endswith("GL render of the fitted type set.")  # nothing known: nothing claimed
