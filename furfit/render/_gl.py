@@ -365,7 +365,8 @@ def render_patch_gl(
       root_alpha, weights) · exposure`` with root_alpha the bilinear alpha (channel 2) of
       shell 0 at the point.
     * Then shells l = 0 … S−1 innermost to outermost (those above the last with any alpha
-      are skipped: they change no pixel), one instanced draw, blending
+      are skipped: they change no pixel), one instanced draw of the fur program lit per
+      pixel (``PER_PIXEL``; the model renderer's default lights per vertex), blending
       SRC_ALPHA / ONE_MINUS_SRC_ALPHA, depth writes off. Shell l is the plane at
       u = l/S translated by ``view.shell_offsets(S, bend)[l]`` (the GLSL ``bend_offset``);
       a point p on it reads texel coordinate p_xy − offset_xy. Per pixel, with
