@@ -97,12 +97,22 @@ def gl_renderer(*, timeout: float = 120.0) -> str | None:
     return done.stdout.strip() or None
 
 
-def git_commit() -> str | None:
+def _git(*argv: str) -> str | None:
     try:
-        done = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=10)
+        done = subprocess.run(["git", *argv], cwd=REPO, capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.TimeoutExpired):
         return None
-    return done.stdout.strip() or None
+    return done.stdout if done.returncode == 0 else None
+
+
+def git_commit() -> str | None:
+    """The checkout's commit, with ``+N`` when N files under ``furfit/`` differ from it
+    (numbers from a working tree that others are still editing say so)."""
+    commit = (_git("rev-parse", "--short", "HEAD") or "").strip()
+    if not commit:
+        return None
+    changed = len((_git("status", "--porcelain", "--", "furfit") or "").splitlines())
+    return f"{commit} + {changed} uncommitted files in furfit/" if changed else commit
 
 
 def load_average() -> list[float]:

@@ -121,15 +121,21 @@ def format_soft(result: dict) -> list[str]:
         "The gradient is with respect to the fur parameters, every view number, the lighting weights and the bend.",
     ]
     if "table" in result:
-        bias = [[f"{r['density']:g}, {r['thickness']:g}, {r['curliness']:g}", r["mean_abs_z"], r["max_abs_z"], f"`{r['worst_statistic']}`"] for r in result["table"]]
+        bias = [
+            [f"{r['density']:g}, {r['thickness']:g}, {r['curliness']:g}", r["mean_abs_z"], r["max_abs_z"], f"`{r['worst_statistic']}`" if r.get("worst_statistic") else None,
+             r.get("pixel_difference"), "bare skin (no hair drawn)" if r.get("bare_skin") else None]
+            for r in result["table"]
+        ]  # fmt: skip
         worst = [[f"`{r['statistic']}`", r["mean_abs_z"], r["max_abs_z"]] for r in result.get("worst_statistics", [])]
+        overall = "no point with fur" if result["bias_mean_z"] is None else f"mean |z| {result['bias_mean_z']:.3g}, max |z| {result['bias_max_z']:.3g} over the points with fur"
         lines += [
             "",
-            f"Bias of the soft render against the discrete generator + GL renderer, in seed-to-seed standard deviations "
-            f"(|z|) of the fitter's {result.get('statistics', '?')} statistics, {result.get('seeds')} seeds a side: "
-            f"mean |z| {result['bias_mean_z']:.3g}, max |z| {result['bias_max_z']:.3g}.",
+            f"Bias of the soft render against the discrete generator + GL renderer{' (null calibration: GL against GL of other seeds)' if result.get('null') else ''}, "
+            f"in seed-to-seed standard deviations (|z|) of the fitter's {result.get('statistics', '?')} statistics, "
+            f"{result.get('seeds')} seeds a side: {overall}. A bare-skin point (no hair for any seed) has no spread, so no z; "
+            "its pixel difference is given instead.",
             "",
-            *table(["d, t, c", r"mean \|z\|", r"max \|z\|", "worst statistic"], bias),
+            *table(["d, t, c", r"mean \|z\|", r"max \|z\|", "worst statistic", "mean \\|soft − GL\\| pixel", "note"], bias),
             "",
             "The statistics with the largest mean |z| over the grid:",
             "",

@@ -145,12 +145,27 @@ BEND = {
 }  # fmt: skip
 
 
+SOFT = {
+    "settings": {"size": 256}, "image": [128, 128], "mode": "soft", "sigma": 0.1, "collisions": True, "device": "cpu:0", "peak_mb": 790.0, "seeds": 8, "statistics": 109,
+    "seconds_value_and_grad": 0.24, "min_seconds_value_and_grad": 0.233, "compile_seconds": 0.96, "xla_temp_mb": 210.0,
+    "bias_mean_z": 0.0476, "bias_max_z": 0.441, "worst_statistics": [{"statistic": "luminance.q05", "mean_abs_z": 0.118, "max_abs_z": 0.441}],
+    "table": [
+        {"density": 0.8, "thickness": 0.3, "curliness": 0.3, "mean_abs_z": 0.0597, "max_abs_z": 0.441, "worst_statistic": "luminance.q05", "pixel_difference": 0.02, "bare_skin": False},
+        {"density": 0.2, "thickness": 0.2, "curliness": 0.2, "mean_abs_z": None, "max_abs_z": None, "worst_statistic": None, "pixel_difference": 0.01, "bare_skin": True},
+    ],
+}  # fmt: skip
+
+
 def test_benchmark_tables_put_the_thesis_beside_ours(benchmarks):
     generate = "\n".join(benchmarks.format_generate(GENERATE))
     assert "| 0.8, 0.2, 0.2 | 0.1 | 0.05 | 0.09 | 0.2 | 0.1 | 1032/0 | 1.99 | 378 | 3,780× |" in generate
     bend = "\n".join(benchmarks.format_bend({"1": BEND}))
     assert "| thesis (eqs. 3.14/3.15) | 0.8620, 0.1767, 0.0474, 0.3673 | 0.0265 |" in bend
     assert "| better (poly) | poly: 24 numbers | 9.2e-05 |" in bend
+    soft = "\n".join(benchmarks.format_soft(SOFT))
+    assert "| value and gradient of a mean-squared render | 0.24 | 0.233 | 0.96 | 210 |" in soft
+    assert "| 0.2, 0.2, 0.2 | — | — | — | 0.01 | bare skin (no hair drawn) |" in soft
+    assert "mean |z| 0.0476, max |z| 0.441 over the points with fur" in soft
 
 
 def test_benchmarks_run_keeps_other_sections_and_reports_failures(benchmarks, monkeypatch, tmp_path):
