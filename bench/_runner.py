@@ -143,3 +143,20 @@ def machine_line(info: dict) -> str:
         f"{info['cores']}-core {info['cpu']} CPU, GL renderer {info['gl_renderer'] or 'none (no GL context)'}, "
         f"Python {info['python']}, commit {info['commit'] or '?'}, {info['date']}, load average (1, 5, 15 min) {load}"
     )
+
+
+def run_main(main) -> int:
+    """Run a script's ``main()`` so that SIGTERM/SIGHUP, like Ctrl-C, stop the furfit
+    command in flight (``subprocess.run`` kills its child when interrupted) and exit with
+    one line and 128 + the signal."""
+    from furfit._io import Terminated, terminate_raises
+
+    try:
+        with terminate_raises():
+            return main()
+    except Terminated as error:  # before KeyboardInterrupt, its base class
+        print(f"{Path(sys.argv[0]).name}: terminated", file=sys.stderr)
+        return 128 + error.signum
+    except KeyboardInterrupt:
+        print(f"{Path(sys.argv[0]).name}: interrupted", file=sys.stderr)
+        return 130

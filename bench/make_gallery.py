@@ -23,7 +23,6 @@ import io
 import json
 import os
 import re
-import shutil
 import sys
 import tempfile
 import time
@@ -33,7 +32,7 @@ from typing import Callable
 # The helpers beside this script, and the checkout's furfit when it is not installed.
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
 
-from _runner import BUNNY, REPO, load_average, machine, machine_line, now, run_furfit, shown  # noqa: E402
+from _runner import BUNNY, REPO, load_average, machine, machine_line, now, run_furfit, run_main, shown  # noqa: E402
 
 #: The fur presets, the thesis's fits of real fur (ch. 6.2.1), in the thesis's order.
 PRESETS = ("rabbit", "border-collie", "chinchilla", "synthetic", "forearm")
@@ -47,6 +46,8 @@ EARS = ("0.375", "0.315", "0.4")
 #: Size budgets (bytes) of one PNG and of the GIF.
 PNG_BUDGET, GIF_BUDGET = 300_000, 1_500_000
 DEFAULT_OUT = REPO / "docs" / "gallery"
+#: The bundled crops are about 96 pixels wide: the photo-beside-fit images are shown larger.
+FIT_ENLARGEMENT = 3
 
 
 class StepFailed(Exception):
@@ -341,11 +342,20 @@ def _fit_step(photo: str) -> None:
         folder = g.work / f"fit-{photo}"
         quick = ["--screen", "4", "--starts", "1", "--steps", "1", "--rounds", "1", "--fit-size", "32"] if g.quick else []
         result = g.furfit("fit", REPO / "data" / f"{photo}.png", *quick, "-o", folder, timeout=max(g.timeout, 1800.0))
-        shutil.copyfile(folder / "compare.png", output)
-        g.commands.append(f"# {_relative(output)} is {_relative_work(g, folder / 'compare.png')}")
+        _enlarged(folder / "compare.png", output, factor=FIT_ENLARGEMENT)
+        g.commands.append(f"# {_relative(output)} is {_relative_work(g, folder / 'compare.png')}, enlarged {FIT_ENLARGEMENT}× (nearest neighbour)")
         return _fit_caption(result)
 
     STEPS.append(Step(f"fit-{photo}.png", f"Photo beside fit: `data/{photo}.png`", make))
+
+
+def _enlarged(source: Path, output: Path, *, factor: int) -> None:
+    """``source`` scaled up by ``factor`` with nearest-neighbour sampling (pixels stay
+    pixels: the crops are 96 pixels wide)."""
+    from PIL import Image
+
+    image = Image.open(source).convert("RGB")
+    save_png(image.resize((image.width * factor, image.height * factor), Image.Resampling.NEAREST), output)
 
 
 def _fit_caption(result: dict) -> str:
@@ -492,4 +502,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))

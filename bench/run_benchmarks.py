@@ -29,7 +29,7 @@ from typing import Callable
 # The helpers beside this script, and the checkout's furfit when it is not installed.
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
 
-from _runner import REPO, load_average, machine, machine_line, run_furfit, shown  # noqa: E402
+from _runner import REPO, load_average, machine, machine_line, run_furfit, run_main, shown  # noqa: E402
 
 # ---------------------------------------------------------------------- Markdown
 
@@ -400,4 +400,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(main))
