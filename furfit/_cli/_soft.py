@@ -81,9 +81,15 @@ def _speed(args, settings, view, sigma) -> dict:
     result = {}
     for name, loss in (("", render_loss), ("_with_statistics", statistics_loss)):
         function = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2, 3)))
-        start = time.perf_counter()
-        compiled = function.lower(*inputs).compile()
-        result[f"compile_seconds{name}"] = time.perf_counter() - start
+        # A cold compile: the CLI's persistent compilation cache would otherwise answer.
+        cached = jax.config.jax_enable_compilation_cache
+        jax.config.update("jax_enable_compilation_cache", False)
+        try:
+            start = time.perf_counter()
+            compiled = function.lower(*inputs).compile()
+            result[f"compile_seconds{name}"] = time.perf_counter() - start
+        finally:
+            jax.config.update("jax_enable_compilation_cache", cached)
         jax.block_until_ready(compiled(*inputs))
         times = []
         for _ in range(args.repeats):
