@@ -13,6 +13,7 @@ import json
 import os
 import platform
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -64,6 +65,9 @@ def run_furfit(argv: list[str], *, timeout: float, env: dict[str, str] | None = 
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     # tqdm redraws with carriage returns: the last segment of the last line is the message.
     error = lines[-1].split("\r")[-1].strip() if lines else None
+    if done.returncode < 0:  # killed: stderr's last line is a progress bar, not the reason
+        name = signal.Signals(-done.returncode).name if -done.returncode in signal.valid_signals() else "?"
+        return Outcome(argv, done.returncode, seconds, None, f"killed by signal {-done.returncode} ({name})")
     if done.returncode != 0:
         return Outcome(argv, done.returncode, seconds, None, error or f"exit code {done.returncode}")
     try:

@@ -204,3 +204,12 @@ def test_gallery_fit_caption_gives_the_fitted_numbers(gallery):
     caption = gallery._fit_caption({"density": 0.5, "thickness": 0.25, "curliness": 0.125, "loss": 1.5, "result": "successful", "seconds": 42.4})
     assert "density 0.500, thickness 0.250, curliness 0.125; loss 1.5; successful; 42 s." in caption
     assert gallery._fit_caption({}).endswith("GL render of the fitted type set.")  # nothing known: nothing claimed
+
+
+def test_runner_reports_a_failing_command_in_one_line(gallery):
+    runner = sys.modules["_runner"]
+    outcome = runner.run_furfit(["generate", "--density", "2", "-o", "never.fts"], timeout=60)
+    assert not outcome.ok and outcome.returncode == 2
+    assert "--density" in outcome.error and "\n" not in outcome.error
+    assert not (REPO / "never.fts").exists()
+    assert runner.shown(["render", "/tmp/x y/a.fo"], {"/tmp/x y": "work"}) == "furfit render 'work/a.fo'"
