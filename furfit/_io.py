@@ -23,6 +23,7 @@ import signal
 import sys
 import tempfile
 import threading
+import time
 import zipfile
 import zlib
 from pathlib import Path
@@ -55,7 +56,17 @@ def _redeliver_swallowed(unraisable, previous=None):
     error = unraisable.exc_value
     if isinstance(error, KeyboardInterrupt):
         signum = error.signum if isinstance(error, Terminated) else signal.SIGINT
-        threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+        # The resending thread waits until this hook is about to return: a signal that
+        # arrived while the hook itself runs would be swallowed again.
+        hook_done = threading.Event()
+
+        def resend():
+            hook_done.wait()
+            time.sleep(0.01)
+            os.kill(os.getpid(), signum)
+
+        threading.Thread(target=resend, daemon=True).start()
+        hook_done.set()
         return
     (previous or sys.__unraisablehook__)(unraisable)
 
