@@ -9,6 +9,7 @@ parameters one view pins down (condition numbers and Cramér–Rao standard devi
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from typing import Callable
@@ -25,6 +26,9 @@ from . import _photo, _stats
 #: tile's area), hairs combed 1 rad from the normal, seen 0.6 rad from the normal, dark
 #: skin under lighter fur (as in a photo of fur) and the exposure doubled to suit it.
 BENCH_VIEW = PatchView(height=64, width=64, pixels_per_texel=0.5, skin_colour=jnp.array([0.12, 0.08, 0.06]), exposure=2.0)
+#: The second view of ``--views 2``: the same patch seen straight down, where curl's
+#: sideways wander of each hair's path shows most (docs/fitting.md measures it).
+TOP_VIEW = dataclasses.replace(BENCH_VIEW, view_elevation=0.0)
 #: (d, t, c) of the bench grid: 3 × 3 × 3 over [0.2, 0.9]³.
 GRID_LEVELS = (0.2, 0.55, 0.9)
 #: Target seeds start here; the seed-to-seed floor uses a second set. The fitter's own
@@ -61,62 +65,73 @@ def validate(
     *,
     count: int = 27,
     nuisance: bool = False,
-    view: PatchView = BENCH_VIEW,
+    views: tuple[PatchView, ...] = (BENCH_VIEW,),
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> dict:
     """Fit ``count`` GL targets of :func:`bench_grid` and measure the fitter.
 
-    With ``nuisance`` False the scene's comb, fur length, scale and colours are given their
-    true values (fitting d, t, c); with True they are fitted too. ``options`` go to
+    Each target is one discrete type set (its own seed) drawn by GL in every view of
+    ``views`` (one view: a photo; several: fitted jointly). With ``nuisance`` False the
+    scene's comb, fur length, scale and colours are given their true values (fitting d,
+    t, c); with True they are fitted too. ``options`` go to
     :func:`~furfit.fit.fit_photos` (``supersample`` is 1: the GL targets are not
     antialiased). One extra target is fitted first to compile (its time is reported as
     ``compile_seconds``, not counted in ``seconds_per_fit``).
 
-    Returns a JSON-able dict: ``mae`` and ``within_0.05`` per parameter, ``seconds_per_fit``,
-    ``loss_over_floor`` (median of the fitted loss over the loss between two GL seeds of
-    the same parameters, with the fit's scales), and ``rows``.
+    Returns a JSON-able dict: ``mae`` and ``within_0.05`` per parameter,
+    ``seconds_per_fit``, ``loss_over_floor`` (median over targets of the fitted loss over
+    the loss between two GL seeds of the same parameters, with the fit's scales) and
+    ``rows``.
     """
+    from ..model._generator import generate_typeset
     from ..render import create_context
+    from ..render._gl import render_patch_gl
 
     report = progress or (lambda stage, done, total: None)
     ctx = create_context()
-    truths = bench_grid(count)
     settings = _photo.FIT_SETTINGS
+    views = tuple(views)
+
+    def target(params, seed_):
+        typeset = generate_typeset(seed_, params, settings=settings)
+        return np.stack([render_patch_gl(typeset, view, ctx=ctx) for view in views])
+
+    truths = bench_grid(count)
     targets, floors = [], []
     for i, dtc in enumerate(truths):
         report("targets", i, count)
-        params = FurParams(*dtc)
-        targets.append(gl_target(params, TARGET_SEED + i, view=view, settings=settings, ctx=ctx))
-        floors.append(gl_target(params, FLOOR_SEED + i, view=view, settings=settings, ctx=ctx))
-    fixed = {} if nuisance else _nuisance_truth(view)
-    options = {"supersample": 1, "fit_size": max(view.height, view.width), **options}
+        targets.append(target(FurParams(*dtc), TARGET_SEED + i))
+        floors.append(target(FurParams(*dtc), FLOOR_SEED + i))
+    fixed = {} if nuisance else _nuisance_truth(views[0])
+    options = {"supersample": 1, "fit_size": max(views[0].height, views[0].width), **options}
+    where = {"views": views} if len(views) > 1 else {"view": views[0]}
+    images = targets if len(views) > 1 else [t[0] for t in targets]
     key = jax.random.key(seed)
 
     report("compile", 0, 1)
     t0 = time.perf_counter()
-    warm = gl_target(FurParams(0.5, 0.5, 0.5), WARMUP_SEED, view=view, settings=settings, ctx=ctx)
-    _photo.fit_photos([warm], key=key, fixed=fixed, view=view, settings=settings, **options)
+    warm = target(FurParams(0.5, 0.5, 0.5), WARMUP_SEED)
+    _photo.fit_photos([warm if len(views) > 1 else warm[0]], key=key, fixed=fixed, settings=settings, **where, **options)
     warm_seconds = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    results = _photo.fit_photos(targets, key=key, fixed=fixed, view=view, settings=settings, progress=report, **options)
+    results = _photo.fit_photos(images, key=key, fixed=fixed, settings=settings, progress=report, **where, **options)
     seconds = (time.perf_counter() - t0) / count
 
-    rows = []
     image_stats = _photo._compiled(results[0].problem).image_stats
     floor_stats = np.asarray(image_stats(jnp.asarray(np.stack(floors))))
+    rows = []
     for dtc, result, floor in zip(truths, results, floor_stats):
         fitted = [result.values[name] for name in _photo.FUR]
-        floor_loss = float(np.mean(((floor - result.target) / result.scales) ** 2))
         rows.append(
             {
                 "truth": list(dtc),
                 "fitted": fitted,
                 "error": [f - t for f, t in zip(fitted, dtc)],
                 "loss": result.loss,
-                "floor": floor_loss,
+                "floor": float(np.mean(((floor - result.target) / result.scales) ** 2)),
                 "result": result.result,
                 "steps": result.steps,
             }
@@ -125,8 +140,11 @@ def validate(
     return {
         "targets": count,
         "nuisance_fitted": nuisance,
-        "view": {"height": view.height, "width": view.width, "pixels_per_texel": float(view.pixels_per_texel), "view_elevation": float(view.view_elevation), "comb_tilt": float(view.comb_tilt)},
-        "options": {k: v for k, v in options.items()},
+        "views": [
+            {"height": v.height, "width": v.width, "pixels_per_texel": float(v.pixels_per_texel), "view_elevation": float(v.view_elevation), "comb_tilt": float(v.comb_tilt), "fur_length": float(v.fur_length)}
+            for v in views
+        ],
+        "options": dict(options),
         "mae": {name: float(errors[:, i].mean()) for i, name in enumerate(_photo.FUR)},
         "within_0.05": {name: float((errors[:, i] <= 0.05).mean()) for i, name in enumerate(_photo.FUR)},
         "max_error": {name: float(errors[:, i].max()) for i, name in enumerate(_photo.FUR)},
@@ -174,7 +192,7 @@ def identifiability(
     best any unbiased fit can do from this view) and the correlation matrix.
     """
     key = jax.random.key(0) if key is None else key
-    problem = _photo.Problem(shape=(view.height, view.width), free=free, settings=settings, pools=2, view=view)
+    problem = _photo.Problem(shape=(view.height, view.width), free=free, views=(view,), settings=settings, pools=2)
     full = _photo._defaults(view, problem.weights)
     for name in _photo.FUR:
         full[_photo.NAMES.index(name)] = float(getattr(params, name))
@@ -187,7 +205,7 @@ def identifiability(
 
     values = jnp.asarray(full[index])
     J = np.asarray(jax.jit(jax.jacfwd(stats_of))(values))
-    image_stats = jax.jit(problem.statistics)
+    image_stats = jax.jit(lambda image: problem.statistics(image[None]))
     samples = np.stack([np.asarray(image_stats(jnp.asarray(gl_target(params, TARGET_SEED + 500 + s, view=view, settings=settings, ctx=ctx)))) for s in range(seeds)])
     noise = samples.std(axis=0, ddof=1)
     noise = np.sqrt(noise**2 + (0.01 * np.median(noise)) ** 2)

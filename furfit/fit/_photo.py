@@ -157,7 +157,7 @@ class _Base:
         return np.asarray([*self.fur_colour, *self.skin_colour, self.exposure], np.float32)
 
 
-def _defaults(view: PatchView, weights: LightingWeights) -> np.ndarray:
+def _defaults(view, weights: LightingWeights) -> np.ndarray:
     """The full parameter vector at ``view`` and ``weights`` (fur parameters at 0.5)."""
     polar, azimuth = _polar_azimuth(view.light_direction)
     values = {
@@ -168,7 +168,7 @@ def _defaults(view: PatchView, weights: LightingWeights) -> np.ndarray:
         "comb_azimuth": float(view.comb_azimuth),
         "fur_length": float(view.fur_length),
         "pixels_per_texel": float(view.pixels_per_texel),
-        "view_elevation": float(view.view_elevation),
+        "view_elevation": float(getattr(view, "view_elevation", 0.0)),  # a sphere view has none
         "fur_tint_red": 0.0,
         "fur_tint_blue": 0.0,
         "skin_gain": 1.0,
@@ -193,20 +193,31 @@ def _colours(full, base):
     return fur, base_skin * v["skin_gain"]
 
 
-def scene(full: Float[Array, "p"], base: Float[Array, "7"], view: PatchView, weights: LightingWeights):
-    """(FurParams, PatchView, LightingWeights) for the full parameter vector ``full``
-    (order :data:`NAMES`) and the base vector of :class:`_Base` (traceable)."""
+def scene(full: Float[Array, "p"], base: Float[Array, "7"], view, weights: LightingWeights, *, elevation: bool = True):
+    """(FurParams, view, LightingWeights) for the full parameter vector ``full`` (order
+    :data:`NAMES`) and the base vector of :class:`_Base` (traceable). ``view`` is a
+    :class:`~furfit.render.PatchView` or a furry-sphere ``SphereView``; only the fields it
+    has are set, and its ``view_elevation`` only when ``elevation`` (several views keep
+    their own)."""
     v = dict(zip(NAMES, full))
     params = FurParams(density=v["density"], thickness=v["thickness"], curliness=v["curliness"])
     fur, skin = _colours(full, base)
     polar, azimuth = v["light_polar"], v["light_azimuth"]
     light = jnp.stack([jnp.sin(polar) * jnp.cos(azimuth), jnp.sin(polar) * jnp.sin(azimuth), jnp.cos(polar)])
-    view = eqx.tree_at(
-        lambda p: (p.comb_tilt, p.comb_azimuth, p.fur_length, p.pixels_per_texel, p.view_elevation, p.fur_colour, p.skin_colour, p.exposure, p.light_direction),
-        view,
-        (v["comb_tilt"], v["comb_azimuth"], v["fur_length"], v["pixels_per_texel"], v["view_elevation"], fur, skin, base[6], light),
-        is_leaf=lambda x: x is None,
-    )
+    values = {
+        "comb_tilt": v["comb_tilt"],
+        "comb_azimuth": v["comb_azimuth"],
+        "fur_length": v["fur_length"],
+        "pixels_per_texel": v["pixels_per_texel"],
+        "fur_colour": fur,
+        "skin_colour": skin,
+        "exposure": base[6],
+        "light_direction": light,
+    }
+    if elevation:
+        values["view_elevation"] = v["view_elevation"]
+    names = [name for name in values if hasattr(view, name)]
+    view = eqx.tree_at(lambda p: tuple(getattr(p, name) for name in names), view, tuple(values[name] for name in names), is_leaf=lambda x: x is None)
     weights = eqx.tree_at(
         lambda w: (w.ambient, w.diffuse, w.lambert, w.specular, w.exponent),
         weights,
@@ -218,13 +229,16 @@ def scene(full: Float[Array, "p"], base: Float[Array, "7"], view: PatchView, wei
 # --------------------------------------------------------------------------- the problem
 
 
-def soft_patch_renderer(key, params: FurParams, view: PatchView, weights: LightingWeights, *, settings: GeneratorSettings, bend: BendCoefficients, placement=None):
-    """The fitter's forward model: the soft renderer's flat patch (issue 5). ``placement``:
-    the discrete generator's collision outcome for ``key`` (``place_hairs``), or ``None``
-    (every hair its first attempt, overlaps allowed)."""
-    from ..render._soft import soft_render_patch
+def render_maps(maps, view, weights: LightingWeights, bend: BendCoefficients = THESIS_BEND):
+    """Draw soft maps in ``view``: the flat patch (``render_patch_soft``) for a
+    :class:`~furfit.render.PatchView`, the furry sphere (``render_sphere_soft``) otherwise."""
+    if isinstance(view, PatchView):
+        from ..render._soft import render_patch_soft
 
-    return soft_render_patch(key, params, view, settings=settings, weights=weights, bend=bend, placement=placement)
+        return render_patch_soft(maps, view, weights=weights, bend=bend)
+    from ..render._soft_sphere import render_sphere_soft
+
+    return render_sphere_soft(maps, view, weights=weights)
 
 
 def _box_downsample(image, factor: int):
@@ -234,49 +248,66 @@ def _box_downsample(image, factor: int):
     return jnp.mean(image.reshape(h // factor, factor, w // factor, factor, c), axis=(1, 3))
 
 
+def _supersampled(view, factor: int):
+    if factor == 1:
+        return view
+    return dataclasses.replace(view, height=view.height * factor, width=view.width * factor, pixels_per_texel=view.pixels_per_texel * factor)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem:
     """Everything static about a fit (hashable: one compilation per distinct problem).
 
-    ``shape`` (height, width) of the fit image; ``free`` the fitted names; ``pools`` how
-    many independent hair pools each render averages its statistics over; ``steps``
+    ``views``: the scenes each target has one image of (usually one photo, one view; all
+    of the same size ``shape`` = (height, width)); ``free`` the fitted names; ``pools``
+    how many independent hair pools each model evaluation averages its statistics over
+    (each pool's maps are drawn once and rendered in every view); ``steps``
     Levenberg–Marquardt steps per round; ``collisions`` whether each round corrects the
     smooth model by the discrete generator's collision outcome (see :func:`fit_photo`);
     ``supersample`` renders ``s``·``s`` samples per pixel (a photo's pixel integrates
     light; a GL render without MSAA does not); ``shading`` adds block-mean colours
-    (absolute brightness: needed to fit lighting weights);
-    ``renderer(key, params, view, weights, *, settings, bend, placement) -> (H, W, 3)``.
+    (absolute brightness: needed to fit lighting weights).
     """
 
     shape: tuple[int, int]
     free: tuple[str, ...]
+    views: tuple = (PatchView(),)
     settings: GeneratorSettings = GeneratorSettings()
     pools: int = 1
     steps: int = 6
     supersample: int = 1
     collisions: bool = True
     shading: bool = False
-    renderer: Callable = soft_patch_renderer
-    view: PatchView = dataclasses.field(default_factory=PatchView)
     weights: LightingWeights = dataclasses.field(default_factory=LightingWeights)
     bend: BendCoefficients = THESIS_BEND
 
     def __post_init__(self):
-        if (self.view.height, self.view.width) != tuple(self.shape):
-            raise InvalidInput(f"the view is {self.view.height}×{self.view.width} pixels but the fit image is {self.shape[0]}×{self.shape[1]}")
-        # The view, weights and bend are traced into the compiled functions as constants,
-        # so two problems are the same only if their numbers are.
-        leaves = jax.tree_util.tree_leaves((self.view, self.weights, self.bend))
-        object.__setattr__(self, "_constants", tuple(np.asarray(leaf, np.float64).round(9).tobytes() for leaf in leaves))
+        if not self.views:
+            raise InvalidInput("a fit needs at least one view")
+        for view in self.views:
+            if (view.height, view.width) != tuple(self.shape):
+                raise InvalidInput(f"every view must be {self.shape[0]}×{self.shape[1]} pixels (the fit image), got {view.height}×{view.width}")
+        if len(self.views) > 1 and "view_elevation" in self.free:
+            raise InvalidInput("the view elevation can only be fitted with a single view")
+        # The views, weights and bend are traced into the compiled functions as
+        # constants, so two problems are the same only if their numbers are.
+        leaves = jax.tree_util.tree_leaves((self.views, self.weights, self.bend))
+        kinds = tuple(type(view).__name__ for view in self.views)
+        object.__setattr__(self, "_constants", kinds + tuple(np.asarray(leaf, np.float64).round(9).tobytes() for leaf in leaves))
 
     def _key(self):
-        return (self.shape, self.free, self.settings, self.pools, self.steps, self.supersample, self.collisions, self.shading, self.renderer, self._constants)
+        return (self.shape, self.free, self.settings, self.pools, self.steps, self.supersample, self.collisions, self.shading, self._constants)
 
     def __hash__(self):
         return hash(self._key())
 
     def __eq__(self, other):
         return isinstance(other, Problem) and self._key() == other._key()
+
+    @property
+    def view(self):
+        """The first (for photos: the only) view."""
+        return self.views[0]
 
     def free_index(self) -> np.ndarray:
         return np.array([NAMES.index(name) for name in self.free], dtype=np.int32)
@@ -288,20 +319,29 @@ class Problem:
         free = jnp.stack([BOUNDS[name].to_value(x[i]) for i, name in enumerate(self.free)])
         return full.at[self.free_index()].set(free)
 
-    def render(self, key, full, base, placement=None) -> Float[Array, "h w 3"]:
-        """The soft render of the scene ``full``/``base`` at the fit image's size."""
-        params, view, weights = scene(full, base, self.view, self.weights)
-        s = self.supersample
-        if s > 1:
-            view = dataclasses.replace(view, height=view.height * s, width=view.width * s, pixels_per_texel=view.pixels_per_texel * s)
-        image = self.renderer(key, params, view, weights, settings=self.settings, bend=self.bend, placement=placement)
-        return _box_downsample(image, s)
+    def scenes(self, full, base):
+        """(params, [view per view], weights) at ``full``/``base``."""
+        elevation = len(self.views) == 1
+        scenes = [scene(full, base, view, self.weights, elevation=elevation) for view in self.views]
+        return scenes[0][0], [view for _, view, _ in scenes], scenes[0][2]
 
-    def statistics(self, image) -> Float[Array, "n"]:
-        flat = _stats.flatten_statistics(_stats.texture_statistics(image))
-        if self.shading:
-            flat = jnp.concatenate([flat, _stats.shading_statistics(image)])
-        return flat
+    def render(self, key, full, base, placement=None) -> Float[Array, "views h w 3"]:
+        """The soft render of every view at ``full``/``base`` (one hair pool, ``key``;
+        ``placement`` the collision outcome or ``None``), at the fit image's size."""
+        from ..render._soft import soft_shell_maps
+
+        params, views, weights = self.scenes(full, base)
+        maps = soft_shell_maps(key, params, settings=self.settings, placement=placement)
+        return jnp.stack([_box_downsample(render_maps(maps, _supersampled(view, self.supersample), weights, self.bend), self.supersample) for view in views])
+
+    def statistics(self, images: Float[Array, "views h w 3"]) -> Float[Array, "n"]:
+        """The statistic vector of one image per view, concatenated."""
+        parts = []
+        for image in images:
+            parts.append(_stats.flatten_statistics(_stats.texture_statistics(image)))
+            if self.shading:
+                parts.append(_stats.shading_statistics(image))
+        return jnp.concatenate(parts)
 
     def pool_keys(self, key):
         return jax.random.split(key, self.pools)
@@ -309,11 +349,12 @@ class Problem:
     def model_statistics(self, key, full, base, placements=None) -> Float[Array, "n"]:
         """Statistics of the soft render averaged over the ``pools`` hair pools;
         ``placements`` (pools, max_hairs) or ``None`` (every hair's first attempt)."""
+        keys = self.pool_keys(key)
         if placements is None:
-            stats = jax.vmap(lambda k: self.statistics(self.render(k, full, base)))(self.pool_keys(key))
-        else:
-            stats = jax.vmap(lambda k, p: self.statistics(self.render(k, full, base, p)))(self.pool_keys(key), placements)
-        return jnp.mean(stats, axis=0)
+            placements = [None] * self.pools
+        # A Python loop, not vmap: pools are few, and vmap over the soft renderer inside
+        # the vmap over starts and the solver's Jacobian crashed XLA:CPU (segfault).
+        return sum(self.statistics(self.render(keys[i], full, base, placements[i])) for i in range(self.pools)) / self.pools
 
     def residuals(self, x, args) -> Float[Array, "n"]:
         """(smooth model + collision offset − target) / scale at free variables ``x``;
@@ -334,11 +375,12 @@ class Problem:
 
 
 def statistic_names(problem: Problem) -> tuple[tuple[str, str], ...]:
-    """(group, name) of each entry of ``problem``'s statistic vector."""
-    names = _stats.statistic_names()
-    if problem.shading:
-        names = names + _stats.shading_names()
-    return names
+    """(group, name) of each entry of ``problem``'s statistic vector (names prefixed by
+    the view's index when there are several views)."""
+    per_view = _stats.statistic_names() + (_stats.shading_names() if problem.shading else ())
+    if len(problem.views) == 1:
+        return per_view
+    return tuple((group, f"view{i}_{name}") for i in range(len(problem.views)) for group, name in per_view)
 
 
 # --------------------------------------------------------------------------- compiled steps
@@ -446,6 +488,21 @@ def crop_image(image: np.ndarray, crop: Sequence[int] | None) -> np.ndarray:
     return out
 
 
+def _view_stack(images, views) -> np.ndarray:
+    """(V, H, W, 3): one checked array per view, each of its view's size."""
+    if isinstance(images, np.ndarray) and images.ndim == 3:
+        images = [images]
+    images = [_as_image(image, "each image of a multi-view target") for image in images]
+    if len(images) != len(views):
+        raise InvalidInput(f"a multi-view target needs one image per view ({len(views)}), got {len(images)}")
+    for image, view in zip(images, views):
+        if image.shape[:2] != (view.height, view.width):
+            raise InvalidInput(f"an image of a multi-view target is {image.shape[1]}×{image.shape[0]} but its view is {view.width}×{view.height}")
+    if len({image.shape for image in images}) != 1:
+        raise InvalidInput("every view of a multi-view target must have the same size")
+    return np.stack(images)
+
+
 def fit_shape(shape: tuple[int, int], fit_size: int) -> tuple[int, int]:
     """(height, width) of the fit image for a crop of ``shape``: longer side ``fit_size``
     at most, aspect kept."""
@@ -524,32 +581,22 @@ class FitResult:
 
     @property
     def weights(self) -> LightingWeights:
-        return scene(jnp.asarray(self.full), jnp.asarray(self.base.vector()), self.problem.view, self.problem.weights)[2]
+        return self.problem.scenes(jnp.asarray(self.full), jnp.asarray(self.base.vector()))[2]
 
-    def fit_view(self) -> PatchView:
-        """The fitted scene at the fit image's size and scale (what the soft renderer drew)."""
-        return scene(jnp.asarray(self.full), jnp.asarray(self.base.vector()), self.problem.view, self.problem.weights)[1]
+    def fit_view(self):
+        """The fitted scene (first view) at the fit image's size and scale (what the soft
+        renderer drew)."""
+        return self.problem.scenes(jnp.asarray(self.full), jnp.asarray(self.base.vector()))[1][0]
 
-    def view(self, height: int | None = None, width: int | None = None) -> PatchView:
-        """The fitted scene at the photo crop's scale, ``height`` × ``width`` pixels
-        (default: the crop's size) — for the GL render of the fit."""
-        height = self.crop_shape[0] if height is None else height
-        width = self.crop_shape[1] if width is None else width
+    def view(self, height: int | None = None, width: int | None = None):
+        """The fitted scene (first view) at the photo crop's scale, ``height`` × ``width``
+        pixels (default: the crop's size) — for the GL render of the fit."""
         fitted = self.fit_view()
-        return PatchView(
-            height=height,
-            width=width,
+        return dataclasses.replace(
+            jax.tree_util.tree_map(np.asarray, fitted),
+            height=self.crop_shape[0] if height is None else height,
+            width=self.crop_shape[1] if width is None else width,
             pixels_per_texel=float(self.values["pixels_per_texel"]),
-            fur_length=float(fitted.fur_length),
-            comb_tilt=float(fitted.comb_tilt),
-            comb_azimuth=float(fitted.comb_azimuth),
-            view_elevation=float(fitted.view_elevation),
-            view_azimuth=float(fitted.view_azimuth),
-            light_direction=np.asarray(fitted.light_direction),
-            wind=np.asarray(fitted.wind),
-            fur_colour=np.asarray(fitted.fur_colour),
-            skin_colour=np.asarray(fitted.skin_colour),
-            exposure=float(fitted.exposure),
         )
 
     def as_dict(self) -> dict:
@@ -705,49 +752,61 @@ def fit_photos(
     key,
     what: str = "fur",
     fixed: Mapping[str, object] | None = None,
-    view: PatchView | None = None,
+    view=None,
+    views: Sequence | None = None,
     weights: LightingWeights | None = None,
     crop: Sequence[int] | None = None,
     fit_view: bool = False,
     settings: GeneratorSettings | None = None,
-    renderer: Callable = soft_patch_renderer,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> list[FitResult]:
     """Fit every image of ``images`` (paths or (H, W, 3) arrays in [0, 1]); arguments as
     for :func:`fit_photo` (``crop`` applies to every image). Images of one fit shape share
-    one compilation; their refinements are dispatched round-robin over the JAX devices."""
+    one compilation; their refinements are dispatched round-robin over the JAX devices.
+
+    ``views``: several scenes of the same fur (for instance two view elevations): then
+    each entry of ``images`` is a sequence of one array per view, each of that view's
+    size (no crop, no resizing), and the statistics of all views are fitted jointly —
+    the way to pin parameters one view leaves loose (docs/fitting.md)."""
     t0 = time.perf_counter()
     opts = FitOptions(**options)
     fixed = _check_fixed(dict(fixed or {}))
     free = free_parameters(what, fixed, fit_view=fit_view)
     lighting = what != "fur"
-    view = PatchView() if view is None else view
     weights = LightingWeights() if weights is None else weights
     settings = FIT_SETTINGS if settings is None else settings
     report = progress or (lambda stage, done, total: None)
 
-    crops = [crop_image(_as_image(image), crop) for image in images]
+    if views is not None:
+        if view is not None or crop is not None:
+            raise InvalidInput("give either views (several scenes, images as given) or view/crop, not both")
+        views = tuple(views)
+        crops = [_view_stack(image, views) for image in images]
+    else:
+        views = (PatchView() if view is None else view,)
+        crops = [crop_image(_as_image(image), crop)[None] for image in images]
     if not crops:
         raise InvalidInput("no images to fit")
     results: list[FitResult | None] = [None] * len(crops)
     by_shape: dict[tuple[int, int], list[int]] = {}
-    for i, image in enumerate(crops):
-        by_shape.setdefault(fit_shape(image.shape[:2], opts.fit_size), []).append(i)
+    for i, stack in enumerate(crops):
+        shape = fit_shape(stack.shape[1:3], opts.fit_size) if len(views) == 1 else tuple(stack.shape[1:3])
+        by_shape.setdefault(shape, []).append(i)
     fit_key, noise_key, sobol_key = jax.random.split(key, 3)
     sobol_seed = int(jax.random.randint(sobol_key, (), 0, 2**31 - 1))
     done, total = 0, len(crops)
     for shape, members in by_shape.items():
         report("prepare", done, total)
         problem = Problem(
-            shape=shape, free=free, settings=settings, pools=opts.pools, steps=opts.steps, supersample=opts.supersample,
-            collisions=opts.collisions, shading=lighting, renderer=renderer, view=dataclasses.replace(view, height=shape[0], width=shape[1]), weights=weights,
+            shape=shape, free=free, views=tuple(dataclasses.replace(v, height=shape[0], width=shape[1]) for v in views), settings=settings,
+            pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.collisions, shading=lighting, weights=weights,
         )
         compiled = _compiled(problem)
-        fit_images = np.stack([downsample(crops[i], shape) for i in members])
+        fit_images = np.stack([np.stack([downsample(image, shape) for image in crops[i]]) for i in members])  # (B, V, H, W, 3)
         # pixels_per_texel is fitted in fit-image pixels; the view's and fixed are in crop pixels.
-        zoom = np.array([shape[1] / crops[i].shape[1] for i in members])
-        starting = [_starting_point(image, problem.view, weights, fixed, lighting) for image in fit_images]
+        zoom = np.array([shape[1] / crops[i].shape[2] for i in members])
+        starting = [_starting_point(stack[0], problem.view, weights, fixed, lighting) for stack in fit_images]
         for (full, _), z in zip(starting, zoom):
             full[NAMES.index("pixels_per_texel")] *= z
         fulls = np.stack([full for full, _ in starting])
@@ -775,7 +834,7 @@ def fit_photos(
             fitted = {name: float(v) for name, v in zip(NAMES, full)}
             fitted["pixels_per_texel"] = float(full[NAMES.index("pixels_per_texel")] / zoom[j])
             fur, skin = (np.asarray(c) for c in _colours(jnp.asarray(full), jnp.asarray(base.vector())))
-            light = np.asarray(scene(jnp.asarray(full), jnp.asarray(base.vector()), problem.view, weights)[1].light_direction)
+            light = np.asarray(problem.scenes(jnp.asarray(full), jnp.asarray(base.vector()))[1][0].light_direction)
             fitted.update(fur_colour=fur.tolist(), skin_colour=skin.tolist(), exposure=base.exposure, light_direction=light.tolist())
             results[i] = FitResult(
                 values=fitted,
@@ -910,11 +969,11 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vect
     return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements}
 
 
-def _solve_exposure(problem, compiled, key, full, base: _Base, placements, image: np.ndarray) -> float:
+def _solve_exposure(problem, compiled, key, full, base: _Base, placements, images: np.ndarray) -> float:
     """The exposure that matches the render's mean luminance to the photo's (the
     statistics are blind to it). Two multiplicative updates, so clipping is allowed for."""
     exposure = base.exposure
-    target = float(np.mean(image @ _LUMA))
+    target = float(np.mean(images @ _LUMA))
     pool_key = problem.pool_keys(key)[0]
     placement = jnp.asarray(placements[0]) if problem.collisions else None
     for _ in range(2):
@@ -937,7 +996,6 @@ def fit_photo(
     crop: Sequence[int] | None = None,
     fit_view: bool = False,
     settings: GeneratorSettings | None = None,
-    renderer: Callable = soft_patch_renderer,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> FitResult:
@@ -950,9 +1008,8 @@ def fit_photo(
     ``light_direction``, ``exposure``; ``pixels_per_texel`` in photo pixels);
     ``view``/``weights``: the scene's other numbers (camera azimuth, wind, …) and the
     defaults of unfitted values; ``fit_view``: also fit the view elevation; ``settings``:
-    the generator's (default :data:`FIT_SETTINGS`); ``renderer``: the forward model
-    ``(key, params, view, weights, *, settings, bend, placement)``;
-    ``progress(stage, done, total)``: called as the fit goes.
+    the generator's (default :data:`FIT_SETTINGS`); ``progress(stage, done, total)``:
+    called as the fit goes.
 
     ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
     ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
@@ -965,7 +1022,7 @@ def fit_photo(
     """
     return fit_photos(
         [image], key=key, what=what, fixed=fixed, view=view, weights=weights, crop=crop, fit_view=fit_view,
-        settings=settings, renderer=renderer, progress=progress, **options,
+        settings=settings, progress=progress, **options,
     )[0]
 
 
@@ -987,14 +1044,14 @@ def _render_at(result: FitResult, view: PatchView, render: Callable) -> np.ndarr
 def soft_render(result: FitResult, height: int | None = None, width: int | None = None) -> np.ndarray:
     """The soft render of the fit at the photo crop's scale (default size: the crop's),
     with the fit's first hair pool and its collision outcome."""
+    from ..render._soft import soft_shell_maps
+
     problem = result.problem
     key = problem.pool_keys(result.key)[0]
     placement = jnp.asarray(result.placement[0]) if problem.collisions else None
+    maps = soft_shell_maps(key, result.params, settings=problem.settings, placement=placement)
     weights = result.weights
-    return _render_at(
-        result, result.view(height, width),
-        lambda view: problem.renderer(key, result.params, view, weights, settings=problem.settings, bend=problem.bend, placement=placement),
-    )
+    return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
 
 
 def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None) -> np.ndarray:
