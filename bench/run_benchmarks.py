@@ -198,7 +198,7 @@ def _thesis_fps(row: dict) -> str | None:
 
 def format_bend(results: dict) -> list[str]:
     lines = []
-    for base, result in sorted(results.items()):
+    for base, result in sorted(results.items(), key=lambda item: BEND_BASES.index(item[0]) if item[0] in BEND_BASES else len(BEND_BASES)):
         rows = []
         for name in ("thesis", "refit", "better"):
             entry = result[name]
@@ -311,6 +311,10 @@ def section(bench: Bench, result: dict | None, commands: list[str], error: str |
     return "\n".join(lines)
 
 
+def _not_run(bench: Bench) -> str:
+    return "\n".join([f"<!-- bench:{bench.name} -->", f"## {bench.title}", "", f"Not run yet: `python bench/run_benchmarks.py --only {bench.name}`.", "", f"<!-- /bench:{bench.name} -->", ""])
+
+
 def page(sections: dict[str, str], info: dict) -> str:
     head = [
         "# Benchmarks",
@@ -331,7 +335,7 @@ def page(sections: dict[str, str], info: dict) -> str:
         "median of several runs to soften this, but a quiet machine would be faster.",
         "",
     ]
-    body = [sections[name] for name in BENCHES if name in sections]
+    body = [sections.get(name) or _not_run(bench) for name, bench in BENCHES.items()]
     return "\n".join(head) + "\n" + "\n".join(body)
 
 
