@@ -165,7 +165,8 @@ def texture_statistics(
     Invariant to multiplying the image by a positive constant. Counts are static.
     """
     _check_image(image)
-    image = jnp.asarray(image, jnp.float32)
+    image = jnp.asarray(image)
+    image = image.astype(jnp.promote_types(image.dtype, jnp.float32))  # float32, or float64 if given
     h, w, _ = image.shape
     bins, filters, window = (jnp.asarray(a) for a in _frequency_layout(h, w, radial_bins, angular_bins, scales, orientations))
 
@@ -240,7 +241,7 @@ def shading_statistics(image: Float[Array, "h w 3"], *, blocks: int = 4) -> Floa
     _check_image(image)
     h, w, _ = image.shape
     bh, bw = h // blocks, w // blocks
-    cropped = jnp.asarray(image, jnp.float32)[: bh * blocks, : bw * blocks]
+    cropped = jnp.asarray(image)[: bh * blocks, : bw * blocks]
     return jnp.mean(cropped.reshape(blocks, bh, blocks, bw, 3), axis=(1, 3)).reshape(-1)
 
 
