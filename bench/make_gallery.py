@@ -78,7 +78,7 @@ class Gallery:
 
     def __init__(self, out: Path, work: Path, *, quick: bool, timeout: float):
         self.out, self.work, self.quick, self.timeout = out, work, quick, timeout
-        self.replacements = {str(work): "work", str(out.resolve()): _relative(out)}
+        self.replacements = {str(work): "work", str(out.resolve()): _relative(out), f"{REPO}/": ""}
         self.commands: list[str] = []
         self.made: dict[str, list[str]] = {}
         self.renderer: str | None = None  # reported by the current image's commands
@@ -420,7 +420,7 @@ def page(records: dict[str, dict], notes: dict[str, str], *, image_dir: str, run
             lines += [f"(The script {record['resized']}.)", ""]
         lines += [
             f"Made {record['date']} in {record['seconds']:.0f} s (load average {record['load_average'][0]:g}), "
-            f"GL renderer {record.get('renderer') or 'none (no GL in these commands)'}, {record.get('bytes', 0) / 1000:.0f} KB:",
+            f"{'GL renderer ' + record['renderer'] if record.get('renderer') else 'no GL renderer reported by these commands'}, {record.get('bytes', 0) / 1000:.0f} KB:",
             "",
             "```",
             *record["commands"],
