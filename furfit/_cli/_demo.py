@@ -59,7 +59,7 @@ def variant_params(body):
 def _fit(photo: Path | None, seed: int):
     import jax
 
-    from ..fit import fit_default_photo, fit_photo
+    from ..fit._photo import fit_default_photo, fit_photo
 
     bar = progress(total=1, desc="fitting")
     state = {"stage": None}
@@ -132,10 +132,9 @@ def run(args) -> dict:
         for name, typeset in zip(("fitted.fts", "tail.fts", "ears.fts"), typesets):
             save_typeset(typeset, folder / name)
         save_fo(model, folder / "creature.fo")
-        crop = result.crop_shape
-        gl_patch = render_patch_gl(typesets[0], result.view(*crop))
         target = photo if photo is not None else _bundled_image()
-        write_bytes_atomic(folder / "compare.png", _encode([np.concatenate([target[: crop[0], : crop[1]], gl_patch], axis=1)]))
+        gl_patch = render_patch_gl(typesets[0], result.view(*target.shape[:2]))
+        write_bytes_atomic(folder / "compare.png", _encode([np.concatenate([target, gl_patch], axis=1)]))
         if no_window:
             clock = time.perf_counter()
             try:
@@ -174,7 +173,7 @@ def run(args) -> dict:
 
 
 def _bundled_image():
-    from ..fit import bundled_photo
+    from ..fit._photo import bundled_photo
     from .._images import load_image
 
     return load_image(bundled_photo())
