@@ -28,3 +28,4 @@ from ._soft_sphere import SphereView, render_sphere_soft
 # --- GL renderer and viewer (issue 7) ---
 from ._gl import TypeSetTextures, render_patch_gl
 from ._gl_model import ModelGeometry, ModelRenderer, OrbitCamera, Whiskers, select_fins
+from ._viewer import ViewerApp, ViewerControls, pick_ray, pick_vertex, ray_sphere_discriminant, run_viewer
