@@ -934,7 +934,7 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vect
 
     def correct(b, k):
         """Refresh the collision offset (and placements) of start k of photo b at x[b, k]."""
-        if not problem.collisions:
+        if not problem.collisions or not np.isfinite(x[b, k]).all():
             return
         full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
         placements[b, k] = problem.placements(key, full)
@@ -962,6 +962,8 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vect
             steps[b] += round_steps
     for b in range(B):
         for k in range(K):
+            if not np.isfinite(x[b, k]).all():
+                continue  # a start that never left NaN keeps an infinite loss
             correct(b, k)
             args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]))
             loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))

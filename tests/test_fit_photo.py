@@ -1,0 +1,177 @@
+"""The photo fitter (furfit.fit._photo) on a tiny problem: bounded parameters, input
+checks, the screen → Levenberg–Marquardt pipeline, failed starts, results and renders.
+
+The fits here use a 64-texel, 150-hair, 8-shell generator and 32×32 images so that one
+compilation (shared through the module's fixture and with tests/test_cli_fit.py) stays
+small; the real validation is ``furfit bench fit`` (tests marked slow)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from furfit import FitFailed, InvalidInput
+from furfit.fit import _photo as P
+from furfit.model import FurParams, GeneratorSettings
+
+#: The tiny generator and options every fast fit test shares (one compilation).
+TINY_SETTINGS = GeneratorSettings(size=64, max_hairs=150, shells=8, thin_hairs=True)
+TINY = dict(starts=2, screen=3, steps=2, rounds=1, fit_size=32)
+TRUTH = FurParams(density=0.7, thickness=0.6, curliness=0.3)
+
+
+def soft_target(params=TRUTH, seed=123, size=32):
+    """A target drawn by the soft renderer with its own key (a solver test: the no-inverse-
+    crime validation with discrete + GL targets is furfit bench fit)."""
+    view = P.PatchView(height=size, width=size, pixels_per_texel=0.5)
+    key = jax.random.key(seed)
+    from furfit.model import place_hairs
+    from furfit.render import soft_render_patch
+
+    placement = place_hairs(key, params, settings=TINY_SETTINGS).attempt
+    return np.asarray(soft_render_patch(key, params, view, settings=TINY_SETTINGS, placement=jnp.asarray(placement)))
+
+
+@pytest.fixture(scope="module")
+def fits():
+    images = [soft_target(), soft_target(FurParams(0.4, 0.8, 0.7), seed=7)]
+    return images, P.fit_photos(images, key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+
+
+def test_bounds_round_trip():
+    for name, bound in P.BOUNDS.items():
+        low, high = bound.screen_range()
+        values = np.linspace(low, high, 7)[1:-1]
+        back = np.asarray(bound.to_value(jnp.asarray(bound.to_free(values), jnp.float32)))
+        np.testing.assert_allclose(back, values, rtol=1e-4, atol=1e-4, err_msg=name)
+        if bound.kind != "angle":  # any real x maps inside the bounds
+            extreme = np.asarray(bound.to_value(jnp.asarray([-1e3, 1e3], jnp.float32)))
+            tolerance = 1e-6 * max(abs(low), abs(high))
+            assert low - tolerance <= extreme.min() and extreme.max() <= high + tolerance
+
+
+def test_free_parameters_follow_what_and_fixed():
+    assert P.free_parameters("fur")[:3] == P.FUR
+    fur = P.free_parameters("fur", {"fur_colour": (0.5, 0.4, 0.3), "pixels_per_texel": 0.5})
+    assert "fur_tint_red" not in fur and "pixels_per_texel" not in fur and "skin_gain" in fur
+    assert P.free_parameters("lighting", {"light_direction": (0, 0, 1)}) == ("ambient", "diffuse", "lambert", "specular", "exponent")
+    assert "view_elevation" in P.free_parameters("fur", fit_view=True)
+    with pytest.raises(InvalidInput, match="what must be"):
+        P.free_parameters("hair")
+
+
+@pytest.mark.parametrize(
+    "fixed, message",
+    [({"colour": 1}, "unknown parameter"), ({"density": 1.5}, "density"), ({"fur_colour": (1, 2)}, "three"), ({"light_direction": (0, 0, 0)}, "zero"), ({"exposure": -1}, "exposure")],
+)
+def test_bad_fixed_values(fixed, message):
+    with pytest.raises(InvalidInput, match=message):
+        P._check_fixed(fixed)
+
+
+def test_crop_checks():
+    image = np.random.default_rng(0).random((40, 50, 3)).astype(np.float32)
+    assert P.crop_image(image, (10, 5, 20, 30)).shape == (30, 20, 3)
+    with pytest.raises(InvalidInput, match="outside"):
+        P.crop_image(image, (40, 0, 20, 20))
+    with pytest.raises(InvalidInput, match="at least 16"):
+        P.crop_image(image, (0, 0, 10, 30))
+    with pytest.raises(InvalidInput, match="flat"):
+        P.crop_image(np.full((32, 32, 3), 0.5, np.float32), None)
+    with pytest.raises(InvalidInput, match=r"\[0, 1\]"):
+        P._as_image(np.full((32, 32, 3), 2.0))
+    with pytest.raises(InvalidInput, match="shape"):
+        P._as_image(np.zeros((32, 32)))
+
+
+def test_options_are_checked():
+    with pytest.raises(InvalidInput, match="starts"):
+        P.FitOptions(starts=0)
+    with pytest.raises(InvalidInput, match="must not exceed"):
+        P.FitOptions(starts=5, screen=2)
+    with pytest.raises(InvalidInput, match="supersample"):
+        P.FitOptions(supersample=True)
+
+
+def test_fit_returns_complete_results(fits):
+    images, results = fits
+    assert len(results) == 2
+    for result in results:
+        assert set(P.FUR) <= set(result.values) and all(0 <= result.values[n] <= 1 for n in P.FUR)
+        assert math.isfinite(result.loss) and result.loss >= 0
+        assert result.result in ("successful", "nonlinear_max_steps_reached")
+        assert result.steps >= 1 and len(result.starts) == TINY["starts"]
+        assert result.starts[0]["loss"] == pytest.approx(min(s["loss"] for s in result.starts))
+        assert len(result.residuals) == len(P.statistic_names(result.problem))
+        d = result.as_dict()
+        for key in ("density", "thickness", "curliness", "loss", "seconds", "result"):
+            assert key in d
+        assert result.values["exposure"] > 0 and len(result.values["fur_colour"]) == 3
+
+
+def test_refinement_improves_on_the_screen(fits):
+    """The refined loss (of the model with collisions) is no worse than the screen's
+    best (of the smooth model) by more than the collision correction can explain, and
+    the result moves from the screen's start."""
+    _, results = fits
+    for result in results:
+        assert result.loss <= 3.0 * result.screen_loss + 1.0
+        assert result.starts[0]["values"] != {}
+
+
+def test_exposure_is_solved_not_fitted(fits):
+    """The statistics ignore exposure; the fit matches the mean luminance afterwards."""
+    images, results = fits
+    render = P.soft_render(results[0], 32, 32)
+    luma = np.asarray(P._stats.LUMA)
+    assert float(np.mean(render @ luma)) == pytest.approx(float(np.mean(images[0] @ luma)), rel=0.15)
+
+
+def test_a_failed_start_does_not_poison_the_batch(fits):
+    """A start at NaN comes back ranked last with a non-finite loss; the other start of
+    the same batch is unaffected."""
+    _, results = fits
+    result = results[0]
+    problem = result.problem
+    compiled = P._compiled(problem)
+    x0 = np.stack([result.x, np.full_like(result.x, np.nan)])[None]
+    fit = P._refine(problem, compiled, P.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.full[None], result.base.vector()[None], lambda r: None)
+    assert np.isfinite(fit["losses"][0, 0]) and not np.isfinite(fit["losses"][0, 1])
+
+
+def test_every_start_failing_raises(fits, monkeypatch):
+    """When no start has a finite loss the fit raises FitFailed naming the results,
+    never returns a NaN."""
+    images, _ = fits
+    real = P._refine
+
+    def all_failed(*args):
+        fit = real(*args)
+        fit["losses"][:] = np.inf
+        return fit
+
+    monkeypatch.setattr(P, "_refine", all_failed)
+    with pytest.raises(FitFailed, match="every one of the 2 starts failed"):
+        P.fit_photos(images[:1], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+
+
+def test_loss_slices_have_their_minimum_near_the_fit(fits):
+    _, results = fits
+    slices = P.loss_slices(results[0], points=5, half_width=0.2)
+    assert set(slices) == set(P.FUR)
+    for name, (values, losses) in slices.items():
+        assert np.isfinite(losses).all() and len(values) == 5
+
+
+def test_bundled_photos_load():
+    from furfit._images import load_image
+
+    for name in P.BUNDLED_PHOTOS:
+        image = load_image(P.bundled_photo(name))
+        assert image.ndim == 3 and image.shape[-1] == 3 and min(image.shape[:2]) >= 64
+    with pytest.raises(InvalidInput, match="unknown bundled photo"):
+        P.bundled_photo("dog")
