@@ -396,7 +396,7 @@ def page(records: dict[str, dict], notes: dict[str, str], *, image_dir: str, run
         "python bench/make_gallery.py",
         "```",
         "",
-        "It takes about 9 minutes on the machine below, 6 of them for the three fits. (`--only NAME …` redoes some "
+        "It took 6.5 minutes on the machine below, 4.5 of them for the three fits. (`--only NAME …` redoes some "
         "images, `--dry-run` lists them, `--quick --out DIR` makes small fast versions elsewhere for a smoke test.) Under each image are the commands that made it, exactly as run (each also given `--json`, whose output "
         "the script reads); `work/` is the script's scratch folder for type sets, models and fits. Images side by side "
         "were composited by the script (Pillow).",
