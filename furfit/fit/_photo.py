@@ -854,7 +854,7 @@ def fit_photos(
                 ],
                 seconds=0.0,
                 screen_loss=screen_losses[j],
-                crop_shape=tuple(crops[i].shape[:2]),
+                crop_shape=tuple(crops[i].shape[1:3]),
                 fit_shape=tuple(shape),
                 problem=problem,
                 base=base,
