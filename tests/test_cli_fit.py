@@ -1,0 +1,119 @@
+"""``furfit fit``: bad input is one line, exit 2 and nothing written; a fit writes every
+file it promises (on the tiny problem of tests/test_fit_photo.py, sharing its
+compilation)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from furfit._cli import main
+
+TINY_ARGS = ["--starts", "2", "--screen", "3", "--steps", "2", "--rounds", "1", "--fit-size", "32", "--json"]
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def photo(tmp_path):
+    path = tmp_path / "fur.png"
+    rng = np.random.default_rng(0)
+    Image.fromarray((rng.random((40, 48, 3)) * 255).astype(np.uint8)).save(path)
+    return path
+
+
+CORPUS = Path(__file__).parent / "fuzz_corpus"
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("image-not-an-image.png", "not an image"),
+        ("image-truncated.png", "image"),
+        ("image-bad-crc.png", "image"),
+        ("image-1x1.png", "at least 16"),
+        ("image-huge-header.png", "pixels"),
+        ("flat", "flat"),
+    ],
+)
+def test_bad_photo_is_one_line_exit_2_nothing_written(tmp_path, capsys, name, message):
+    if name == "flat":
+        bad = tmp_path / "flat.png"
+        Image.fromarray(np.full((32, 32, 3), 90, np.uint8)).save(bad)
+    else:
+        bad = CORPUS / name
+    out_dir = tmp_path / "out"
+    code, out, err = _run(["fit", str(bad), "-o", str(out_dir)], capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and message in err
+    assert not out_dir.exists() and not any(p.name.startswith(".out") for p in tmp_path.iterdir())
+
+
+def test_crop_outside_the_image(tmp_path, capsys, photo):
+    code, _, err = _run(["fit", str(photo), "--crop", "40,0,20,20", "-o", str(tmp_path / "out")], capsys)
+    assert code == 2 and "outside" in err and not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, message", [(["--crop", "1,2,3"], "X,Y,W,H"), (["--fix", "density"], "NAME=VALUE"), (["--what", "hair"], "invalid choice"), (["--fix", "colour=1"], "unknown parameter")])
+def test_bad_options(tmp_path, capsys, photo, argv, message):
+    code, _, err = _run(["fit", str(photo), *argv, "-o", str(tmp_path / "out")], capsys)
+    assert code == 2 and message in err and not (tmp_path / "out").exists()
+
+
+def test_folder_without_images(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    code, _, err = _run(["fit", str(tmp_path / "empty"), "-o", str(tmp_path / "out")], capsys)
+    assert code == 2 and "no images" in err
+
+
+def test_modes_are_converted_not_refused(tmp_path):
+    """Grey, RGBA and 16-bit photos are read as RGB in [0, 1] (furfit._images) and pass
+    the fitter's checks; only what cannot be fitted is refused."""
+    from furfit._images import load_image
+    from furfit.fit._photo import crop_image
+
+    rng = np.random.default_rng(1)
+    grey = tmp_path / "grey.png"
+    Image.fromarray((rng.random((32, 32)) * 255).astype(np.uint8)).save(grey)
+    rgba = tmp_path / "rgba.png"
+    Image.fromarray((rng.random((32, 32, 4)) * 255).astype(np.uint8)).save(rgba)
+    deep = tmp_path / "deep.png"
+    Image.fromarray((rng.random((32, 32)) * 65535).astype(np.uint16)).save(deep)
+    for path in (grey, rgba, deep):
+        image = crop_image(load_image(path, min_size=16), None)
+        assert image.shape == (32, 32, 3) and image.dtype == np.float32 and 0 <= image.min() and image.max() <= 1
+
+
+def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
+    """One tiny fit through the command: fitted.json (the promised keys), fitted.fts (a
+    loadable type set at the fit), render.png at the crop's size, compare.png and
+    loss.png; the folder appears whole."""
+    from furfit.fit import _photo
+    from furfit.model import load_typeset
+
+    from test_fit_photo import TINY_SETTINGS, soft_target
+
+    monkeypatch.setattr(_photo, "FIT_SETTINGS", TINY_SETTINGS)
+    path = tmp_path / "target.png"
+    Image.fromarray(np.round(soft_target() * 255).astype(np.uint8)).save(path)
+    out_dir = tmp_path / "fit"
+    code, out, err = _run(["fit", str(path), *TINY_ARGS, "-o", str(out_dir)], capsys)
+    assert code == 0, err
+    summary = json.loads(out)
+    for key in ("density", "thickness", "curliness", "loss", "seconds", "result"):
+        assert key in summary
+    assert sorted(p.name for p in out_dir.iterdir()) == ["compare.png", "fitted.fts", "fitted.json", "loss.png", "render.png"]
+    saved = json.loads((out_dir / "fitted.json").read_text())
+    assert saved["density"] == pytest.approx(summary["density"])
+    typeset = load_typeset(out_dir / "fitted.fts")
+    assert typeset.manifest["params"]["density"] == pytest.approx(summary["density"], abs=1e-6)
+    assert Image.open(out_dir / "render.png").size == (32, 32)
+    assert Image.open(out_dir / "compare.png").size[0] > 3 * 32
