@@ -102,6 +102,7 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     from test_fit_photo import TINY_SETTINGS, soft_target
 
     monkeypatch.setattr(_photo, "FIT_SETTINGS", TINY_SETTINGS)
+    monkeypatch.setenv("FURFIT_JAX_CACHE", "off")  # keep the persistent cache out of the test session
     path = tmp_path / "target.png"
     Image.fromarray(np.round(soft_target() * 255).astype(np.uint8)).save(path)
     out_dir = tmp_path / "fit"

@@ -36,12 +36,13 @@ def _fix(text: str) -> tuple[str, object]:
     return name.strip(), numbers[0] if len(numbers) == 1 else numbers
 
 
-def _add_fit_options(parser) -> None:
-    parser.add_argument("--starts", type=number(1, 64, int), default=3, metavar="K", help="refined starts, the screen's best K (default 3)")
+def _add_fit_options(parser, *, fit_size: bool = True) -> None:
+    parser.add_argument("--starts", type=number(1, 64, int), default=2, metavar="K", help="refined starts, the screen's best K (default 2)")
     parser.add_argument("--screen", type=number(0, 4096, int), default=32, metavar="N", help="quasi-random screen points (default 32)")
     parser.add_argument("--steps", type=number(1, 1000, int), default=6, metavar="N", help="Levenberg-Marquardt steps per round (default 6)")
     parser.add_argument("--rounds", type=number(1, 20, int), default=2, metavar="N", help="rounds, collisions re-placed before each (default 2)")
-    parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
+    if fit_size:
+        parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
     parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
 
 
@@ -70,11 +71,35 @@ def add_bench(bench_subparsers) -> None:
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours) instead of giving their true values")
+    parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
     parser.add_argument("--lighting", action="store_true", help="also validate the lighting-weight fit on furry-sphere targets")
-    _add_fit_options(parser)
+    _add_fit_options(parser, fit_size=False)
 
 
 # ----------------------------------------------------------------------------- furfit fit
+
+
+def enable_compilation_cache() -> Path | None:
+    """Keep compiled fits between runs in JAX's persistent cache: the first fit of a size
+    compiles for about a minute, later runs skip it. ``FURFIT_JAX_CACHE=off`` disables it;
+    a path chooses the folder (default ``$XDG_CACHE_HOME/furfit/jax``). Returns the folder
+    or ``None``. (The cache is JAX's own, not one of the command's outputs.)"""
+    import os
+
+    import jax
+
+    where = os.environ.get("FURFIT_JAX_CACHE", "")
+    if where.lower() in ("off", "0", "no", "false"):
+        return None
+    folder = Path(where) if where else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "furfit" / "jax"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # an unwritable cache only costs time
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    return folder
+
 
 
 def _photo_paths(paths: list[Path]) -> list[Path]:
@@ -91,7 +116,10 @@ def _photo_paths(paths: list[Path]) -> list[Path]:
 
 
 def _options(args) -> dict:
-    return dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, fit_size=args.fit_size)
+    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds)
+    if hasattr(args, "fit_size"):
+        options["fit_size"] = args.fit_size
+    return options
 
 
 def _folder_names(paths: list[Path]) -> list[str]:
@@ -112,6 +140,7 @@ def run(args) -> dict:
     from ..render import create_context
 
     paths = _photo_paths(args.photos)
+    enable_compilation_cache()
     if args.output.exists() and not args.output.is_dir():
         raise InvalidInput(f"cannot write folder {args.output}: a file of that name exists")
     # Every input is read and checked before any fitting, and GL before any writing.
@@ -218,17 +247,23 @@ def loss_figure(result) -> bytes:
 def run_bench(args) -> dict:
     from ..fit import _identify
 
+    enable_compilation_cache()
     t0 = time.perf_counter()
     bar = progress(total=None, desc="bench fit", enabled=not args.json)
     try:
+        views = (_identify.BENCH_VIEW, _identify.TOP_VIEW)[: args.views]
         table = _identify.validate(
-            count=args.targets, nuisance=args.nuisance, progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args), seed=args.seed,
+            count=args.targets, nuisance=args.nuisance, views=views, seed=args.seed,
+            progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
         )
         if args.lighting:
             table["lighting"] = _identify.validate_lighting(progress=lambda stage, done, total: bar.set_postfix_str(f"lighting {stage} {done}/{total}"))
     finally:
         bar.close()
     table["bench_seconds"] = time.perf_counter() - t0
-    if not args.json:
-        print(_identify.format_table(table))
-    return table
+    if args.json:
+        return table
+    print(_identify.format_table(table))
+    if args.lighting:
+        print(_identify.format_lighting(table["lighting"]))
+    return None

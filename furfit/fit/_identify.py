@@ -22,10 +22,11 @@ from ..model._params import FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from . import _photo, _stats
 
-#: The bench's scene: 64×64 pixels at 0.5 pixels per texel (a quarter of the 256-texel
-#: tile's area), hairs combed 1 rad from the normal, seen 0.6 rad from the normal, dark
-#: skin under lighter fur (as in a photo of fur) and the exposure doubled to suit it.
-BENCH_VIEW = PatchView(height=64, width=64, pixels_per_texel=0.5, skin_colour=jnp.array([0.12, 0.08, 0.06]), exposure=2.0)
+#: The bench's scene: 128×128 pixels at 0.5 pixels per texel (the whole 256-texel tile, so
+#: every hair of the type set is seen once), hairs combed 1 rad from the normal, seen
+#: 0.6 rad from the normal, dark skin under lighter fur (as in a photo of fur) and the
+#: exposure doubled to suit it.
+BENCH_VIEW = PatchView(height=128, width=128, pixels_per_texel=0.5, skin_colour=jnp.array([0.12, 0.08, 0.06]), exposure=2.0)
 #: The second view of ``--views 2``: the same patch seen straight down, where curl's
 #: sideways wander of each hair's path shows most (docs/fitting.md measures it).
 TOP_VIEW = dataclasses.replace(BENCH_VIEW, view_elevation=0.0)
@@ -65,7 +66,7 @@ def validate(
     *,
     count: int = 27,
     nuisance: bool = False,
-    views: tuple[PatchView, ...] = (BENCH_VIEW,),
+    views: tuple[PatchView, ...] = (BENCH_VIEW, TOP_VIEW),
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
@@ -185,11 +186,13 @@ def identifiability(
     """What one view's statistics identify at ``params``.
 
     J = ∂(statistics)/∂(parameters) of the soft render (the fitter's own model, at its
-    collision outcome, averaged over two hair pools), each row divided by that statistic's
-    seed-to-seed standard deviation over ``seeds`` discrete-generator + GL renders (with a
-    1 % floor of its spread). Returns the condition number of that matrix, the
-    Cramér–Rao standard deviation of each parameter (sqrt of the diagonal of (JᵀJ)⁻¹: the
-    best any unbiased fit can do from this view) and the correlation matrix.
+    collision outcome, averaged over two hair pools), whitened by the seed-to-seed
+    covariance of the statistics over ``seeds`` discrete-generator + GL renders (shrunk
+    halfway to its diagonal). Returns the condition number of the whitened matrix, the
+    Cramér–Rao standard deviation of each parameter (sqrt of the diagonal of (AᵀA)⁻¹: the
+    best an unbiased fit can do from this one image, the model's own noise aside) and
+    their correlation matrix. J is the *local* derivative for one hair pool, so this is
+    an optimistic bound; ``furfit bench fit`` measures what the fitter achieves.
     """
     key = jax.random.key(0) if key is None else key
     problem = _photo.Problem(shape=(view.height, view.width), free=free, views=(view,), settings=settings, pools=2)
@@ -207,9 +210,18 @@ def identifiability(
     J = np.asarray(jax.jit(jax.jacfwd(stats_of))(values))
     image_stats = jax.jit(lambda image: problem.statistics(image[None]))
     samples = np.stack([np.asarray(image_stats(jnp.asarray(gl_target(params, TARGET_SEED + 500 + s, view=view, settings=settings, ctx=ctx)))) for s in range(seeds)])
-    noise = samples.std(axis=0, ddof=1)
-    noise = np.sqrt(noise**2 + (0.01 * np.median(noise)) ** 2)
-    A = J / noise[:, None]
+    # The statistics are strongly correlated (rings, filters and lags see the same hairs),
+    # so the noise is their covariance over seeds, shrunk halfway to its diagonal (few
+    # seeds, many statistics), with a 1 % floor of the median deviation.
+    sd_noise = samples.std(axis=0, ddof=1)
+    sd_noise = np.sqrt(sd_noise**2 + (0.01 * np.median(sd_noise)) ** 2)
+    z = (samples - samples.mean(axis=0)) / sd_noise
+    correlation = 0.5 * np.corrcoef(z.T) + 0.5 * np.eye(z.shape[1])
+    values_, vectors = np.linalg.eigh(correlation)
+    whiten = vectors @ np.diag(1.0 / np.sqrt(np.maximum(values_, 1e-6))) @ vectors.T
+    if not np.isfinite(J).all():
+        return {"params": params.as_dict(), "free": list(free), "condition": float("inf"), "sd": {name: float("nan") for name in free}, "correlation": None}
+    A = whiten @ (J / sd_noise[:, None])
     cov = np.linalg.pinv(A.T @ A)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     return {
@@ -219,3 +231,89 @@ def identifiability(
         "sd": {name: float(v) for name, v in zip(free, sd)},
         "correlation": (cov / np.outer(sd, sd)).round(3).tolist(),
     }
+
+
+#: The lighting bench's fur (the thesis's rabbit, ch. 6.2.1) and its patch, 64×64 at 0.5
+#: pixels per texel (a quarter of the tile).
+LIGHTING_FUR = FurParams(density=0.75, thickness=0.45, curliness=0.4)
+LIGHTING_VIEW = dataclasses.replace(BENCH_VIEW, height=64, width=64, exposure=1.0)  # no highlight clipped at 1
+LIGHT_SEED = 40_000
+
+
+def lighting_views(view: PatchView = LIGHTING_VIEW) -> tuple[PatchView, ...]:
+    """The same patch under four lights: the listing's (1, 1, 1), its mirror across the
+    patch, straight overhead, and the light whose half vector is perpendicular to the
+    combed hair (the Kajiya–Kay highlight, eq. 2.4, at its brightest) — one image under
+    one light cannot tell the four weights apart: on a combed patch every term is nearly
+    one number."""
+    T = np.asarray(view.hair_direction(), np.float64)
+    V = np.asarray(view.eye_direction(), np.float64)
+    highlight = V - 2.0 * np.dot(T, V) * T  # reflection of V in the plane normal to T: H ⟂ T
+    lights = [np.array([0.577, 0.577, 0.577]), np.array([-0.577, 0.577, 0.577]), np.array([0.0, 0.0, 1.0]), highlight]
+    return tuple(dataclasses.replace(view, light_direction=jnp.asarray(light / np.linalg.norm(light), jnp.float32)) for light in lights)
+
+
+def validate_lighting(*, cases: int = 6, seed: int = 0, progress: Callable[[str, int, int], None] | None = None, **options) -> dict:
+    """Fit the lighting weights (ambient, Kajiya–Kay diffuse, Lambert, specular, exponent)
+    to GL renders of a discrete type set (unseen seeds) of :data:`LIGHTING_FUR` under the
+    four lights of :func:`lighting_views`, ``cases`` random true weight sets; the fur
+    parameters, scene and colours are given. Returns the error of each weight per case,
+    the mean and worst absolute error, the share of cases with every weight within 0.05,
+    and seconds per fit."""
+    from ..model._generator import generate_typeset
+    from ..render import create_context
+    from ..render._gl import render_patch_gl
+    from ..render._shading import LightingWeights
+
+    report = progress or (lambda stage, done, total: None)
+    ctx = create_context()
+    views = lighting_views()
+    rng = np.random.default_rng(12345)
+    truths = [
+        LightingWeights(ambient=float(a), diffuse=float(d), lambert=float(l), specular=float(s), exponent=float(e))
+        for a, d, l, s, e in zip(rng.uniform(0.1, 0.3, cases), rng.uniform(0.2, 0.5, cases), rng.uniform(0.05, 0.3, cases), rng.uniform(0.1, 0.4, cases), rng.uniform(20.0, 80.0, cases))
+    ]
+    targets = []
+    for i, weights in enumerate(truths):
+        report("targets", i, cases)
+        typeset = generate_typeset(LIGHT_SEED + i, LIGHTING_FUR, settings=_photo.FIT_SETTINGS)
+        targets.append(np.stack([render_patch_gl(typeset, view, weights=weights, ctx=ctx) for view in views]))
+    fixed = {**LIGHTING_FUR.as_dict(), **_nuisance_truth(views[0]), "exposure": float(views[0].exposure)}
+    options = {"supersample": 1, **options}
+    t0 = time.perf_counter()
+    results = _photo.fit_photos(targets, key=jax.random.key(seed), what="lighting", views=views, fixed=fixed, progress=report, **options)
+    seconds = (time.perf_counter() - t0) / cases
+    names = ("ambient", "diffuse", "lambert", "specular")
+    rows = []
+    for truth, result in zip(truths, results):
+        rows.append(
+            {
+                "truth": {n: float(getattr(truth, n)) for n in names + ("exponent",)},
+                "fitted": {n: result.values[n] for n in names + ("exponent",)},
+                "loss": result.loss,
+                "result": result.result,
+            }
+        )
+    errors = np.array([[abs(row["fitted"][n] - row["truth"][n]) for n in names] for row in rows])
+    return {
+        "cases": cases,
+        "fur": LIGHTING_FUR.as_dict(),
+        "lights": [np.asarray(v.light_direction).round(3).tolist() for v in views],
+        "mae": {n: float(errors[:, i].mean()) for i, n in enumerate(names)},
+        "max_error": {n: float(errors[:, i].max()) for i, n in enumerate(names)},
+        "all_within_0.05": float((errors.max(axis=1) <= 0.05).mean()),
+        "exponent_relative_error": float(np.median([abs(r["fitted"]["exponent"] / r["truth"]["exponent"] - 1.0) for r in rows])),
+        "seconds_per_fit": seconds,
+        "rows": rows,
+    }
+
+
+def format_lighting(table: dict) -> str:
+    """The lighting bench as a human-readable table."""
+    names = ("ambient", "diffuse", "lambert", "specular", "exponent")
+    lines = [f"{'':8}" + "".join(f"{n:>18}" for n in names)]
+    for row in table["rows"]:
+        lines.append(f"{'case':8}" + "".join(f"{row['truth'][n]:>8.3f} → {row['fitted'][n]:<7.3f}" for n in names))
+    lines.append("MAE     " + "".join(f"{table['mae'][n]:>18.3f}" for n in names[:4]))
+    lines.append(f"cases with every weight within 0.05: {table['all_within_0.05']:.2f}; exponent median relative error {table['exponent_relative_error']:.2f}; {table['seconds_per_fit']:.1f} s per fit")
+    return "\n".join(lines)

@@ -110,7 +110,7 @@ BOUNDS: dict[str, Bound] = {
     "diffuse": Bound(0.0, 1.0),
     "lambert": Bound(0.0, 1.0),
     "specular": Bound(0.0, 1.0),
-    "exponent": Bound(1.0, 400.0, "log"),
+    "exponent": Bound(8.0, 400.0, "log"),  # below ~8 the highlight is as broad as the diffuse term and stands in for it
     "light_polar": Bound(0.0, 1.5),
     "light_azimuth": Bound(-math.pi, math.pi, "angle"),
 }
@@ -127,7 +127,7 @@ _SCREEN_RANGES = {
     "fur_tint_red": (-0.2, 0.2),
     "fur_tint_blue": (-0.2, 0.2),
     "skin_gain": (0.6, 1.6),
-    "exponent": (5.0, 200.0),
+    "exponent": (10.0, 200.0),
 }
 #: The generator settings the fitter assumes by default: the thesis's, but with thin hairs
 #: kept (``thin_hairs``) — the thesis's generator draws no fur below thickness ≈ 0.3, so
@@ -193,12 +193,15 @@ def _colours(full, base):
     return fur, base_skin * v["skin_gain"]
 
 
-def scene(full: Float[Array, "p"], base: Float[Array, "7"], view, weights: LightingWeights, *, elevation: bool = True):
+#: What each view of a multi-view fit keeps as its own (the rest comes from the parameters).
+PER_VIEW = ("view_elevation", "light_direction")
+
+
+def scene(full: Float[Array, "p"], base: Float[Array, "7"], view, weights: LightingWeights, *, own: tuple[str, ...] = ()):
     """(FurParams, view, LightingWeights) for the full parameter vector ``full`` (order
     :data:`NAMES`) and the base vector of :class:`_Base` (traceable). ``view`` is a
     :class:`~furfit.render.PatchView` or a furry-sphere ``SphereView``; only the fields it
-    has are set, and its ``view_elevation`` only when ``elevation`` (several views keep
-    their own)."""
+    has are set, and none of ``own`` (several views keep their elevation and light)."""
     v = dict(zip(NAMES, full))
     params = FurParams(density=v["density"], thickness=v["thickness"], curliness=v["curliness"])
     fur, skin = _colours(full, base)
@@ -214,9 +217,8 @@ def scene(full: Float[Array, "p"], base: Float[Array, "7"], view, weights: Light
         "exposure": base[6],
         "light_direction": light,
     }
-    if elevation:
-        values["view_elevation"] = v["view_elevation"]
-    names = [name for name in values if hasattr(view, name)]
+    values["view_elevation"] = v["view_elevation"]
+    names = [name for name in values if hasattr(view, name) and name not in own]
     view = eqx.tree_at(lambda p: tuple(getattr(p, name) for name in names), view, tuple(values[name] for name in names), is_leaf=lambda x: x is None)
     weights = eqx.tree_at(
         lambda w: (w.ambient, w.diffuse, w.lambert, w.specular, w.exponent),
@@ -287,8 +289,8 @@ class Problem:
         for view in self.views:
             if (view.height, view.width) != tuple(self.shape):
                 raise InvalidInput(f"every view must be {self.shape[0]}×{self.shape[1]} pixels (the fit image), got {view.height}×{view.width}")
-        if len(self.views) > 1 and "view_elevation" in self.free:
-            raise InvalidInput("the view elevation can only be fitted with a single view")
+        if len(self.views) > 1 and {"view_elevation", "light_polar", "light_azimuth"} & set(self.free):
+            raise InvalidInput("the view elevation and the light direction can only be fitted with a single view (several views keep their own)")
         # The views, weights and bend are traced into the compiled functions as
         # constants, so two problems are the same only if their numbers are.
         leaves = jax.tree_util.tree_leaves((self.views, self.weights, self.bend))
@@ -321,8 +323,8 @@ class Problem:
 
     def scenes(self, full, base):
         """(params, [view per view], weights) at ``full``/``base``."""
-        elevation = len(self.views) == 1
-        scenes = [scene(full, base, view, self.weights, elevation=elevation) for view in self.views]
+        own = PER_VIEW if len(self.views) > 1 else ()
+        scenes = [scene(full, base, view, self.weights, own=own) for view in self.views]
         return scenes[0][0], [view for _, view, _ in scenes], scenes[0][2]
 
     def render(self, key, full, base, placement=None) -> Float[Array, "views h w 3"]:
@@ -403,7 +405,8 @@ def _compiled(problem: Problem) -> _Compiled:
     def screen(key, xs, full, base):
         return jax.lax.map(lambda x: problem.model_statistics(key, problem.values(x, full), base), xs)
 
-    solver = optx.LevenbergMarquardt(rtol=1e-4, atol=1e-4)
+    # Tolerances on the unconstrained variables: 1e-3 is far below what the statistics resolve.
+    solver = optx.LevenbergMarquardt(rtol=1e-3, atol=1e-3)
 
     def refine_one(x0, key, target, scales, full, base, offset):
         args = (key, target, scales, full, base, offset)
@@ -720,7 +723,7 @@ def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray) ->
 class FitOptions:
     """How hard a fit works (see :func:`fit_photo` for each field)."""
 
-    starts: int = 3
+    starts: int = 2
     screen: int = 32
     fit_size: int = 64
     steps: int = 6
@@ -773,6 +776,8 @@ def fit_photos(
     opts = FitOptions(**options)
     fixed = _check_fixed(dict(fixed or {}))
     free = free_parameters(what, fixed, fit_view=fit_view)
+    if views is not None and len(views) > 1:  # each view keeps its own elevation and light
+        free = tuple(name for name in free if name not in ("view_elevation", "light_polar", "light_azimuth"))
     lighting = what != "fur"
     weights = LightingWeights() if weights is None else weights
     settings = FIT_SETTINGS if settings is None else settings

@@ -32,6 +32,13 @@ does not depend on where single hairs fall. They come in groups, each with a job
 ``autocorrelation`` (16)
     The normalised autocorrelation of luminance at lags 1, 2, 4, 8 pixels along the rows,
     the columns and both diagonals: hair width and how far a hair runs straight.
+``coherence`` (5 × 3 scales)
+    From the structure tensor J = G_σ ∗ (∇y ∇yᵀ) at σ = 1, 2, 4 pixels: the mean and
+    quartiles of the local coherence ((Jxx − Jyy)² + 4Jxy²)/(Jxx + Jyy)² (1 for one
+    straight stroke direction, 0 for none) and the global concentration of the doubled
+    orientation |Σ(Jxx − Jyy, 2Jxy)| / Σ(Jxx + Jyy). Curly hair turns its strokes, so
+    these fall with curliness; they carry more of its signal than any other group
+    (docs/fitting.md). Built from products and sums only: no angle is ever taken.
 
 Photometric normalisation: luminance is divided by a least-squares plane (removing a
 photo's smooth shading and any global exposure), and the spectral groups use the z-scored
@@ -59,7 +66,9 @@ from .._errors import InvalidInput
 #: Rec. 709 luma weights.
 LUMA = (0.2126, 0.7152, 0.0722)
 #: The statistic groups in the order :func:`flatten_statistics` concatenates them.
-GROUPS = ("colour", "luminance", "coverage", "spectrum", "filters", "correlation", "autocorrelation")
+GROUPS = ("colour", "luminance", "coverage", "spectrum", "filters", "correlation", "autocorrelation", "coherence")
+#: Gaussian scales (pixels) of the structure tensor of the ``coherence`` group.
+COHERENCE_SCALES = (1.0, 2.0, 4.0)
 QUANTILES = (0.05, 0.10, 0.25, 0.50, 0.75, 0.90, 0.95)
 COVERAGE_LEVELS = (0.25, 0.50, 0.75)
 AUTOCORRELATION_LAGS = (1, 2, 4, 8)
@@ -151,6 +160,33 @@ def _check_image(image) -> None:
         raise InvalidInput(f"image must be at least {MIN_SIZE}×{MIN_SIZE} pixels for texture statistics, got {image.shape[1]}×{image.shape[0]}")
 
 
+def _gaussian_blur(x: Float[Array, "h w"], sigma: float) -> Float[Array, "h w"]:
+    h, w = x.shape
+    fy, fx = np.fft.fftfreq(h)[:, None], np.fft.fftfreq(w)[None, :]
+    kernel = np.exp(-2.0 * np.pi**2 * sigma**2 * (fx**2 + fy**2)).astype(np.float32)
+    return jnp.real(jnp.fft.ifft2(jnp.fft.fft2(x) * kernel))
+
+
+def _coherence(y: Float[Array, "h w"], window: Float[Array, "h w"]) -> Float[Array, "15"]:
+    """The ``coherence`` group (module docstring). Central differences wrap at the border,
+    so every mean is weighted by the Hann window, which is zero there."""
+    gx = 0.5 * (jnp.roll(y, -1, axis=1) - jnp.roll(y, 1, axis=1))
+    gy = 0.5 * (jnp.roll(y, -1, axis=0) - jnp.roll(y, 1, axis=0))
+    weight = window / jnp.sum(window)
+    n = y.size
+    ranks = np.array([n // 4, n // 2, (3 * n) // 4])
+    parts = []
+    for sigma in COHERENCE_SCALES:
+        jxx, jyy, jxy = _gaussian_blur(gx * gx, sigma), _gaussian_blur(gy * gy, sigma), _gaussian_blur(gx * gy, sigma)
+        trace = jxx + jyy
+        a, b = jxx - jyy, 2.0 * jxy
+        local = (a * a + b * b) / (trace * trace + 1e-6 * jnp.mean(trace) ** 2 + _EPS)
+        quartiles = jnp.sort((local * (window > 0.05)).reshape(-1))[ranks]
+        concentration = _safe_sqrt(jnp.sum(weight * a) ** 2 + jnp.sum(weight * b) ** 2) / jnp.maximum(jnp.sum(weight * trace), _EPS)
+        parts.append(jnp.concatenate([jnp.sum(weight * local)[None], quartiles, concentration[None]]))
+    return jnp.concatenate(parts)
+
+
 def texture_statistics(
     image: Float[Array, "h w 3"],
     *,
@@ -221,6 +257,8 @@ def texture_statistics(
     across_scale = jnp.mean(m[:-1] * m[1:], axis=-1).reshape(-1)
     correlation = jnp.concatenate([across_orientation, across_scale])
 
+    coherence = _coherence(relative, window)
+
     return {
         "colour": colour,
         "luminance": luminance_stats,
@@ -229,6 +267,7 @@ def texture_statistics(
         "filters": filter_stats,
         "correlation": correlation,
         "autocorrelation": autocorrelation,
+        "coherence": coherence,
     }
 
 
@@ -274,6 +313,7 @@ def statistic_names(
     names += [("correlation", f"s{s}_s{s + 1}_o{o * orient_step}") for s in range(scales - 1) for o in range(orientations)]
     direction_names = ("row", "col", "diag", "anti")
     names += [("autocorrelation", f"lag{k}_{d}") for k in AUTOCORRELATION_LAGS for d in direction_names]
+    names += [("coherence", f"s{sigma:g}_{n}") for sigma in COHERENCE_SCALES for n in ("mean", "q25", "q50", "q75", "concentration")]
     return tuple(names)
 
 
