@@ -274,9 +274,10 @@ def _check_images(images, views) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def _solver(free: tuple[str, ...], max_steps: int):
+def _solver(free: tuple[str, ...], max_steps: int, gains: bool):
     """(solve, jacobian): the jitted multi-start LM solve and the residual's Jacobian in
-    the fitted values, for the fitted names ``free``."""
+    the fitted values, for the fitted names ``free``; ``gains``: profile out one gain per
+    region shared by all views (see :func:`fit_sphere_lighting`)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -303,7 +304,13 @@ def _solver(free: tuple[str, ...], max_steps: int):
             images = jax.vmap(lambda m: render_sphere_soft(m, view, weights=weights))(maps)
             return jnp.mean(sphere_statistics(images, regions), axis=0)
 
-        model = jax.vmap(one_view)(views)  # views stacked on a leading axis
+        model = jax.vmap(one_view)(views)  # (views, regions·3): views stacked on a leading axis
+        if gains:
+            # Each region's weighted least-squares gain over its views and colours, in
+            # closed form, normalised to mean 1 so that the weights keep their scale.
+            m, t, w = (a.reshape(a.shape[0], -1, 3) for a in (model, target, 1.0 / scales**2))
+            g = jnp.sum(w * m * t, axis=(0, 2)) / jnp.maximum(jnp.sum(w * m * m, axis=(0, 2)), 1e-12)
+            model = (m * (g / jnp.mean(g))[None, :, None]).reshape(model.shape)
         return ((model - target) / scales).reshape(-1)
 
     solver = optx.LevenbergMarquardt(rtol=1e-5, atol=1e-5)
@@ -330,6 +337,7 @@ def fit_sphere_lighting(
     max_steps: int = 60,
     exponent_starts: tuple[float, ...] = EXPONENT_STARTS,
     base_weights=None,
+    gains: bool | None = None,
 ) -> SphereLightingFit:
     """Fit the lighting weights (ambient, Kajiya–Kay diffuse eq. 2.2, Lambert, specular
     eq. 2.4 and its exponent) to furry-sphere ``images`` with the fur known.
@@ -345,7 +353,12 @@ def fit_sphere_lighting(
     [0, 1.5] rad and azimuth; one view only; it starts at the view's light).
     ``exponent_starts``: one LM start per value (the weights start at 0.25), solved
     together under ``vmap``; ``base_weights``: the unfitted weights (shadow offsets, pore
-    darkening; default the listing's).
+    darkening; default the listing's). ``gains``: profile out one brightness gain per
+    region, shared by all views and normalised to mean 1 (default: with several views).
+    The statistics' noise is mostly where the hairs fall and how bright each is (its
+    variance map value): a factor on each region that every light sees alike, so with
+    several lights the gains absorb it and the weights are fitted from how the regions'
+    brightness changes from light to light; with one view they would absorb the signal.
 
     Raises :class:`~furfit.InvalidInput` on bad arguments and
     :class:`~furfit.FitFailed` when every start ends with a non-finite loss; a start that
@@ -390,7 +403,7 @@ def fit_sphere_lighting(
     for exponent in exponent_starts:
         start = {"ambient": 0.25, "diffuse": 0.25, "lambert": 0.25, "specular": 0.25, "exponent": exponent, "light_polar": min(light0[0], 1.45), "light_azimuth": light0[1]}
         starts.append([float(_bound(name).to_free(start[name])) for name in free])
-    solve, jacobian = _solver(free, max_steps)
+    solve, jacobian = _solver(free, max_steps, len(views) > 1 if gains is None else bool(gains))
     values, losses, steps, codes = (np.asarray(a) for a in solve(jnp.asarray(starts, jnp.float32), args))
 
     finite = np.isfinite(losses) & np.isfinite(values).all(axis=1)
