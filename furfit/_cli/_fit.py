@@ -72,7 +72,10 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours) instead of giving their true values")
     parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
-    parser.add_argument("--lighting", action="store_true", help="also validate the lighting-weight fit on furry-sphere targets")
+    parser.add_argument(
+        "--lighting", nargs="?", const="both", choices=("patch", "sphere", "both"), default=None,
+        help="also validate the lighting-weight fit: on flat patches under four lights, on furry spheres under three, or both (default with no value)",
+    )  # fmt: skip
     _add_fit_options(parser, fit_size=False)
 
 
@@ -245,7 +248,7 @@ def loss_figure(result) -> bytes:
 
 
 def run_bench(args) -> dict:
-    from ..fit import _identify
+    from ..fit import _identify, _sphere
 
     enable_compilation_cache()
     t0 = time.perf_counter()
@@ -256,14 +259,18 @@ def run_bench(args) -> dict:
             count=args.targets, nuisance=args.nuisance, views=views, seed=args.seed,
             progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
         )
-        if args.lighting:
+        if args.lighting in ("patch", "both"):
             table["lighting"] = _identify.validate_lighting(progress=lambda stage, done, total: bar.set_postfix_str(f"lighting {stage} {done}/{total}"))
+        if args.lighting in ("sphere", "both"):
+            table["lighting_sphere"] = _sphere.validate_sphere_lighting(seed=args.seed, progress=lambda stage, done, total: bar.set_postfix_str(f"sphere lighting {stage} {done}/{total}"))
     finally:
         bar.close()
     table["bench_seconds"] = time.perf_counter() - t0
     if args.json:
         return table
     print(_identify.format_table(table))
-    if args.lighting:
+    if "lighting" in table:
         print(_identify.format_lighting(table["lighting"]))
+    if "lighting_sphere" in table:
+        print(_sphere.format_sphere_lighting(table["lighting_sphere"]))
     return None
