@@ -273,10 +273,22 @@ def _check_images(images, views) -> np.ndarray:
     return data
 
 
+def _residual_args(images: np.ndarray, maps, views: tuple, base) -> tuple:
+    """The residual's arguments: (pooled maps, views stacked, region weights, target
+    statistics (views, regions·3), their noise scales, base weights)."""
+    import jax
+    import jax.numpy as jnp
+
+    stacked = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, jnp.float32) for x in a]), *views)
+    regions = jnp.asarray(region_weights(views[0].height, views[0].width, float(views[0].radius)))
+    target = sphere_statistics(jnp.asarray(images), regions)
+    return maps, stacked, regions, target, NOISE_FLOOR + NOISE_RELATIVE * jnp.abs(target), base
+
+
 @functools.lru_cache(maxsize=8)
 def _solver(free: tuple[str, ...], max_steps: int, gains: bool):
-    """(solve, jacobian): the jitted multi-start LM solve and the residual's Jacobian in
-    the fitted values, for the fitted names ``free``; ``gains``: profile out one gain per
+    """(solve, jacobian, residuals): the jitted multi-start LM solve, the normalised
+    residual and its Jacobian in the fitted values, for the fitted names ``free``; ``gains``: profile out one gain per
     region shared by all views (see :func:`fit_sphere_lighting`)."""
     import equinox as eqx
     import jax
@@ -321,8 +333,7 @@ def _solver(free: tuple[str, ...], max_steps: int, gains: bool):
         return values_of(solution.value), jnp.mean(r**2), solution.stats["num_steps"], solution.result._value
 
     solve = eqx.filter_jit(jax.vmap(solve_one, in_axes=(0, None)))
-    jacobian = eqx.filter_jit(jax.jacfwd(residuals_at))
-    return solve, jacobian
+    return solve, eqx.filter_jit(jax.jacfwd(residuals_at)), eqx.filter_jit(residuals_at)
 
 
 def fit_sphere_lighting(
@@ -391,19 +402,14 @@ def fit_sphere_lighting(
     base = jax.tree.map(jnp.asarray, base)
     free = WEIGHT_NAMES + (LIGHT_NAMES if fit_light else ())
 
-    maps = _pooled_maps(key, fur, settings, pools)
-    stacked = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, jnp.float32) for x in a]), *views)
-    regions = jnp.asarray(region_weights(views[0].height, views[0].width, float(views[0].radius)))
-    target = sphere_statistics(jnp.asarray(data), regions)
-    scales = NOISE_FLOOR + NOISE_RELATIVE * jnp.abs(target)
-    args = (maps, stacked, regions, target, scales, base)
+    args = _residual_args(data, _pooled_maps(key, fur, settings, pools), views, base)
 
     light0 = _photo._polar_azimuth(np.asarray(views[0].light_direction))
     starts = []
     for exponent in exponent_starts:
         start = {"ambient": 0.25, "diffuse": 0.25, "lambert": 0.25, "specular": 0.25, "exponent": exponent, "light_polar": min(light0[0], 1.45), "light_azimuth": light0[1]}
         starts.append([float(_bound(name).to_free(start[name])) for name in free])
-    solve, jacobian = _solver(free, max_steps, len(views) > 1 if gains is None else bool(gains))
+    solve, jacobian, _ = _solver(free, max_steps, len(views) > 1 if gains is None else bool(gains))
     values, losses, steps, codes = (np.asarray(a) for a in solve(jnp.asarray(starts, jnp.float32), args))
 
     finite = np.isfinite(losses) & np.isfinite(values).all(axis=1)
@@ -416,7 +422,7 @@ def fit_sphere_lighting(
     fitted = {name: float(values[best, i]) for i, name in enumerate(free)}
     J = np.asarray(jacobian(jnp.asarray(values[best]), args), np.float64)
     sd = np.sqrt(np.maximum(np.diag(np.linalg.pinv(J.T @ J)), 0.0)) if np.isfinite(J).all() else np.full(len(free), np.nan)
-    weights = dataclasses.replace(base_weights or LightingWeights(), **{n: fitted[n] for n in WEIGHT_NAMES})
+    weights = dataclasses.replace(LightingWeights() if base_weights is None else base_weights, **{n: fitted[n] for n in WEIGHT_NAMES})
     if fit_light:
         p, a = fitted["light_polar"], fitted["light_azimuth"]
         fitted["light_direction"] = [math.sin(p) * math.cos(a), math.sin(p) * math.sin(a), math.cos(p)]
