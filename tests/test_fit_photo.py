@@ -95,6 +95,8 @@ def test_options_are_checked():
         P.FitOptions(starts=5, screen=2)
     with pytest.raises(InvalidInput, match="supersample"):
         P.FitOptions(supersample=True)
+    with pytest.raises(InvalidInput, match="correction"):
+        P.FitOptions(correction="soft")
 
 
 def test_fit_returns_complete_results(fits):
@@ -139,7 +141,7 @@ def test_a_failed_start_does_not_poison_the_batch(fits):
     problem = result.problem
     compiled = P._compiled(problem)
     x0 = np.stack([result.x, np.full_like(result.x, np.nan)])[None]
-    fit = P._refine(problem, compiled, P.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.full[None], result.base.vector()[None], lambda r: None)
+    fit = P._refine(problem, compiled, P.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], lambda r: None)
     assert np.isfinite(fit["losses"][0, 0]) and not np.isfinite(fit["losses"][0, 1])
 
 
@@ -175,3 +177,44 @@ def test_bundled_photos_load():
         assert image.ndim == 3 and image.shape[-1] == 3 and min(image.shape[:2]) >= 64
     with pytest.raises(InvalidInput, match="unknown bundled photo"):
         P.bundled_photo("dog")
+
+
+def test_whitening_against_a_reference():
+    """W·C·W = I for the shrunk correlation C of the deviations (reference: numpy's
+    corrcoef), W symmetric; with no shared noise W is the identity up to sampling."""
+    rng = np.random.default_rng(0)
+    mixing = rng.normal(size=(5, 5))
+    deviations = rng.normal(size=(400, 5)) @ mixing
+    deviations -= deviations.mean(axis=0)
+    W = P.whitening(deviations, dof=399, shrink=0.25)
+    C = 0.75 * np.corrcoef(deviations.T) + 0.25 * np.eye(5)
+    np.testing.assert_allclose(W @ C @ W, np.eye(5), atol=1e-4)
+    np.testing.assert_allclose(W, W.T, atol=1e-6)
+    independent = P.whitening(rng.normal(size=(4000, 5)), dof=4000)
+    np.testing.assert_allclose(independent, np.eye(5), atol=0.05)
+
+
+def test_gl_correction_is_the_discrete_gl_render_of_the_fitters_hairs(fits):
+    """With the default correction the offset at the fit is exactly (statistics of the
+    fitter's own hair pools through generate_typeset + render_patch_gl) − (smooth model),
+    so the reported loss is that of the discrete GL pipeline."""
+    _, results = fits
+    result = results[0]
+    problem, compiled = result.problem, P._compiled(result.problem)
+    renders = P.gl_pool_renders(problem, result.key, result.full, result.base.vector())
+    assert renders.shape == (problem.pools, 1, *result.fit_shape, 3)
+    gl = np.asarray(compiled.image_stats(jnp.asarray(renders))).mean(axis=0)
+    smooth = np.asarray(compiled.screen(result.key, jnp.asarray(result.x[None]), jnp.asarray(result.full), jnp.asarray(result.base.vector())))[0]
+    np.testing.assert_allclose(result.offset, gl - smooth, rtol=1e-4, atol=1e-4 * np.abs(gl).max())
+    whitened = result.whiten @ ((smooth + result.offset - result.target) / result.scales)
+    assert result.loss == pytest.approx(float(np.mean(whitened**2)), rel=1e-3)
+
+
+def test_without_gl_the_gl_correction_says_what_to_do(monkeypatch):
+    from furfit import NoGLContext
+    from furfit.render import _gl
+
+    monkeypatch.setenv("FURFIT_NO_GL", "1")
+    monkeypatch.setattr(_gl, "_DEFAULT_CONTEXT", None)
+    with pytest.raises(NoGLContext, match="correction='collisions'"):
+        P.fit_photos([soft_target()], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)

@@ -40,7 +40,12 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
     parser.add_argument("--starts", type=number(1, 64, int), default=2, metavar="K", help="refined starts, the screen's best K (default 2)")
     parser.add_argument("--screen", type=number(0, 4096, int), default=32, metavar="N", help="quasi-random screen points (default 32)")
     parser.add_argument("--steps", type=number(1, 1000, int), default=6, metavar="N", help="Levenberg-Marquardt steps per round (default 6)")
-    parser.add_argument("--rounds", type=number(1, 20, int), default=2, metavar="N", help="rounds, collisions re-placed before each (default 2)")
+    parser.add_argument("--rounds", type=number(1, 20, int), default=2, metavar="N", help="rounds, the correction refreshed before each (default 2)")
+    parser.add_argument(
+        "--correction", choices=("gl", "collisions", "none"), default="gl",
+        help="what corrects the smooth soft model each round: the fitter's own hairs through the discrete generator and GL "
+        "(default), the generator's collisions only (no GL needed), or nothing",
+    )  # fmt: skip
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
     parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
@@ -119,7 +124,7 @@ def _photo_paths(paths: list[Path]) -> list[Path]:
 
 
 def _options(args) -> dict:
-    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds)
+    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction)
     if hasattr(args, "fit_size"):
         options["fit_size"] = args.fit_size
     return options

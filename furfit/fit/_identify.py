@@ -132,7 +132,7 @@ def validate(
                 "fitted": fitted,
                 "error": [f - t for f, t in zip(fitted, dtc)],
                 "loss": result.loss,
-                "floor": float(np.mean(((floor - result.target) / result.scales) ** 2)),
+                "floor": float(np.mean((result.whiten @ ((floor - result.target) / result.scales)) ** 2)),
                 "result": result.result,
                 "steps": result.steps,
             }
@@ -179,57 +179,87 @@ def identifiability(
     free: tuple[str, ...] = _photo.FUR,
     view: PatchView = BENCH_VIEW,
     seeds: int = 8,
-    key=None,
+    step: float = 0.1,
     settings: GeneratorSettings = _photo.FIT_SETTINGS,
     ctx=None,
 ) -> dict:
-    """What one view's statistics identify at ``params``.
+    """What one view's statistics can identify at ``params``, measured on the pipeline the
+    targets come from (discrete generator + GL), not on the soft model.
 
-    J = ∂(statistics)/∂(parameters) of the soft render (the fitter's own model, at its
-    collision outcome, averaged over two hair pools), whitened by the seed-to-seed
-    covariance of the statistics over ``seeds`` discrete-generator + GL renders (shrunk
-    halfway to its diagonal). Returns the condition number of the whitened matrix, the
-    Cramér–Rao standard deviation of each parameter (sqrt of the diagonal of (AᵀA)⁻¹: the
-    best an unbiased fit can do from this one image, the model's own noise aside) and
-    their correlation matrix. J is the *local* derivative for one hair pool, so this is
-    an optimistic bound; ``furfit bench fit`` measures what the fitter achieves.
+    For each seed s of ``seeds`` (unseen by the bench's targets) the type set is drawn at
+    ``params`` and at each free parameter ± ``step`` (the same seed: common random
+    numbers), rendered in ``view`` and reduced to the fitter's statistics. The *ensemble*
+    Jacobian J is the mean over seeds of the central differences; the noise is the
+    seed-to-seed spread at ``params`` (correlation shrunk halfway to its diagonal, as few
+    seeds see many statistics). The Fisher information of the whitened J is debiased by
+    the seed-to-seed variance of the differences (a derivative estimated from few seeds
+    is otherwise over-confident). Returns the condition number of the whitened J, the
+    Cramér–Rao standard deviation of each parameter (the best an unbiased fit can do from
+    this one image; ``inf`` where the debiased information is not positive) and their
+    correlation matrix.
+
+    Why not the soft model's own Jacobian: for one hair pool it follows that pool's
+    hairs, and the derivative of *where they happen to fall* is as large as the
+    derivative of the texture: it claims curliness to ±0.004–0.04 where the ensemble
+    (this function) finds ±0.2 or worse (docs/fitting.md).
     """
-    key = jax.random.key(0) if key is None else key
-    problem = _photo.Problem(shape=(view.height, view.width), free=free, views=(view,), settings=settings, pools=2)
-    full = _photo._defaults(view, problem.weights)
-    for name in _photo.FUR:
-        full[_photo.NAMES.index(name)] = float(getattr(params, name))
-    base = jnp.asarray(_photo._Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), float(view.exposure)).vector())
-    index = problem.free_index()
-    placements = jnp.asarray(problem.placements(key, full))
+    from ..render import create_context
 
-    def stats_of(values):
-        return problem.model_statistics(key, jnp.asarray(full).at[index].set(values), base, placements)
+    ctx = create_context() if ctx is None else ctx
+    image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_statistics(image)))
 
-    values = jnp.asarray(full[index])
-    J = np.asarray(jax.jit(jax.jacfwd(stats_of))(values))
-    image_stats = jax.jit(lambda image: problem.statistics(image[None]))
-    samples = np.stack([np.asarray(image_stats(jnp.asarray(gl_target(params, TARGET_SEED + 500 + s, view=view, settings=settings, ctx=ctx)))) for s in range(seeds)])
-    # The statistics are strongly correlated (rings, filters and lags see the same hairs),
-    # so the noise is their covariance over seeds, shrunk halfway to its diagonal (few
-    # seeds, many statistics), with a 1 % floor of the median deviation.
+    def stats_at(values: dict, seed: int) -> np.ndarray:
+        return np.asarray(image_stats(jnp.asarray(gl_target(FurParams(**values), seed, view=view, settings=settings, ctx=ctx))))
+
+    centre = params.as_dict()
+    seed_list = [TARGET_SEED + 700 + s for s in range(seeds)]
+    samples = np.stack([stats_at(centre, seed) for seed in seed_list])
+    differences = np.empty((seeds, samples.shape[1], len(free)))
+    for j, name in enumerate(free):
+        high, low = min(1.0, centre[name] + step), max(0.0, centre[name] - step)
+        for i, seed in enumerate(seed_list):
+            differences[i, :, j] = (stats_at({**centre, name: high}, seed) - stats_at({**centre, name: low}, seed)) / (high - low)
     sd_noise = samples.std(axis=0, ddof=1)
     sd_noise = np.sqrt(sd_noise**2 + (0.01 * np.median(sd_noise)) ** 2)
     z = (samples - samples.mean(axis=0)) / sd_noise
-    correlation = 0.5 * np.corrcoef(z.T) + 0.5 * np.eye(z.shape[1])
-    values_, vectors = np.linalg.eigh(correlation)
-    whiten = vectors @ np.diag(1.0 / np.sqrt(np.maximum(values_, 1e-6))) @ vectors.T
-    if not np.isfinite(J).all():
-        return {"params": params.as_dict(), "free": list(free), "condition": float("inf"), "sd": {name: float("nan") for name in free}, "correlation": None}
-    A = whiten @ (J / sd_noise[:, None])
-    cov = np.linalg.pinv(A.T @ A)
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # A statistic constant over the seeds (a dark quantile of bald skin) has no
+    # correlation: nan_to_num makes it 0, and its diagonal stays 1.
+    correlation = 0.5 * np.nan_to_num(np.corrcoef(z.T)) + 0.5 * np.eye(z.shape[1])
+    np.fill_diagonal(correlation, 1.0)
+    eigenvalues, vectors = np.linalg.eigh(correlation)
+    whiten = vectors @ np.diag(1.0 / np.sqrt(np.maximum(eigenvalues, 1e-6))) @ vectors.T
+    A_seeds = np.einsum("mn,snf->smf", whiten, differences / sd_noise[None, :, None])
+    A = A_seeds.mean(axis=0)
+    spread = A_seeds - A
+    information = A.T @ A - np.einsum("smf,smg->fg", spread, spread) / (seeds * (seeds - 1))
+    eigen_info = np.linalg.eigvalsh(information)
+    if eigen_info.min() <= 0:
+        cov = np.full((len(free), len(free)), np.nan)
+        sd = np.where(np.diag(information) > 0, 1.0 / np.sqrt(np.maximum(np.diag(information), 1e-300)), np.inf)
+        sd = np.full(len(free), np.inf) if not np.isfinite(sd).any() else np.maximum(sd, 0.0)
+        # Without positive information in every direction the bound is unbounded in some
+        # parameter combination; the diagonal shows each parameter with the others known.
+        unbounded = True
+    else:
+        cov = np.linalg.inv(information)
+        sd = np.sqrt(np.diag(cov))
+        unbounded = False
+    # What the fitter's diagonal weights (residual / noise, no whitening) can do: the
+    # sandwich variance of that weighted least-squares estimate.
+    D = differences.mean(axis=0) / sd_noise[:, None]
+    bread = np.linalg.pinv(D.T @ D)
+    sd_diagonal = np.sqrt(np.maximum(np.diag(bread @ D.T @ correlation @ D @ bread), 0.0))
     return {
-        "params": params.as_dict(),
+        "params": centre,
         "free": list(free),
-        "condition": float(np.linalg.cond(A)),
+        "seeds": seeds,
+        "sd_diagonal_weights": {name: float(v) for name, v in zip(free, sd_diagonal)},
+        "step": step,
+        "condition": float(np.sqrt(max(eigen_info.max(), 0.0) / eigen_info.min())) if eigen_info.min() > 0 else float("inf"),
         "sd": {name: float(v) for name, v in zip(free, sd)},
-        "correlation": (cov / np.outer(sd, sd)).round(3).tolist(),
+        "sd_others_known": {name: float(1.0 / np.sqrt(v)) if v > 0 else float("inf") for name, v in zip(free, np.diag(information))},
+        "unbounded": unbounded,
+        "correlation": None if unbounded else (cov / np.outer(sd, sd)).round(3).tolist(),
     }
 
 

@@ -359,10 +359,11 @@ class Problem:
         return sum(self.statistics(self.render(keys[i], full, base, placements[i])) for i in range(self.pools)) / self.pools
 
     def residuals(self, x, args) -> Float[Array, "n"]:
-        """(smooth model + collision offset − target) / scale at free variables ``x``;
-        ``args`` = (key, target, scales, full, base, offset)."""
-        key, target, scales, full, base, offset = args
-        r = (self.model_statistics(key, self.values(x, full), base) + offset - target) / scales
+        """whiten · (smooth model + offset − target) / scale at free variables ``x``;
+        ``args`` = (key, target, scales, full, base, offset, whiten) — ``whiten`` (n, n)
+        decorrelates the statistics' seed-to-seed noise (identity: none)."""
+        key, target, scales, full, base, offset, whiten = args
+        r = whiten @ ((self.model_statistics(key, self.values(x, full), base) + offset - target) / scales)
         # A non-finite render must not poison the solve: give it a large, flat residual.
         return jnp.where(jnp.isfinite(r), r, 1e3)
 
@@ -392,7 +393,7 @@ class _Compiled(NamedTuple):
     image_stats: Callable  # (B, H, W, 3) -> (B, n)
     screen: Callable  # (key, xs (N, f), full (p,), base (7,)) -> (N, n) smooth-model statistics
     placed: Callable  # (key, full, base, placements (pools, M)) -> (n,) statistics with collisions
-    refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (K, n)) -> values, losses, steps, codes
+    refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (K, n), whiten (n, n)) -> values, losses, steps, codes
     residuals: Callable  # (x (f,), args) -> (n,)
     render: Callable  # (key, full, base, placement (M,) or None) -> (H, W, 3)
 
@@ -408,8 +409,8 @@ def _compiled(problem: Problem) -> _Compiled:
     # Tolerances on the unconstrained variables: 1e-3 is far below what the statistics resolve.
     solver = optx.LevenbergMarquardt(rtol=1e-3, atol=1e-3)
 
-    def refine_one(x0, key, target, scales, full, base, offset):
-        args = (key, target, scales, full, base, offset)
+    def refine_one(x0, key, target, scales, full, base, offset, whiten):
+        args = (key, target, scales, full, base, offset, whiten)
         solution = optx.least_squares(problem.residuals, solver, x0, args=args, max_steps=problem.steps, throw=False)
         r = problem.residuals(solution.value, args)
         # A Solution cannot leave jit: return its value, loss, step count and result code.
@@ -417,7 +418,7 @@ def _compiled(problem: Problem) -> _Compiled:
 
     # The starts of one photo under vmap; photos go one after another (each start's
     # Jacobian through the soft renderer holds a few hundred MB).
-    refine = jax.vmap(refine_one, in_axes=(0, None, None, None, None, None, 0))
+    refine = jax.vmap(refine_one, in_axes=(0, None, None, None, None, None, 0, None))
     return _Compiled(
         image_stats=jax.jit(jax.vmap(problem.statistics)),
         screen=jax.jit(screen),
@@ -575,8 +576,10 @@ class FitResult:
     key: object = dataclasses.field(repr=False)  # the fitter's key (its hair pools)
     target: np.ndarray = dataclasses.field(repr=False)  # the photo's statistics
     scales: np.ndarray = dataclasses.field(repr=False)  # the residual scales
+    whiten: np.ndarray = dataclasses.field(repr=False)  # (n, n) noise decorrelation of the scaled residuals
     offset: np.ndarray = dataclasses.field(repr=False)  # the collision correction at the fit
     placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
+    curl_scan: dict | None = None  # scan_curliness's values and losses, when it ran
 
     @property
     def params(self) -> FurParams:
@@ -619,6 +622,7 @@ class FitResult:
             starts=self.starts,
             crop_shape=list(self.crop_shape),
             fit_shape=list(self.fit_shape),
+            curl_scan=self.curl_scan,
         )
         return out
 
@@ -719,6 +723,10 @@ def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray) ->
     return xs.astype(np.float32)
 
 
+#: What the per-round offset added to the smooth soft model stands for (see :func:`_refine`).
+CORRECTIONS = ("gl", "collisions", "none")
+
+
 @dataclasses.dataclass(frozen=True)
 class FitOptions:
     """How hard a fit works (see :func:`fit_photo` for each field)."""
@@ -730,7 +738,8 @@ class FitOptions:
     rounds: int = 2
     pools: int = 1
     supersample: int = 2
-    collisions: bool = True
+    correction: str = "gl"
+    curl_scan: int = 9
 
     def __post_init__(self):
         def need(name, low, high):
@@ -745,8 +754,12 @@ class FitOptions:
         need("rounds", 1, 20)
         need("pools", 1, 16)
         need("supersample", 1, 4)
+        if self.curl_scan != 0:
+            need("curl_scan", 3, 64)
         if self.starts > self.screen + 1:
             raise InvalidInput(f"starts ({self.starts}) must not exceed screen + 1 ({self.screen + 1})")
+        if self.correction not in CORRECTIONS:
+            raise InvalidInput(f"correction must be one of {', '.join(CORRECTIONS)}, got {self.correction!r}")
 
 
 def fit_photos(
@@ -805,7 +818,7 @@ def fit_photos(
         report("prepare", done, total)
         problem = Problem(
             shape=shape, free=free, views=tuple(dataclasses.replace(v, height=shape[0], width=shape[1]) for v in views), settings=settings,
-            pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.collisions, shading=lighting, weights=weights,
+            pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.correction != "none", shading=lighting, weights=weights,
         )
         compiled = _compiled(problem)
         fit_images = np.stack([np.stack([downsample(image, shape) for image in crops[i]]) for i in members])  # (B, V, H, W, 3)
@@ -819,8 +832,8 @@ def fit_photos(
         base_vectors = np.stack([b.vector() for b in bases])
         targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
 
-        x0s, scales, screen_losses = _screen(problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors, lambda j: report("screen", done + j, total))
-        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, fulls, base_vectors, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
+        x0s, scales, whitens, screen_losses = _screen(problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors, lambda j: report("screen", done + j, total))
+        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
 
         for j, i in enumerate(members):
             losses = fit["losses"][j]
@@ -834,8 +847,10 @@ def fit_photos(
             base = bases[j]
             if not lighting and "exposure" not in fixed:
                 base = dataclasses.replace(base, exposure=_solve_exposure(problem, compiled, fit_key, full, base, fit["placements"][j, best], fit_images[j]))
-            args = (fit_key, jnp.asarray(targets[j]), jnp.asarray(scales[j]), jnp.asarray(fulls[j]), jnp.asarray(base.vector()), jnp.asarray(fit["offsets"][j, best]))
-            residual = np.asarray(compiled.residuals(jnp.asarray(fit["x"][j, best]), args))
+            args = (fit_key, jnp.asarray(targets[j]), jnp.asarray(scales[j]), jnp.asarray(fulls[j]), jnp.asarray(base.vector()), jnp.asarray(fit["offsets"][j, best]), jnp.asarray(whitens[j]))
+            whitened = np.asarray(compiled.residuals(jnp.asarray(fit["x"][j, best]), args))
+            # Per statistic, the residual before whitening (whitened entries have no names).
+            residual = np.linalg.solve(whitens[j], whitened)
             fitted = {name: float(v) for name, v in zip(NAMES, full)}
             fitted["pixels_per_texel"] = float(full[NAMES.index("pixels_per_texel")] / zoom[j])
             fur, skin = (np.asarray(c) for c in _colours(jnp.asarray(full), jnp.asarray(base.vector())))
@@ -844,7 +859,7 @@ def fit_photos(
             results[i] = FitResult(
                 values=fitted,
                 free=free,
-                loss=float(np.mean(residual**2)),
+                loss=float(np.mean(whitened**2)),
                 residuals={f"{g}/{n}": float(r) for (g, n), r in zip(statistic_names(problem), residual)},
                 steps=int(fit["steps"][j, best]),
                 result=result_name(fit["codes"][j, best]),
@@ -868,8 +883,10 @@ def fit_photos(
                 key=fit_key,
                 target=targets[j],
                 scales=scales[j],
+                whiten=whitens[j],
                 offset=np.asarray(fit["offsets"][j, best]),
                 placement=np.asarray(fit["placements"][j, best]),
+                curl_scan=fit["scans"][j],
             )
         done += len(members)
         report("done", done, total)
@@ -881,14 +898,24 @@ def fit_photos(
 
 def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_vectors, report):
     """Score the screen's quasi-random points against each target with the smooth model:
-    per target the best ``opts.starts`` points, the statistic scales and the best screen
-    loss. Targets with the same known values share their screen renders.
+    per target the best ``opts.starts`` points, the statistic scales, the whitening and
+    the best screen loss. Targets with the same known values share their screen renders.
 
     The scales need the seed-to-seed noise *where the target is* (near-bald points of the
     box are far noisier): the points are first ranked with each statistic scaled by its
     spread over the screen, then the best few are rendered again with a second hair pool
-    and :func:`~furfit.fit._stats.statistic_scales` turns the pairs into scales."""
-    x0s, scales, best_losses = [], [], []
+    and :func:`~furfit.fit._stats.statistic_scales` turns the pairs into scales. With the
+    ``"gl"`` correction the best two are also drawn by the discrete generator and GL with
+    four hair pools each, and each scale is the larger of the two: the smooth model
+    underrates the noise of the discrete pipeline (its low-frequency spectrum and dark
+    quantiles vary up to 7× more from seed to seed), and the targets are discrete. Those
+    eight GL samples also give the whitening (:func:`whitening`): the statistics see the
+    same hairs, so their noise is strongly correlated, and weighting them as independent
+    throws away about half of what they know (docs/fitting.md). Without GL the whitening
+    is the identity."""
+    correction = _correction(problem, opts)
+    ctx = _correction_context(correction)
+    x0s, scales, whitens, best_losses = [], [], [], []
     cache: dict = {}
     groups = _stats.group_index(statistic_names(problem))
     for j in range(len(targets)):
@@ -903,31 +930,63 @@ def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_
         near = np.argsort(np.where(np.isfinite(rough), rough, np.inf), kind="stable")[: max(2, min(8, len(xs)))]
         repeat = np.asarray(compiled.screen(noise_key, jnp.asarray(xs[near]), full, base))
         scale = np.asarray(_stats.statistic_scales(np.stack([stats[near], repeat], axis=1), spread_samples=stats, groups=groups))
+        whiten = np.eye(len(scale), dtype=np.float32)
+        if correction == "gl":
+            gl = np.stack([
+                np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, jax.random.fold_in(noise_key, i), np.asarray(problem.values(jnp.asarray(xs[i]), full)), base_vectors[j], pools=4, ctx=ctx))))
+                for i in near[:2]
+            ])
+            scale = np.maximum(scale, np.asarray(_stats.statistic_scales(gl, spread_samples=stats, groups=groups)))
+            whiten = whitening((gl - gl.mean(axis=1, keepdims=True)).reshape(-1, gl.shape[-1]) / scale, dof=gl.shape[0] * (gl.shape[1] - 1))
         losses = np.mean(((stats - targets[j]) / scale) ** 2, axis=-1)
         losses = np.where(np.isfinite(losses), losses, np.inf)
         best = np.argsort(losses, kind="stable")[: opts.starts]
         x0s.append(xs[best])
         scales.append(scale)
+        whitens.append(whiten)
         best_losses.append(float(losses[best[0]]))
         report(j + 1)
-    return x0s, np.stack(scales), best_losses
+    return x0s, np.stack(scales), np.stack(whitens), best_losses
 
 
-def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vectors, report) -> dict:
+def whitening(deviations: np.ndarray, *, dof: int, shrink: float = 0.5) -> np.ndarray:
+    """(n, n) symmetric W with W·C·W = I for C the noise correlation of the scaled
+    statistics estimated from ``deviations`` (samples × n, each minus its point's mean;
+    ``dof`` degrees of freedom), shrunk by ``shrink`` towards the identity — few samples
+    see many statistics, so only the strongest shared noise modes (a seed with more hairs
+    moves coverage, quantiles and low rings together) are taken out."""
+    covariance = deviations.T @ deviations / max(dof, 1)
+    sd = np.sqrt(np.maximum(np.diag(covariance), 1e-12))
+    correlation = (1.0 - shrink) * covariance / np.outer(sd, sd) + shrink * np.eye(len(sd))
+    eigenvalues, vectors = np.linalg.eigh(correlation)
+    return (vectors @ np.diag(1.0 / np.sqrt(np.maximum(eigenvalues, 1e-6))) @ vectors.T).astype(np.float32)
+
+
+def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, report) -> dict:
     """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts.
 
-    The soft renderer has no smooth form of the generator's collision rejection, so the
-    solver works on the smooth model (every hair its first attempt, overlaps allowed:
-    the density gradient intact) plus a constant offset, refreshed before each round at
-    the current parameters: the statistics *with* the discrete generator's collision
-    outcome (``place_hairs``) minus those without. At a converged round the residual is
-    that of the model with collisions. Photos are dispatched round-robin over the JAX
-    devices (asynchronously, so they run in parallel).
+    The solver works on the smooth soft model (every hair its first attempt, overlaps
+    allowed: the density gradient intact) plus a constant offset per start, refreshed
+    before each round at the current parameters. ``opts.correction``:
 
-    Returns arrays per photo and start: ``x``, ``losses`` (of the model with collisions
-    at ``x``), ``steps``, ``codes``, ``offsets``, ``placements``.
+    * ``"gl"`` (default): the statistics of the fitter's own hair pools drawn by the
+      *discrete* generator (``generate_typeset`` with the pool keys: the same hairs,
+      collisions, integer truncation and fill) and the *GL* renderer, minus the smooth
+      model's. The soft model then only supplies the Jacobian; at a converged round the
+      residual is that of the discrete generator and GL pipeline (what the viewer shows),
+      and the soft renderer's remaining bias against it (measured in docs/fitting.md)
+      no longer moves the fit.
+    * ``"collisions"``: the soft model with the discrete generator's collision outcome
+      (``place_hairs``) minus without (no GL needed).
+    * ``"none"``: no offset.
+
+    Photos are dispatched round-robin over the JAX devices (asynchronously, so they run
+    in parallel). Returns arrays per photo and start: ``x``, ``losses`` (of the corrected
+    model at ``x``), ``steps``, ``codes``, ``offsets``, ``placements``.
     """
     devices = jax.devices()
+    correction = _correction(problem, opts)
+    ctx = _correction_context(correction)
     B, K = x0s.shape[:2]
     x = np.array(x0s)
     n = targets.shape[-1]
@@ -938,15 +997,18 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vect
     codes = np.zeros((B, K), np.int64)
 
     def correct(b, k):
-        """Refresh the collision offset (and placements) of start k of photo b at x[b, k]."""
-        if not problem.collisions or not np.isfinite(x[b, k]).all():
+        """Refresh the offset (and placements) of start k of photo b at x[b, k]."""
+        if correction == "none" or not np.isfinite(x[b, k]).all():
             return
         full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
         placements[b, k] = problem.placements(key, full)
         base = jnp.asarray(base_vectors[b])
-        placed = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placements[b, k])))
+        if correction == "gl":
+            corrected = np.mean(np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, full, base_vectors[b], ctx=ctx)))), axis=0)
+        else:
+            corrected = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placements[b, k])))
         smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
-        offsets[b, k] = placed - smooth
+        offsets[b, k] = corrected - smooth
 
     for round_ in range(opts.rounds):
         report(round_ + 1)
@@ -956,7 +1018,7 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vect
         pending = []
         for b in range(B):
             device = devices[b % len(devices)]
-            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b])]
+            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
             pending.append(compiled.refine(args[0], key, *args[1:]))
         for b, out in enumerate(pending):
             x_new, _, round_steps, code = (np.asarray(a) for a in out)
@@ -965,15 +1027,99 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, fulls, base_vect
             x[b] = np.where(ok[:, None], x_new, x[b])
             codes[b] = code
             steps[b] += round_steps
+    def final_loss(b, k):
+        if not np.isfinite(x[b, k]).all():
+            return  # a start that never left NaN keeps an infinite loss
+        correct(b, k)
+        args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]), jnp.asarray(whitens[b]))
+        loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))
+        losses[b, k] = loss if np.isfinite(loss) else np.inf
+
+    scans = [None] * B
     for b in range(B):
         for k in range(K):
-            if not np.isfinite(x[b, k]).all():
-                continue  # a start that never left NaN keeps an infinite loss
-            correct(b, k)
-            args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]))
-            loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))
-            losses[b, k] = loss if np.isfinite(loss) else np.inf
-    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements}
+            final_loss(b, k)
+        if correction == "gl" and "curliness" in problem.free and opts.curl_scan and np.isfinite(losses[b]).any():
+            best = int(np.argmin(losses[b]))
+            scans[b] = scan_curliness(problem, compiled, jax.random.fold_in(key, 7), x[b, best], fulls[b], base_vectors[b], targets[b], scales[b], whitens[b], points=opts.curl_scan, ctx=ctx)
+            x[b, best, problem.free.index("curliness")] = BOUNDS["curliness"].to_free(scans[b]["curliness"])
+            final_loss(b, best)
+    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "scans": scans}
+
+
+#: Hair pools each point of the curliness scan averages over.
+SCAN_POOLS = 3
+
+
+def scan_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, scales, whiten, *, points: int = 9, ctx=None) -> dict:
+    """Curliness by a scan of the discrete generator + GL pipeline, the other parameters
+    held at ``x``: ``points`` values over [0.02, 0.98], each drawn with the same
+    :data:`SCAN_POOLS` hair pools (common random numbers, so the scan is smooth in c) and
+    scored by the whitened loss of their mean statistics; the minimum is refined by a
+    parabola through it and its neighbours.
+
+    Why: the soft model's derivative in curliness follows its one hair pool — where its
+    hairs happen to fall — as much as the texture, so Levenberg–Marquardt leaves
+    curliness wherever the start put it (docs/fitting.md measures it); the scan uses only
+    ensemble statistics. Returns ``curliness``, ``values`` and ``losses``."""
+    index = problem.free.index("curliness")
+    values = np.linspace(0.02, 0.98, points)
+    losses = []
+    for value in values:
+        x_c = np.array(x, np.float32)
+        x_c[index] = BOUNDS["curliness"].to_free(value)
+        point = np.asarray(problem.values(jnp.asarray(x_c), jnp.asarray(full)))
+        stats = np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, point, base, pools=SCAN_POOLS, ctx=ctx)))).mean(axis=0)
+        losses.append(float(np.mean((whiten @ ((stats - target) / scales)) ** 2)))
+    losses = np.asarray(losses)
+    i = int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
+    best = values[i]
+    if 0 < i < points - 1:
+        left, middle, right = losses[i - 1 : i + 2]
+        curvature = left - 2 * middle + right
+        if curvature > 0:
+            best = values[i] + 0.5 * (values[1] - values[0]) * (left - right) / curvature
+    return {"curliness": float(best), "values": values.tolist(), "losses": losses.tolist()}
+
+
+def _correction(problem: Problem, opts: FitOptions) -> str:
+    """``opts.correction``, except that GL draws the flat patch only: a furry sphere
+    (lighting fits) keeps the collision offset."""
+    if opts.correction == "gl" and not all(isinstance(v, PatchView) for v in problem.views):
+        return "collisions"
+    return opts.correction
+
+
+def _correction_context(correction: str):
+    """The GL context the ``"gl"`` correction draws with (``None`` for the others)."""
+    if correction != "gl":
+        return None
+    from .._errors import NoGLContext
+    from ..render._gl import default_context
+
+    try:
+        return default_context()
+    except NoGLContext as error:
+        raise NoGLContext(f"{error}; fit with correction='collisions' (CLI --correction collisions) to work without GL") from None
+
+
+def gl_pool_renders(problem: Problem, key, full: np.ndarray, base: np.ndarray, *, pools: int | None = None, ctx=None) -> np.ndarray:
+    """(pools, views, H, W, 3): the fitter's own hair pools (``problem.pool_keys(key)``,
+    the soft model's hairs; or ``pools`` keys split from ``key``) as discrete type sets (``generate_typeset``) drawn by
+    ``render_patch_gl`` in every view at ``full``/``base``, at the problem's supersampling
+    box-filtered to the fit size — the ``"gl"`` correction's images."""
+    from ..model._generator import generate_typeset
+    from ..render._gl import render_patch_gl
+
+    params, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
+    params = FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR})
+    weights = jax.tree_util.tree_map(np.asarray, weights)
+    views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
+    images = []
+    for pool_key in problem.pool_keys(key) if pools is None else jax.random.split(key, pools):
+        typeset = generate_typeset(pool_key, params, settings=problem.settings)
+        images.append([_box_downsample(jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
+    return np.asarray(images, np.float32)
 
 
 def _solve_exposure(problem, compiled, key, full, base: _Base, placements, images: np.ndarray) -> float:
@@ -1022,8 +1168,12 @@ def fit_photo(
     ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
     statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
     collision correction refreshed before each), ``pools`` hair pools per render,
-    ``supersample`` samples per pixel side, ``collisions`` whether to correct for the
-    generator's collision rejection.
+    ``supersample`` samples per pixel side, ``correction`` what the smooth soft model is
+    corrected by each round: ``"gl"`` (default; the fitter's own hair pools through the
+    discrete generator and the GL renderer), ``"collisions"`` (the generator's collision
+    outcome only, no GL) or ``"none"`` (see :func:`_refine`); ``curl_scan`` the points of
+    the final curliness scan on the discrete + GL pipeline (:func:`scan_curliness`; 0: none;
+    only with the ``"gl"`` correction).
 
     Raises :class:`~furfit.FitFailed` when every start fails.
     """
@@ -1075,7 +1225,7 @@ def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25)
     along that parameter through the fit, everything else held (hair pools and collision
     correction included) — a picture of how well the statistics pin it."""
     compiled = _compiled(result.problem)
-    args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), jnp.asarray(result.full), jnp.asarray(result.base.vector()), jnp.asarray(result.offset))
+    args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), jnp.asarray(result.full), jnp.asarray(result.base.vector()), jnp.asarray(result.offset), jnp.asarray(result.whiten))
     slices = {}
     for n, name in enumerate(result.free):
         if name not in FUR:
