@@ -26,9 +26,13 @@ silhouette and the soft one none; its fur coordinates are cube-mapped (texels st
 up to 1/cos 45° towards the cube's edges, the normal map's frame the mesh's fur-uv
 gradient rather than east/north exactly) where the soft sphere's are longitude–latitude;
 the GL image is 8-bit. The statistics (:func:`sphere_statistics`) are mean colours over
-rings × sectors of the disc inside ``mask_radius`` (0.85) of the radius: the rim, where
-fins, the poles and the grazing shells are, is never seen, and a region's mean colour
-depends on the hairs' coverage and shading, not on where single hairs fall.
+rings × sectors (5 × 8) of the disc inside :data:`MASK_RADIUS` (0.85) of the radius: the
+rim, where the fins (measured: none below 0.83 R, 1 % of their pixels below 0.845 R at the
+bench's view), the poles and the grazing shells are, is never seen, and a region's mean
+colour depends on the hairs' coverage and shading, not on where single hairs fall. Checked
+on the same type set: with longitude–latitude fur coordinates put on the mesh instead of
+the cube mapping, the GL and soft spheres' region means agree to 0.5 % per lighting term
+(ambient 2 %); with the cube mapping the difference is at the level of hair-placement noise.
 
 **Fit** (:func:`fit_sphere_lighting`): Levenberg–Marquardt (optimistix, ``throw=False``)
 on (statistics(soft render) − statistics(image)) / noise, the soft render
@@ -36,7 +40,15 @@ on (statistics(soft render) − statistics(image)) / noise, the soft render
 parameters; ambient, diffuse, Lambert and specular weights in [0, 1] through a logistic,
 the exponent in :data:`EXPONENT_BOUND` through a log-logistic, optionally the light
 direction. Several starts run at once under ``vmap``; several views (lights) of the same
-fur are fitted jointly.
+fur are fitted jointly, with one brightness gain per region shared by the views profiled
+out in closed form: the statistics' noise (about 4 % of a region's mean, seed to seed) is
+mostly where the hairs fall and how bright each one is, which every light sees alike.
+
+Identifiability (Cramér–Rao, :func:`validate_sphere_lighting`): under one light the
+diffuse, Lambert and specular weights trade against each other (sd ≈ 0.1–0.2, Jacobian
+condition ~10⁵); three lights bring them to ≈ 0.02–0.05. The exponent stays weakly
+identified (sd ≈ 50–100 at n ≈ 50): the hairs' own spread of directions (normal-map
+leans, sd ≈ 0.1 rad) blurs the lobe as much as n does beyond n ≈ 50.
 """
 
 from __future__ import annotations
@@ -172,10 +184,11 @@ def sphere_statistics(images, regions):
 WEIGHT_NAMES = ("ambient", "diffuse", "lambert", "specular", "exponent")
 LIGHT_NAMES = ("light_polar", "light_azimuth")
 #: Noise model of a region's mean colour (the residual's scale): an absolute floor plus a
-#: share of the value — measured seed to seed on GL sphere targets (docs in the report).
+#: share of the value — GL sphere targets of four type-set seeds at the bench's view: sd
+#: 0.008 (median) at a mean of 0.17, 4–5 % of the value.
 NOISE_FLOOR, NOISE_RELATIVE = 0.004, 0.04
-#: Exponent starts (the four weights start at 0.25): several because the highlight's
-#: width has local minima where the diffuse terms absorb it.
+#: Exponent starts (the four weights start at 0.25): several, because the loss is flat in
+#: the exponent and need not be convex in it.
 EXPONENT_STARTS = (12.0, 30.0, 80.0, 160.0)
 #: The exponent's bound: ``_photo``'s floor of 8 (below it the highlight is as broad as the
 #: diffuse term) and a ceiling of 200 — on the sphere the statistics barely see the lobe's
@@ -198,8 +211,9 @@ class SphereLightingFit:
 
     ``weights``: the fitted :class:`~furfit.render.LightingWeights`; ``values``: the fitted
     numbers by name (with ``light_polar``/``light_azimuth`` and ``light_direction`` when
-    the light was fitted); ``loss``: mean squared normalised residual (about 1 + bias at
-    the noise floor); ``result``: the optimistix result of the best start (``successful``,
+    the light was fitted); ``loss``: mean squared normalised residual (about 1 at the
+    noise floor without gains; with them 0.1–0.6, the gains removing most of the noise
+    the scales allow for); ``result``: the optimistix result of the best start (``successful``,
     ``nonlinear_max_steps_reached``, …); ``steps``; ``starts``: every start's loss, result
     and values (a failed start is ranked last); ``condition``: condition number of the
     Jacobian of the normalised residual in the fitted values at the fit, and ``sd`` the
@@ -357,8 +371,9 @@ def fit_sphere_lighting(
     :class:`~furfit.render.SphereView` or a sequence: the same fur under several lights,
     fitted jointly; they must share size and radius); colours, exposure, comb and fur
     length are the views' (known). ``fur``: :class:`~furfit.model.FurParams` (the fitter
-    draws ``pools`` hair pools from ``key`` with the discrete generator's placement and
-    averages the statistics over them) or :class:`~furfit.render.SoftMaps` (one or a
+    draws ``pools`` hair pools from ``key`` with the discrete generator's placement, in
+    ``straight_through`` mode — the discrete rule, as nothing is differentiated through
+    the maps — and averages the statistics over them) or :class:`~furfit.render.SoftMaps` (one or a
     sequence). ``settings``: generator settings (default ``FIT_SETTINGS``).
     ``fit_light``: also fit the light direction (polar angle from the view axis in
     [0, 1.5] rad and azimuth; one view only; it starts at the view's light).
