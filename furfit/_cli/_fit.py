@@ -81,6 +81,7 @@ def add_bench(bench_subparsers) -> None:
         "--lighting", nargs="?", const="both", choices=("patch", "sphere", "both"), default=None,
         help="also validate the lighting-weight fit: on flat patches under four lights, on furry spheres under three, or both (default with no value)",
     )  # fmt: skip
+    parser.add_argument("--identify", action="store_true", help="instead of fitting, print what each view's statistics identify (Cramér–Rao standard deviations from the GL ensemble)")
     _add_fit_options(parser, fit_size=False)
 
 
@@ -259,11 +260,14 @@ def run_bench(args) -> dict:
     t0 = time.perf_counter()
     bar = progress(total=None, desc="bench fit", enabled=not args.json)
     try:
-        views = (_identify.BENCH_VIEW, _identify.TOP_VIEW)[: args.views]
-        table = _identify.validate(
-            count=args.targets, nuisance=args.nuisance, views=views, seed=args.seed,
-            progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
-        )
+        if args.identify:
+            table = _identify.identifiability_table(progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"))
+        else:
+            views = (_identify.BENCH_VIEW, _identify.TOP_VIEW)[: args.views]
+            table = _identify.validate(
+                count=args.targets, nuisance=args.nuisance, views=views, seed=args.seed,
+                progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
+            )
         if args.lighting in ("patch", "both"):
             table["lighting"] = _identify.validate_lighting(progress=lambda stage, done, total: bar.set_postfix_str(f"lighting {stage} {done}/{total}"))
         if args.lighting in ("sphere", "both"):
@@ -273,7 +277,7 @@ def run_bench(args) -> dict:
     table["bench_seconds"] = time.perf_counter() - t0
     if args.json:
         return table
-    print(_identify.format_table(table))
+    print(_identify.format_identifiability(table) if args.identify else _identify.format_table(table))
     if "lighting" in table:
         print(_identify.format_lighting(table["lighting"]))
     if "lighting_sphere" in table:

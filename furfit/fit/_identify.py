@@ -224,7 +224,8 @@ def identifiability(
     z = (samples - samples.mean(axis=0)) / sd_noise
     # A statistic constant over the seeds (a dark quantile of bald skin) has no
     # correlation: nan_to_num makes it 0, and its diagonal stays 1.
-    correlation = 0.5 * np.nan_to_num(np.corrcoef(z.T)) + 0.5 * np.eye(z.shape[1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correlation = 0.5 * np.nan_to_num(np.corrcoef(z.T)) + 0.5 * np.eye(z.shape[1])
     np.fill_diagonal(correlation, 1.0)
     eigenvalues, vectors = np.linalg.eigh(correlation)
     whiten = vectors @ np.diag(1.0 / np.sqrt(np.maximum(eigenvalues, 1e-6))) @ vectors.T
@@ -260,7 +261,58 @@ def identifiability(
         "sd_others_known": {name: float(1.0 / np.sqrt(v)) if v > 0 else float("inf") for name, v in zip(free, np.diag(information))},
         "unbounded": unbounded,
         "correlation": None if unbounded else (cov / np.outer(sd, sd)).round(3).tolist(),
+        "information": information.tolist(),
     }
+
+
+#: The views :func:`identifiability_table` compares: the bench's two, and each at four
+#: times the scale (a close-up: 2 pixels a texel, a quarter of the tile's width).
+IDENTIFY_VIEWS = {
+    "angled": BENCH_VIEW,
+    "top": TOP_VIEW,
+    "angled close-up": dataclasses.replace(BENCH_VIEW, pixels_per_texel=2.0),
+    "top close-up": dataclasses.replace(TOP_VIEW, pixels_per_texel=2.0),
+}
+#: The points of the table: the bench grid's centre and its thin, thick and sparse corners.
+IDENTIFY_POINTS = ((0.55, 0.55, 0.55), (0.55, 0.2, 0.55), (0.55, 0.9, 0.55), (0.2, 0.55, 0.2), (0.9, 0.9, 0.9))
+
+
+def identifiability_table(*, points=IDENTIFY_POINTS, views=IDENTIFY_VIEWS, seeds: int = 8, progress: Callable[[str, int, int], None] | None = None) -> dict:
+    """:func:`identifiability` at every point of ``points`` in every view of ``views``
+    (name → view), plus the two bench views jointly (their information added: the
+    seeds differ per view, so their noise is independent). JSON-able rows."""
+    from ..render import create_context
+
+    report = progress or (lambda stage, done, total: None)
+    ctx = create_context()
+    rows = []
+    total = len(points) * len(views)
+    for i, point in enumerate(points):
+        informations = []
+        for j, (name, view) in enumerate(views.items()):
+            report("identify", i * len(views) + j, total)
+            row = identifiability(FurParams(*point), view=view, seeds=seeds, ctx=ctx)
+            rows.append({"point": list(point), "view": name, **{k: row[k] for k in ("condition", "sd", "sd_diagonal_weights", "unbounded")}})
+            if name in ("angled", "top"):
+                informations.append(row["information"])
+        joint = np.sum(informations, axis=0)
+        eigenvalues = np.linalg.eigvalsh(joint)
+        sd = np.sqrt(np.diag(np.linalg.inv(joint))) if eigenvalues.min() > 0 else np.full(len(_photo.FUR), np.inf)
+        rows.append({"point": list(point), "view": "angled + top", "condition": float(np.sqrt(eigenvalues.max() / eigenvalues.min())) if eigenvalues.min() > 0 else float("inf"), "sd": dict(zip(_photo.FUR, map(float, sd))), "sd_diagonal_weights": None, "unbounded": bool(eigenvalues.min() <= 0)})
+    return {"seeds": seeds, "views": {name: {"view_elevation": float(v.view_elevation), "pixels_per_texel": float(v.pixels_per_texel), "height": v.height, "width": v.width} for name, v in views.items()}, "rows": rows}
+
+
+def format_identifiability(table: dict) -> str:
+    """The identifiability table for humans: Cramér–Rao standard deviations per view."""
+    lines = [f"{'d t c':>15}  {'view':<16} {'cond':>7}  {'sd density':>10} {'thickness':>9} {'curliness':>9}   {'diagonal weights: d t c':>24}"]
+    for row in table["rows"]:
+        sd = row["sd"]
+        diagonal = row["sd_diagonal_weights"]
+        tail = "" if diagonal is None else " ".join(f"{diagonal[n]:7.3f}" for n in _photo.FUR)
+        point = " ".join(f"{v:.2f}" for v in row["point"])
+        lines.append(f"{point:>15}  {row['view']:<16} {row['condition']:7.1f}  {sd['density']:10.3f} {sd['thickness']:9.3f} {sd['curliness']:9.3f}   {tail:>24}")
+    lines.append(f"({table['seeds']} discrete-generator + GL seeds per point and view; the Cramér–Rao bound of one image, docs/fitting.md)")
+    return "\n".join(lines)
 
 
 #: The lighting bench's fur (the thesis's rabbit, ch. 6.2.1) and its patch, 64×64 at 0.5
