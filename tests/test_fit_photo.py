@@ -141,7 +141,7 @@ def test_a_failed_start_does_not_poison_the_batch(fits):
     problem = result.problem
     compiled = P._compiled(problem)
     x0 = np.stack([result.x, np.full_like(result.x, np.nan)])[None]
-    fit = P._refine(problem, compiled, P.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], lambda r: None)
+    fit = P._refine(problem, compiled, P.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], False, lambda r: None)
     assert np.isfinite(fit["losses"][0, 0]) and not np.isfinite(fit["losses"][0, 1])
 
 
@@ -164,7 +164,11 @@ def test_every_start_failing_raises(fits, monkeypatch):
 def test_loss_slices_have_their_minimum_near_the_fit(fits):
     _, results = fits
     slices = P.loss_slices(results[0], points=5, half_width=0.2)
-    assert set(slices) == set(P.FUR)
+    # Curliness is scanned on the GL pipeline, not fitted by the solver: no slice.
+    assert set(slices) == {"density", "thickness"}
+    scans = results[0].curl_scan
+    assert len(scans) == TINY["rounds"] and np.isfinite(scans[0]["losses"]).all()
+    assert results[0].values["curliness"] == pytest.approx(scans[-1]["curliness"], abs=1e-6)
     for name, (values, losses) in slices.items():
         assert np.isfinite(losses).all() and len(values) == 5
 

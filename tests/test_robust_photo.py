@@ -14,9 +14,8 @@ import pytest
 from make_fuzz_corpus import CORPUS, EXPECTED, png_bytes
 
 import furfit
-from furfit._cli import build_parser, main
+from furfit._cli import main
 
-HAS_CLI = "fit" in build_parser()._subparsers._group_actions[0].choices
 BAD_IMAGES = sorted(name for name, outcome in EXPECTED.items() if name.startswith("image-") and outcome != "ok")
 #: Valid files of every mode, but 6x8 pixels: too small to fit.
 TINY_IMAGES = sorted(name for name, outcome in EXPECTED.items() if name.startswith("image-") and outcome == "ok")
@@ -34,8 +33,6 @@ def _refused(image, error, **kwargs):
 
     import furfit.fit
 
-    if not hasattr(furfit.fit, "fit_photo"):
-        pytest.skip("furfit.fit.fit_photo is not in this checkout yet")
     start = time.perf_counter()
     with pytest.raises(error) as caught:
         furfit.fit.fit_photo(image, key=jax.random.key(0), **kwargs)
@@ -76,7 +73,6 @@ def _main(argv):
     return code, out.getvalue(), err.getvalue()
 
 
-@pytest.mark.skipif(not HAS_CLI, reason="`furfit fit` is not in this checkout yet")
 @pytest.mark.parametrize("name", BAD_IMAGES + TINY_IMAGES[:1])
 def test_fit_command_bad_photo(tmp_path, name):
     code, out, err = _main(["fit", CORPUS / name, "-o", tmp_path / "out"])
@@ -84,7 +80,6 @@ def test_fit_command_bad_photo(tmp_path, name):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.skipif(not HAS_CLI, reason="`furfit fit` is not in this checkout yet")
 def test_fit_command_crop_outside(tmp_path):
     photo = _textured(tmp_path)
     code, out, err = _main(["fit", photo, "--crop", "60,60,10,10", "-o", tmp_path / "out"])
@@ -92,7 +87,6 @@ def test_fit_command_crop_outside(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fur.png"]
 
 
-@pytest.mark.skipif(not HAS_CLI, reason="`furfit fit` is not in this checkout yet")
 def test_fit_without_gl_fails_before_fitting(tmp_path, monkeypatch):
     """`fit` writes a GL render of the fit; with no GL it must say so before the fit."""
     monkeypatch.setenv("FURFIT_NO_GL", "1")

@@ -59,7 +59,7 @@ def variant_params(body):
 def _fit(photo: Path | None, seed: int):
     import jax
 
-    from ..fit._photo import fit_default_photo, fit_photo
+    from ..fit import fit_default_photo, fit_photo
 
     bar = progress(total=1, desc="fitting")
     state = {"stage": None}
@@ -173,7 +173,7 @@ def run(args) -> dict:
 
 
 def _bundled_image():
-    from ..fit._photo import bundled_photo
+    from ..fit import bundled_photo
     from .._images import load_image
 
     return load_image(bundled_photo())

@@ -222,8 +222,9 @@ def side_by_side(images, gap: int = 4):
 
 
 def loss_figure(result) -> bytes:
-    """PNG bytes: the loss along each fitted fur parameter through the fit (1-D slices,
-    the fit's hair pools and collision outcome held) and the residual RMS per group."""
+    """PNG bytes: the loss along each fur parameter the solver fitted (1-D slices through
+    the fit, the fit's hair pools and correction held), the curliness scans of the
+    discrete + GL pipeline when curliness was scanned, and the residual RMS per group."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -232,13 +233,23 @@ def loss_figure(result) -> bytes:
     from ..fit import _photo
 
     slices = _photo.loss_slices(result)
+    scans = result.curl_scan or []
     groups = result.as_dict()["residual_rms_by_group"]
-    fig, axes = plt.subplots(1, len(slices) + 1, figsize=(3.2 * (len(slices) + 1), 2.8), dpi=100)
+    panels = len(slices) + bool(scans) + 1
+    fig, axes = plt.subplots(1, panels, figsize=(3.2 * panels, 2.8), dpi=100, squeeze=False)
+    axes = axes[0]
     for ax, (name, (values, losses)) in zip(axes, slices.items()):
         ax.plot(values, losses, "o-", ms=3)
         ax.axvline(result.values[name], color="k", lw=0.8, ls="--")
         ax.set_xlabel(name)
         ax.set_ylabel("loss (mean r²)")
+    if scans:
+        ax = axes[len(slices)]
+        for round_, scan in enumerate(scans, 1):
+            ax.plot(scan["values"], scan["losses"], "o-", ms=3, label=f"scan {round_}")
+        ax.axvline(result.values["curliness"], color="k", lw=0.8, ls="--")
+        ax.set_xlabel("curliness (GL scan)")
+        ax.legend(fontsize=7)
     ax = axes[-1]
     ax.barh(list(groups), list(groups.values()))
     ax.set_xlabel("residual RMS")

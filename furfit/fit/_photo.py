@@ -579,7 +579,7 @@ class FitResult:
     whiten: np.ndarray = dataclasses.field(repr=False)  # (n, n) noise decorrelation of the scaled residuals
     offset: np.ndarray = dataclasses.field(repr=False)  # the collision correction at the fit
     placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
-    curl_scan: dict | None = None  # scan_curliness's values and losses, when it ran
+    curl_scan: list[dict] | None = None  # each round's scan_curliness (values, losses, curliness), when curliness was scanned
 
     @property
     def params(self) -> FurParams:
@@ -814,10 +814,14 @@ def fit_photos(
     fit_key, noise_key, sobol_key = jax.random.split(key, 3)
     sobol_seed = int(jax.random.randint(sobol_key, (), 0, 2**31 - 1))
     done, total = 0, len(crops)
+    # Curliness is left to the scans of the discrete + GL pipeline, not to the solver (see
+    # scan_curliness), where GL can draw the views.
+    scanning = bool(opts.curl_scan) and "curliness" in free and opts.correction == "gl" and all(isinstance(v, PatchView) for v in views)
+    solver_free = tuple(name for name in free if name != "curliness") if scanning else free
     for shape, members in by_shape.items():
         report("prepare", done, total)
         problem = Problem(
-            shape=shape, free=free, views=tuple(dataclasses.replace(v, height=shape[0], width=shape[1]) for v in views), settings=settings,
+            shape=shape, free=solver_free, views=tuple(dataclasses.replace(v, height=shape[0], width=shape[1]) for v in views), settings=settings,
             pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.correction != "none", shading=lighting, weights=weights,
         )
         compiled = _compiled(problem)
@@ -833,7 +837,7 @@ def fit_photos(
         targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
 
         x0s, scales, whitens, screen_losses = _screen(problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors, lambda j: report("screen", done + j, total))
-        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
+        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, scanning, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
 
         for j, i in enumerate(members):
             losses = fit["losses"][j]
@@ -868,7 +872,7 @@ def fit_photos(
                         "loss": float(losses[k]) if np.isfinite(losses[k]) else None,
                         "steps": int(fit["steps"][j, k]),
                         "result": result_name(fit["codes"][j, k]),
-                        "values": {name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(free)},
+                        "values": {name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(problem.free)},
                     }
                     for k in order
                 ],
@@ -886,7 +890,7 @@ def fit_photos(
                 whiten=whitens[j],
                 offset=np.asarray(fit["offsets"][j, best]),
                 placement=np.asarray(fit["placements"][j, best]),
-                curl_scan=fit["scans"][j],
+                curl_scan=fit["scans"][j] or None,
             )
         done += len(members)
         report("done", done, total)
@@ -962,7 +966,7 @@ def whitening(deviations: np.ndarray, *, dof: int, shrink: float = 0.5) -> np.nd
     return (vectors @ np.diag(1.0 / np.sqrt(np.maximum(eigenvalues, 1e-6))) @ vectors.T).astype(np.float32)
 
 
-def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, report) -> dict:
+def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, scan, report) -> dict:
     """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts.
 
     The solver works on the smooth soft model (every hair its first attempt, overlaps
@@ -980,9 +984,14 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
       (``place_hairs``) minus without (no GL needed).
     * ``"none"``: no offset.
 
+    With ``scan`` curliness is not among the solver's variables: after each round it is
+    set, for every start of a photo, by :func:`scan_curliness` at the photo's best start
+    (``fulls`` is updated in place).
+
     Photos are dispatched round-robin over the JAX devices (asynchronously, so they run
     in parallel). Returns arrays per photo and start: ``x``, ``losses`` (of the corrected
-    model at ``x``), ``steps``, ``codes``, ``offsets``, ``placements``.
+    model at ``x``), ``steps``, ``codes``, ``offsets``, ``placements``, and per photo its
+    scans.
     """
     devices = jax.devices()
     correction = _correction(problem, opts)
@@ -992,6 +1001,7 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
     n = targets.shape[-1]
     offsets = np.zeros((B, K, n), np.float32)
     placements = np.zeros((B, K, problem.pools, problem.settings.max_hairs), np.int32)
+    scans: list[list[dict]] = [[] for _ in range(B)]
     losses = np.full((B, K), np.inf)
     steps = np.zeros((B, K), np.int64)
     codes = np.zeros((B, K), np.int64)
@@ -1019,14 +1029,23 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
         for b in range(B):
             device = devices[b % len(devices)]
             args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
-            pending.append(compiled.refine(args[0], key, *args[1:]))
+            pending.append(compiled.refine(args[0], key, *args[1:]) if problem.free else None)
+        round_losses = np.zeros((B, K))
         for b, out in enumerate(pending):
-            x_new, _, round_steps, code = (np.asarray(a) for a in out)
+            if out is None:
+                continue  # nothing for the solver: curliness alone, by scans
+            x_new, round_losses[b], round_steps, code = (np.asarray(a) for a in out)
             # A start whose round went non-finite keeps its previous point.
             ok = np.isfinite(x_new).all(axis=-1)
             x[b] = np.where(ok[:, None], x_new, x[b])
             codes[b] = code
             steps[b] += round_steps
+        if scan:
+            for b in range(B):
+                best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
+                previous = scans[b][-1]["curliness"] if scans[b] else None
+                scans[b].append(scan_curliness(problem, compiled, jax.random.fold_in(key, 7), x[b, best], fulls[b], base_vectors[b], targets[b], scales[b], whitens[b], points=opts.curl_scan, around=previous, ctx=ctx))
+                fulls[b, NAMES.index("curliness")] = scans[b][-1]["curliness"]
     def final_loss(b, k):
         if not np.isfinite(x[b, k]).all():
             return  # a start that never left NaN keeps an infinite loss
@@ -1035,15 +1054,9 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
         loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))
         losses[b, k] = loss if np.isfinite(loss) else np.inf
 
-    scans = [None] * B
     for b in range(B):
         for k in range(K):
             final_loss(b, k)
-        if correction == "gl" and "curliness" in problem.free and opts.curl_scan and np.isfinite(losses[b]).any():
-            best = int(np.argmin(losses[b]))
-            scans[b] = scan_curliness(problem, compiled, jax.random.fold_in(key, 7), x[b, best], fulls[b], base_vectors[b], targets[b], scales[b], whitens[b], points=opts.curl_scan, ctx=ctx)
-            x[b, best, problem.free.index("curliness")] = BOUNDS["curliness"].to_free(scans[b]["curliness"])
-            final_loss(b, best)
     return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "scans": scans}
 
 
@@ -1051,24 +1064,29 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
 SCAN_POOLS = 3
 
 
-def scan_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, scales, whiten, *, points: int = 9, ctx=None) -> dict:
-    """Curliness by a scan of the discrete generator + GL pipeline, the other parameters
-    held at ``x``: ``points`` values over [0.02, 0.98], each drawn with the same
-    :data:`SCAN_POOLS` hair pools (common random numbers, so the scan is smooth in c) and
-    scored by the whitened loss of their mean statistics; the minimum is refined by a
-    parabola through it and its neighbours.
+def scan_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, scales, whiten, *, points: int = 9, around: float | None = None, ctx=None) -> dict:
+    """Curliness by a scan of the discrete generator + GL pipeline, the solver's variables
+    held at ``x`` (curliness is not one of them): ``points`` values over [0.02, 0.98] —
+    or, ``around`` an earlier scan's answer, ``points // 2 + 1`` values over ±2 of its
+    steps — each drawn with the same :data:`SCAN_POOLS` hair pools (common random
+    numbers, so the scan is smooth in c) and scored by the whitened loss of their mean
+    statistics; the minimum is refined by a parabola through it and its neighbours.
 
     Why: the soft model's derivative in curliness follows its one hair pool — where its
-    hairs happen to fall — as much as the texture, so Levenberg–Marquardt leaves
-    curliness wherever the start put it (docs/fitting.md measures it); the scan uses only
-    ensemble statistics. Returns ``curliness``, ``values`` and ``losses``."""
-    index = problem.free.index("curliness")
-    values = np.linspace(0.02, 0.98, points)
+    hairs happen to fall — as much as the texture, so Levenberg–Marquardt moves
+    curliness at random (docs/fitting.md measures it); the scan uses only ensemble
+    statistics. Returns ``curliness``, ``values`` and ``losses``."""
+    index = NAMES.index("curliness")
+    if around is None:
+        values = np.linspace(0.02, 0.98, points)
+    else:
+        half = 2 * 0.96 / (points - 1)
+        values = np.linspace(max(0.02, around - half), min(0.98, around + half), points // 2 + 1)
     losses = []
     for value in values:
-        x_c = np.array(x, np.float32)
-        x_c[index] = BOUNDS["curliness"].to_free(value)
-        point = np.asarray(problem.values(jnp.asarray(x_c), jnp.asarray(full)))
+        full_c = np.array(full, np.float32)
+        full_c[index] = value
+        point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full_c)))
         stats = np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, point, base, pools=SCAN_POOLS, ctx=ctx)))).mean(axis=0)
         losses.append(float(np.mean((whiten @ ((stats - target) / scales)) ** 2)))
     losses = np.asarray(losses)
@@ -1078,7 +1096,7 @@ def scan_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, fu
         left, middle, right = losses[i - 1 : i + 2]
         curvature = left - 2 * middle + right
         if curvature > 0:
-            best = values[i] + 0.5 * (values[1] - values[0]) * (left - right) / curvature
+            best = float(np.clip(values[i] + 0.5 * (values[1] - values[0]) * (left - right) / curvature, values[0], values[-1]))
     return {"curliness": float(best), "values": values.tolist(), "losses": losses.tolist()}
 
 
@@ -1227,7 +1245,7 @@ def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25)
     compiled = _compiled(result.problem)
     args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), jnp.asarray(result.full), jnp.asarray(result.base.vector()), jnp.asarray(result.offset), jnp.asarray(result.whiten))
     slices = {}
-    for n, name in enumerate(result.free):
+    for n, name in enumerate(result.problem.free):
         if name not in FUR:
             continue
         centre = result.values[name]
