@@ -337,8 +337,6 @@ def _turntable_gif(model_path: Path, type_paths: list[Path], output: Path, *, fr
 
 def _fit_step(photo: str) -> None:
     def make(g: Gallery, output: Path) -> str:
-        if not (REPO / "furfit" / "_cli" / "_fit.py").exists():
-            raise StepFailed("skipped: furfit fit is not in this checkout yet")
         folder = g.work / f"fit-{photo}"
         quick = ["--screen", "4", "--starts", "1", "--steps", "1", "--rounds", "1", "--fit-size", "32"] if g.quick else []
         result = g.furfit("fit", REPO / "data" / f"{photo}.png", *quick, "-o", folder, timeout=max(g.timeout, 1800.0))

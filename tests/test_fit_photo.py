@@ -222,3 +222,20 @@ def test_without_gl_the_gl_correction_says_what_to_do(monkeypatch):
     monkeypatch.setattr(_gl, "_DEFAULT_CONTEXT", None)
     with pytest.raises(NoGLContext, match="correction='collisions'"):
         P.fit_photos([soft_target()], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+
+
+def test_a_scan_whose_minimum_is_on_its_edge(fits):
+    """The curliness scan around an earlier answer has fewer points than the first; a
+    minimum on its last point must come back as that point (no parabola past the edge).
+    The target is the scan's own pools at c = 0.98, so the loss there is exactly 0."""
+    _, results = fits
+    result = results[0]
+    problem, compiled = result.problem, P._compiled(result.problem)
+    key = jax.random.key(5)
+    full = np.array(result.full, np.float32)
+    full[P.NAMES.index("curliness")] = 0.98
+    point = np.asarray(problem.values(jnp.asarray(result.x), jnp.asarray(full)))
+    target = np.asarray(compiled.image_stats(jnp.asarray(P.gl_pool_renders(problem, key, point, result.base.vector(), pools=P.SCAN_POOLS)))).mean(axis=0)
+    scan = P.scan_curliness(problem, compiled, key, result.x, result.full, result.base.vector(), target, result.scales, result.whiten, points=9, around=0.9)
+    assert len(scan["values"]) == 5 and scan["values"][-1] == pytest.approx(0.98)
+    assert scan["curliness"] == pytest.approx(0.98) and scan["losses"][-1] == pytest.approx(0.0, abs=1e-9)

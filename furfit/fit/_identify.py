@@ -43,14 +43,6 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
     return [grid[i % len(grid)] for i in range(count)]
 
 
-def gl_target(params: FurParams, seed: int, *, view: PatchView = BENCH_VIEW, settings: GeneratorSettings = _photo.FIT_SETTINGS, ctx=None) -> np.ndarray:
-    """A target image: the discrete type set of ``params`` for ``seed`` drawn by GL."""
-    from ..model._generator import generate_typeset
-    from ..render._gl import render_patch_gl
-
-    return render_patch_gl(generate_typeset(seed, params, settings=settings), view, ctx=ctx)
-
-
 def _nuisance_truth(view: PatchView) -> dict:
     return {
         "comb_tilt": float(view.comb_tilt),
@@ -177,14 +169,16 @@ def identifiability(
     params: FurParams,
     *,
     free: tuple[str, ...] = _photo.FUR,
-    view: PatchView = BENCH_VIEW,
+    view: PatchView | tuple[PatchView, ...] = BENCH_VIEW,
     seeds: int = 8,
     step: float = 0.1,
     settings: GeneratorSettings = _photo.FIT_SETTINGS,
     ctx=None,
 ) -> dict:
     """What one view's statistics can identify at ``params``, measured on the pipeline the
-    targets come from (discrete generator + GL), not on the soft model.
+    targets come from (discrete generator + GL), not on the soft model. ``view`` may be
+    several views of the *same* type set (as the bench's targets are): their statistics
+    are stacked, so noise they share is counted once.
 
     For each seed s of ``seeds`` (unseen by the bench's targets) the type set is drawn at
     ``params`` and at each free parameter ± ``step`` (the same seed: common random
@@ -208,8 +202,14 @@ def identifiability(
     ctx = create_context() if ctx is None else ctx
     image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_statistics(image)))
 
+    views = view if isinstance(view, tuple) else (view,)
+
     def stats_at(values: dict, seed: int) -> np.ndarray:
-        return np.asarray(image_stats(jnp.asarray(gl_target(FurParams(**values), seed, view=view, settings=settings, ctx=ctx))))
+        from ..model._generator import generate_typeset
+        from ..render._gl import render_patch_gl
+
+        typeset = generate_typeset(seed, FurParams(**values), settings=settings)
+        return np.concatenate([np.asarray(image_stats(jnp.asarray(render_patch_gl(typeset, v, ctx=ctx)))) for v in views])
 
     centre = params.as_dict()
     seed_list = [TARGET_SEED + 700 + s for s in range(seeds)]
@@ -279,38 +279,47 @@ IDENTIFY_POINTS = ((0.55, 0.55, 0.55), (0.55, 0.2, 0.55), (0.55, 0.9, 0.55), (0.
 
 def identifiability_table(*, points=IDENTIFY_POINTS, views=IDENTIFY_VIEWS, seeds: int = 8, progress: Callable[[str, int, int], None] | None = None) -> dict:
     """:func:`identifiability` at every point of ``points`` in every view of ``views``
-    (name → view), plus the two bench views jointly (their information added: the
-    seeds differ per view, so their noise is independent). JSON-able rows."""
+    (name → view), plus the bench's two views of the same type sets jointly ("angled +
+    top"). JSON-able rows (an unbounded deviation or condition is ``None``)."""
     from ..render import create_context
 
     report = progress or (lambda stage, done, total: None)
     ctx = create_context()
+    scenes = {**views, "angled + top": (BENCH_VIEW, TOP_VIEW)}
     rows = []
-    total = len(points) * len(views)
+    total = len(points) * len(scenes)
+
+    def finite(value):
+        return float(value) if np.isfinite(value) else None
+
     for i, point in enumerate(points):
-        informations = []
-        for j, (name, view) in enumerate(views.items()):
-            report("identify", i * len(views) + j, total)
+        for j, (name, view) in enumerate(scenes.items()):
+            report("identify", i * len(scenes) + j, total)
             row = identifiability(FurParams(*point), view=view, seeds=seeds, ctx=ctx)
-            rows.append({"point": list(point), "view": name, **{k: row[k] for k in ("condition", "sd", "sd_diagonal_weights", "unbounded")}})
-            if name in ("angled", "top"):
-                informations.append(row["information"])
-        joint = np.sum(informations, axis=0)
-        eigenvalues = np.linalg.eigvalsh(joint)
-        sd = np.sqrt(np.diag(np.linalg.inv(joint))) if eigenvalues.min() > 0 else np.full(len(_photo.FUR), np.inf)
-        rows.append({"point": list(point), "view": "angled + top", "condition": float(np.sqrt(eigenvalues.max() / eigenvalues.min())) if eigenvalues.min() > 0 else float("inf"), "sd": dict(zip(_photo.FUR, map(float, sd))), "sd_diagonal_weights": None, "unbounded": bool(eigenvalues.min() <= 0)})
+            rows.append(
+                {
+                    "point": list(point),
+                    "view": name,
+                    "condition": finite(row["condition"]),
+                    "sd": {k: finite(v) for k, v in row["sd"].items()},
+                    "sd_diagonal_weights": {k: finite(v) for k, v in row["sd_diagonal_weights"].items()},
+                    "unbounded": row["unbounded"],
+                }
+            )
     return {"seeds": seeds, "views": {name: {"view_elevation": float(v.view_elevation), "pixels_per_texel": float(v.pixels_per_texel), "height": v.height, "width": v.width} for name, v in views.items()}, "rows": rows}
 
 
 def format_identifiability(table: dict) -> str:
     """The identifiability table for humans: Cramér–Rao standard deviations per view."""
-    lines = [f"{'d t c':>15}  {'view':<16} {'cond':>7}  {'sd density':>10} {'thickness':>9} {'curliness':>9}   {'diagonal weights: d t c':>24}"]
+    def number(value, width):
+        return f"{'inf':>{width}}" if value is None else f"{value:{width}.3f}"
+
+    lines = [f"{'d t c':>15}  {'view':<16} {'cond':>9}  {'sd density':>10} {'thickness':>9} {'curliness':>9}   {'diagonal weights: d t c':>24}"]
     for row in table["rows"]:
-        sd = row["sd"]
-        diagonal = row["sd_diagonal_weights"]
-        tail = "" if diagonal is None else " ".join(f"{diagonal[n]:7.3f}" for n in _photo.FUR)
+        sd, diagonal = row["sd"], row["sd_diagonal_weights"]
+        tail = " ".join(number(diagonal[n], 7) for n in _photo.FUR)
         point = " ".join(f"{v:.2f}" for v in row["point"])
-        lines.append(f"{point:>15}  {row['view']:<16} {row['condition']:7.1f}  {sd['density']:10.3f} {sd['thickness']:9.3f} {sd['curliness']:9.3f}   {tail:>24}")
+        lines.append(f"{point:>15}  {row['view']:<16} {number(row['condition'], 9)}  {number(sd['density'], 10)} {number(sd['thickness'], 9)} {number(sd['curliness'], 9)}   {tail:>24}")
     lines.append(f"({table['seeds']} discrete-generator + GL seeds per point and view; the Cramér–Rao bound of one image, docs/fitting.md)")
     return "\n".join(lines)
 

@@ -572,12 +572,12 @@ class FitResult:
     problem: Problem = dataclasses.field(repr=False)
     base: _Base = dataclasses.field(repr=False)
     full: np.ndarray = dataclasses.field(repr=False)
-    x: np.ndarray = dataclasses.field(repr=False)  # the free variables at the fit
+    x: np.ndarray = dataclasses.field(repr=False)  # the solver's variables at the fit (problem.free: without curliness when it was scanned)
     key: object = dataclasses.field(repr=False)  # the fitter's key (its hair pools)
     target: np.ndarray = dataclasses.field(repr=False)  # the photo's statistics
     scales: np.ndarray = dataclasses.field(repr=False)  # the residual scales
     whiten: np.ndarray = dataclasses.field(repr=False)  # (n, n) noise decorrelation of the scaled residuals
-    offset: np.ndarray = dataclasses.field(repr=False)  # the collision correction at the fit
+    offset: np.ndarray = dataclasses.field(repr=False)  # the correction (gl or collisions) at the fit
     placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
     curl_scan: list[dict] | None = None  # each round's scan_curliness (values, losses, curliness), when curliness was scanned
 
@@ -854,7 +854,7 @@ def fit_photos(
             args = (fit_key, jnp.asarray(targets[j]), jnp.asarray(scales[j]), jnp.asarray(fulls[j]), jnp.asarray(base.vector()), jnp.asarray(fit["offsets"][j, best]), jnp.asarray(whitens[j]))
             whitened = np.asarray(compiled.residuals(jnp.asarray(fit["x"][j, best]), args))
             # Per statistic, the residual before whitening (whitened entries have no names).
-            residual = np.linalg.solve(whitens[j], whitened)
+            residual = np.asarray(compiled.residuals(jnp.asarray(fit["x"][j, best]), args[:-1] + (jnp.eye(len(whitened)),)))
             fitted = {name: float(v) for name, v in zip(NAMES, full)}
             fitted["pixels_per_texel"] = float(full[NAMES.index("pixels_per_texel")] / zoom[j])
             fur, skin = (np.asarray(c) for c in _colours(jnp.asarray(full), jnp.asarray(base.vector())))
@@ -872,7 +872,10 @@ def fit_photos(
                         "loss": float(losses[k]) if np.isfinite(losses[k]) else None,
                         "steps": int(fit["steps"][j, k]),
                         "result": result_name(fit["codes"][j, k]),
-                        "values": {name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(problem.free)},
+                        "values": {
+                            **{name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(problem.free)},
+                            **({"curliness": fitted["curliness"]} if scanning else {}),
+                        },
                     }
                     for k in order
                 ],
@@ -954,14 +957,19 @@ def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_
 
 
 def whitening(deviations: np.ndarray, *, dof: int, shrink: float = 0.5) -> np.ndarray:
-    """(n, n) symmetric W with W·C·W = I for C the noise correlation of the scaled
-    statistics estimated from ``deviations`` (samples × n, each minus its point's mean;
-    ``dof`` degrees of freedom), shrunk by ``shrink`` towards the identity — few samples
-    see many statistics, so only the strongest shared noise modes (a seed with more hairs
-    moves coverage, quantiles and low rings together) are taken out."""
+    """(n, n) symmetric W with W·C·W = I for C the noise *correlation* of the statistics
+    estimated from ``deviations`` (samples × n, each minus its point's mean; ``dof``
+    degrees of freedom), shrunk by ``shrink`` towards the identity — few samples see many
+    statistics, so only the strongest shared noise modes (a seed with more hairs moves
+    coverage, quantiles and low rings together) are taken out. W removes correlation
+    only: each statistic's weight stays that of its scale, floors included (so a
+    statistic floored above its noise is not weighted back up)."""
     covariance = deviations.T @ deviations / max(dof, 1)
     sd = np.sqrt(np.maximum(np.diag(covariance), 1e-12))
     correlation = (1.0 - shrink) * covariance / np.outer(sd, sd) + shrink * np.eye(len(sd))
+    # A statistic that never moved (a dark quantile of bald skin) is uncorrelated, not
+    # down-weighted: its diagonal stays 1.
+    np.fill_diagonal(correlation, 1.0)
     eigenvalues, vectors = np.linalg.eigh(correlation)
     return (vectors @ np.diag(1.0 / np.sqrt(np.maximum(eigenvalues, 1e-6))) @ vectors.T).astype(np.float32)
 
@@ -1092,7 +1100,7 @@ def scan_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, fu
     losses = np.asarray(losses)
     i = int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
     best = values[i]
-    if 0 < i < points - 1:
+    if 0 < i < len(values) - 1:
         left, middle, right = losses[i - 1 : i + 2]
         curvature = left - 2 * middle + right
         if curvature > 0:
@@ -1190,8 +1198,9 @@ def fit_photo(
     corrected by each round: ``"gl"`` (default; the fitter's own hair pools through the
     discrete generator and the GL renderer), ``"collisions"`` (the generator's collision
     outcome only, no GL) or ``"none"`` (see :func:`_refine`); ``curl_scan`` the points of
-    the final curliness scan on the discrete + GL pipeline (:func:`scan_curliness`; 0: none;
-    only with the ``"gl"`` correction).
+    the curliness scans on the discrete + GL pipeline after each round, which then set
+    curliness instead of the solver (:func:`scan_curliness`; 0: the solver fits it; only
+    with the ``"gl"`` correction on flat patches).
 
     Raises :class:`~furfit.FitFailed` when every start fails.
     """
