@@ -285,7 +285,8 @@ def run_bench(bench: Bench, extra: list[str], timeout: float) -> tuple[dict | No
 def section(bench: Bench, result: dict | None, commands: list[str], error: str | None, timing: dict, info: dict, source: str | None = None) -> str:
     lines = [f"<!-- bench:{bench.name} -->", f"## {bench.title}", ""]
     if source is not None:
-        lines += [f"From a result saved earlier, `{source}` (dated {timing.get('file_date')}), not run by this script's last run.", ""]
+        made_by = shown([*bench.argv, "--json"])
+        lines += [f"From a result saved earlier, `{source}` (dated {timing.get('file_date')}), made by `{made_by} > {source}` on this page's machine ({info['cores']}-core {info['cpu']} CPU; the file name gives the commit), not run by this script's last run.", ""]
     elif commands:
         after = ", ".join(f"{v:g}" for v in timing.get("load_after", []))
         lines += [
