@@ -4,6 +4,7 @@ no-inverse-crime validation of issue 6)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 import time
 from pathlib import Path
@@ -63,6 +64,10 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--what", choices=("fur", "lighting", "all"), default="fur", help="fur parameters and nuisance (default), lighting weights, or both")
     parser.add_argument("--fix", type=_fix, action="append", default=[], metavar="NAME=VALUE", help="hold a parameter (repeatable), e.g. pixels_per_texel=0.3, comb_tilt=1.2, fur_colour=0.8,0.6,0.4")
     parser.add_argument("--fit-view", action="store_true", help="also fit the view elevation (otherwise the patch view's 0.6 rad)")
+    parser.add_argument(
+        "--shells", type=number(2, 128, int), default=None, metavar="N",
+        help="shells of the fitted fur (default the thesis's 16; long combed-over fur needs more, e.g. 64, to be drawn as strokes, at a proportional cost)",
+    )  # fmt: skip
     _add_fit_options(parser)
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR", help="folder to write (replaced atomically)")
 
@@ -163,7 +168,8 @@ def run(args) -> dict:
         bar.update(1 if stage != "prepare" else 0)
 
     try:
-        results = _photo.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, progress=report, **_options(args))
+        settings = _photo.FIT_SETTINGS if args.shells is None else dataclasses.replace(_photo.FIT_SETTINGS, shells=args.shells)
+        results = _photo.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
         bar.set_postfix_str("writing")
         with atomic_directory(args.output) as folder:
             names = _folder_names(paths)
