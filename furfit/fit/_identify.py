@@ -344,6 +344,19 @@ def lighting_views(view: PatchView = LIGHTING_VIEW) -> tuple[PatchView, ...]:
     return tuple(dataclasses.replace(view, light_direction=jnp.asarray(light / np.linalg.norm(light), jnp.float32)) for light in lights)
 
 
+def random_weights(cases: int):
+    """``cases`` true lighting-weight sets for the lighting benches (fixed draw, seed 12345):
+    ambient U[0.1, 0.3], diffuse U[0.2, 0.5], Lambert U[0.05, 0.3], specular U[0.1, 0.4],
+    exponent U[20, 80]."""
+    from ..render._shading import LightingWeights
+
+    rng = np.random.default_rng(12345)
+    return [
+        LightingWeights(ambient=float(a), diffuse=float(d), lambert=float(l), specular=float(s), exponent=float(e))
+        for a, d, l, s, e in zip(rng.uniform(0.1, 0.3, cases), rng.uniform(0.2, 0.5, cases), rng.uniform(0.05, 0.3, cases), rng.uniform(0.1, 0.4, cases), rng.uniform(20.0, 80.0, cases))
+    ]
+
+
 def validate_lighting(*, cases: int = 6, seed: int = 0, progress: Callable[[str, int, int], None] | None = None, **options) -> dict:
     """Fit the lighting weights (ambient, Kajiya–Kay diffuse, Lambert, specular, exponent)
     to GL renders of a discrete type set (unseen seeds) of :data:`LIGHTING_FUR` under the
@@ -354,16 +367,11 @@ def validate_lighting(*, cases: int = 6, seed: int = 0, progress: Callable[[str,
     from ..model._generator import generate_typeset
     from ..render import create_context
     from ..render._gl import render_patch_gl
-    from ..render._shading import LightingWeights
 
     report = progress or (lambda stage, done, total: None)
     ctx = create_context()
     views = lighting_views()
-    rng = np.random.default_rng(12345)
-    truths = [
-        LightingWeights(ambient=float(a), diffuse=float(d), lambert=float(l), specular=float(s), exponent=float(e))
-        for a, d, l, s, e in zip(rng.uniform(0.1, 0.3, cases), rng.uniform(0.2, 0.5, cases), rng.uniform(0.05, 0.3, cases), rng.uniform(0.1, 0.4, cases), rng.uniform(20.0, 80.0, cases))
-    ]
+    truths = random_weights(cases)
     targets = []
     for i, weights in enumerate(truths):
         report("targets", i, cases)

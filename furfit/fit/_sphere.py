@@ -505,11 +505,7 @@ def validate_sphere_lighting(*, cases: int = 6, seed: int = 0, pools: int = 2, p
     ctx = create_context()
     views = sphere_views()
     fur = _identify.LIGHTING_FUR
-    rng = np.random.default_rng(12345)
-    truths = [
-        LightingWeights(ambient=float(a), diffuse=float(d), lambert=float(l), specular=float(s), exponent=float(e))
-        for a, d, l, s, e in zip(rng.uniform(0.1, 0.3, cases), rng.uniform(0.2, 0.5, cases), rng.uniform(0.05, 0.3, cases), rng.uniform(0.1, 0.4, cases), rng.uniform(20.0, 80.0, cases))
-    ]
+    truths = _identify.random_weights(cases)
     key = jax.random.key(seed)
 
     def target(weights, typeset_seed):
