@@ -31,6 +31,15 @@ def _unit_from_angles(polar, azimuth):
     return jnp.stack([jnp.sin(polar) * jnp.cos(azimuth), jnp.sin(polar) * jnp.sin(azimuth), jnp.cos(polar)])
 
 
+def check_image_size(view) -> None:
+    """``view.height`` and ``view.width`` must be integers in [1, 4096] pixels (every
+    view of a rendered image checks this at construction)."""
+    for name in ("height", "width"):
+        value = getattr(view, name)
+        if not isinstance(value, int) or not 1 <= value <= 4096:
+            raise InvalidInput(f"{name} must be an integer in [1, 4096] pixels, got {value!r}")
+
+
 class PatchView(eqx.Module):
     """Camera, comb, light and colour of a flat fur patch. Angles in radians.
 
@@ -56,10 +65,7 @@ class PatchView(eqx.Module):
     exposure: Float[Array, ""] | float = 1.0
 
     def __check_init__(self):
-        for name in ("height", "width"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or not 1 <= value <= 4096:
-                raise InvalidInput(f"{name} must be an integer in [1, 4096] pixels, got {value!r}")
+        check_image_size(self)
         elevation = self.view_elevation
         if isinstance(elevation, (int, float)) and not 0.0 <= elevation < 1.4:
             raise InvalidInput(f"view_elevation must be in [0, 1.4) radians, got {elevation!r}")

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._errors import InvalidInput
+from ._patch import check_image_size
 from ._shading import LightingWeights, decode_normal, fur_light, hair_tangent, normalize, skin_light
 from ._soft import SoftMaps, composite, sample_wrapped
 
@@ -57,10 +58,7 @@ class SphereView(eqx.Module):
     exposure: Float[Array, ""] | float = 1.0
 
     def __check_init__(self):
-        for name in ("height", "width"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or not 1 <= value <= 4096:
-                raise InvalidInput(f"{name} must be an integer in [1, 4096] pixels, got {value!r}")
+        check_image_size(self)
         if isinstance(self.radius, (int, float)) and not self.radius > 0:
             raise InvalidInput(f"radius must be a positive number of pixels, got {self.radius!r}")
 
