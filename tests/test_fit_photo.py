@@ -20,7 +20,7 @@ from furfit.model import FurParams, GeneratorSettings
 
 #: The tiny generator and options every fast fit test shares (one compilation).
 TINY_SETTINGS = GeneratorSettings(size=64, max_hairs=150, shells=8, thin_hairs=True)
-TINY = dict(starts=2, screen=3, steps=2, rounds=1, fit_size=32)
+TINY = dict(starts=2, screen=3, steps=2, rounds=1, fit_size=32, curl_samples=12)
 TRUTH = FurParams(density=0.7, thickness=0.6, curliness=0.3)
 
 
@@ -164,11 +164,12 @@ def test_every_start_failing_raises(fits, monkeypatch):
 def test_loss_slices_have_their_minimum_near_the_fit(fits):
     _, results = fits
     slices = P.loss_slices(results[0], points=5, half_width=0.2)
-    # Curliness is scanned on the GL pipeline, not fitted by the solver: no slice.
+    # Curliness is regressed on discrete + GL samples, not fitted by the solver: no slice.
     assert set(slices) == {"density", "thickness"}
-    scans = results[0].curl_scan
-    assert len(scans) == TINY["rounds"] and np.isfinite(scans[0]["losses"]).all()
-    assert results[0].values["curliness"] == pytest.approx(scans[-1]["curliness"], abs=1e-6)
+    regressions = results[0].curl_regression
+    assert len(regressions) == TINY["rounds"] and regressions[-1]["samples"] == TINY["rounds"] * TINY["curl_samples"]
+    assert results[0].values["curliness"] == pytest.approx(regressions[-1]["curliness"], abs=1e-6)
+    assert results[0].as_dict()["curliness_sd"] == pytest.approx(regressions[-1]["sd"])
     for name, (values, losses) in slices.items():
         assert np.isfinite(losses).all() and len(values) == 5
 
@@ -224,18 +225,61 @@ def test_without_gl_the_gl_correction_says_what_to_do(monkeypatch):
         P.fit_photos([soft_target()], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
 
 
-def test_a_scan_whose_minimum_is_on_its_edge(fits):
-    """The curliness scan around an earlier answer has fewer points than the first; a
-    minimum on its last point must come back as that point (no parabola past the edge).
-    The target is the scan's own pools at c = 0.98, so the loss there is exactly 0."""
+def test_curliness_regression_draws_stratified_samples_around_the_fit(fits, monkeypatch):
+    """regress_curliness draws one discrete + GL sample per curliness stratum of
+    [0.02, 0.98], density and thickness within CURL_JITTER of the fit, everything else at
+    the fit; pools the previous round's samples; and answers the ridge regression of
+    curliness on their statistics, applied to the target (clipped to [0, 1])."""
+    from furfit.fit._regression import ridge_loo
+
     _, results = fits
     result = results[0]
     problem, compiled = result.problem, P._compiled(result.problem)
-    key = jax.random.key(5)
-    full = np.array(result.full, np.float32)
-    full[P.NAMES.index("curliness")] = 0.98
-    point = np.asarray(problem.values(jnp.asarray(result.x), jnp.asarray(full)))
-    target = np.asarray(compiled.image_stats(jnp.asarray(P.gl_pool_renders(problem, key, point, result.base.vector(), pools=P.SCAN_POOLS)))).mean(axis=0)
-    scan = P.scan_curliness(problem, compiled, key, result.x, result.full, result.base.vector(), target, result.scales, result.whiten, points=9, around=0.9)
-    assert len(scan["values"]) == 5 and scan["values"][-1] == pytest.approx(0.98)
-    assert scan["curliness"] == pytest.approx(0.98) and scan["losses"][-1] == pytest.approx(0.0, abs=1e-9)
+    drawn = []
+    real = P.gl_pool_renders
+
+    def recording(problem, key, full, base, **kwargs):
+        drawn.append(np.array(full))
+        return real(problem, key, full, base, **kwargs)
+
+    monkeypatch.setattr(P, "gl_pool_renders", recording)
+    first, training = P.regress_curliness(problem, compiled, jax.random.key(3), result.x, result.full, result.base.vector(), result.target, samples=8)
+    drawn, first_draws = [], np.asarray(drawn)
+    point = np.asarray(problem.values(jnp.asarray(result.x), jnp.asarray(result.full)))
+    c = first_draws[:, P.NAMES.index("curliness")]
+    np.testing.assert_array_equal(np.sort(np.floor((c - 0.02) / 0.96 * 8)), np.arange(8))
+    for name in ("density", "thickness"):
+        i = P.NAMES.index(name)
+        assert np.all(np.abs(first_draws[:, i] - point[i]) <= P.CURL_JITTER + 1e-6) and np.ptp(first_draws[:, i]) > 0
+    others = [i for i, name in enumerate(P.NAMES) if name not in P.FUR]
+    np.testing.assert_allclose(first_draws[:, others], np.broadcast_to(point[others], (8, len(others))), rtol=1e-6)
+    expected = float(np.clip(ridge_loo(*training).predict(result.target), 0, 1))
+    assert first["curliness"] == pytest.approx(expected) and first["samples"] == 8 and first["sd"] > 0
+    second, pooled = P.regress_curliness(problem, compiled, jax.random.key(4), result.x, result.full, result.base.vector(), result.target, samples=8, previous=training)
+    assert second["samples"] == 16 and pooled[0].shape[0] == 16
+    np.testing.assert_array_equal(pooled[0][:8], training[0])
+
+
+def test_curliness_regression_tells_curly_from_straight_fur():
+    """On the discrete + GL pipeline (never the soft renderer), fur of thickness 0.55 drawn at
+    curliness 0.15 and 0.85 by seeds the regression never saw is told apart: the
+    regression's answers are ordered and each within 0.3 of the truth."""
+    view = P.PatchView(height=128, width=128, pixels_per_texel=0.5, view_elevation=0.0)
+    problem = P.Problem(shape=(128, 128), free=("density", "thickness"), views=(view,), settings=P.FIT_SETTINGS)
+    compiled = P._compiled(problem)
+    full = P._defaults(view, P.LightingWeights())
+    full[:3] = (0.55, 0.55, 0.5)
+    base = P._Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), 1.0)
+    x = np.asarray([P.BOUNDS[name].to_free(full[P.NAMES.index(name)]) for name in problem.free], np.float32)
+    answers = []
+    for truth, seed in ((0.15, 11), (0.85, 12)):
+        point = full.copy()
+        point[P.NAMES.index("curliness")] = truth
+        target = np.asarray(compiled.image_stats(jnp.asarray(P.gl_pool_renders(problem, jax.random.key(seed), point, base.vector(), pools=1))))[0]
+        # As the fitter's two rounds: the whole range, then a window around the first answer.
+        first, training = P.regress_curliness(problem, compiled, jax.random.key(0), x, full, base.vector(), target, samples=32)
+        second, _ = P.regress_curliness(problem, compiled, jax.random.key(1), x, full, base.vector(), target, samples=32, previous=training, around=first["curliness"])
+        answers.append(second["curliness"])
+    print(answers, first, second["sd"])
+    assert answers[0] < answers[1]
+    assert abs(answers[0] - 0.15) < 0.3 and abs(answers[1] - 0.85) < 0.3

@@ -229,8 +229,9 @@ def side_by_side(images, gap: int = 4):
 
 def loss_figure(result) -> bytes:
     """PNG bytes: the loss along each fur parameter the solver fitted (1-D slices through
-    the fit, the fit's hair pools and correction held), the curliness scans of the
-    discrete + GL pipeline when curliness was scanned, and the residual RMS per group."""
+    the fit, the fit's hair pools and correction held), the curliness regression's
+    leave-one-out predictions of its discrete + GL samples when curliness was regressed,
+    and the residual RMS per group."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -239,9 +240,9 @@ def loss_figure(result) -> bytes:
     from ..fit import _photo
 
     slices = _photo.loss_slices(result)
-    scans = result.curl_scan or []
+    regression = (result.curl_regression or [None])[-1]
     groups = result.as_dict()["residual_rms_by_group"]
-    panels = len(slices) + bool(scans) + 1
+    panels = len(slices) + (regression is not None) + 1
     fig, axes = plt.subplots(1, panels, figsize=(3.2 * panels, 2.8), dpi=100, squeeze=False)
     axes = axes[0]
     for ax, (name, (values, losses)) in zip(axes, slices.items()):
@@ -249,12 +250,14 @@ def loss_figure(result) -> bytes:
         ax.axvline(result.values[name], color="k", lw=0.8, ls="--")
         ax.set_xlabel(name)
         ax.set_ylabel("loss (mean r²)")
-    if scans:
+    if regression is not None:
         ax = axes[len(slices)]
-        for round_, scan in enumerate(scans, 1):
-            ax.plot(scan["values"], scan["losses"], "o-", ms=3, label=f"scan {round_}")
-        ax.axvline(result.values["curliness"], color="k", lw=0.8, ls="--")
-        ax.set_xlabel("curliness (GL scan)")
+        ax.plot(regression["values"], regression["loo"], "o", ms=3, label="samples (leave-one-out)")
+        ax.plot([0, 1], [0, 1], color="0.6", lw=0.8)
+        ax.axhline(result.values["curliness"], color="k", lw=0.8, ls="--", label="photo")
+        ax.set_xlabel("sample curliness (discrete + GL)")
+        ax.set_ylabel("regressed curliness")
+        ax.set_title(f"curliness {result.values['curliness']:.2f} ± {regression['sd']:.2f}", fontsize=8)
         ax.legend(fontsize=7)
     ax = axes[-1]
     ax.barh(list(groups), list(groups.values()))

@@ -54,6 +54,7 @@ from ..model._params import FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from ..render._shading import LightingWeights
 from . import _stats
+from ._regression import ridge_loo
 
 # --------------------------------------------------------------------------- parameters
 
@@ -572,14 +573,14 @@ class FitResult:
     problem: Problem = dataclasses.field(repr=False)
     base: _Base = dataclasses.field(repr=False)
     full: np.ndarray = dataclasses.field(repr=False)
-    x: np.ndarray = dataclasses.field(repr=False)  # the solver's variables at the fit (problem.free: without curliness when it was scanned)
+    x: np.ndarray = dataclasses.field(repr=False)  # the solver's variables at the fit (problem.free: without curliness when it was regressed)
     key: object = dataclasses.field(repr=False)  # the fitter's key (its hair pools)
     target: np.ndarray = dataclasses.field(repr=False)  # the photo's statistics
     scales: np.ndarray = dataclasses.field(repr=False)  # the residual scales
     whiten: np.ndarray = dataclasses.field(repr=False)  # (n, n) noise decorrelation of the scaled residuals
     offset: np.ndarray = dataclasses.field(repr=False)  # the correction (gl or collisions) at the fit
     placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
-    curl_scan: list[dict] | None = None  # each round's scan_curliness (values, losses, curliness), when curliness was scanned
+    curl_regression: list[dict] | None = None  # each round's regress_curliness summary, when curliness was regressed
 
     @property
     def params(self) -> FurParams:
@@ -622,7 +623,8 @@ class FitResult:
             starts=self.starts,
             crop_shape=list(self.crop_shape),
             fit_shape=list(self.fit_shape),
-            curl_scan=self.curl_scan,
+            curl_regression=self.curl_regression,
+            curliness_sd=self.curl_regression[-1]["sd"] if self.curl_regression else None,
         )
         return out
 
@@ -739,7 +741,7 @@ class FitOptions:
     pools: int = 1
     supersample: int = 2
     correction: str = "gl"
-    curl_scan: int = 9
+    curl_samples: int = 48
 
     def __post_init__(self):
         def need(name, low, high):
@@ -754,8 +756,8 @@ class FitOptions:
         need("rounds", 1, 20)
         need("pools", 1, 16)
         need("supersample", 1, 4)
-        if self.curl_scan != 0:
-            need("curl_scan", 3, 64)
+        if self.curl_samples != 0:
+            need("curl_samples", 8, 1024)
         if self.starts > self.screen + 1:
             raise InvalidInput(f"starts ({self.starts}) must not exceed screen + 1 ({self.screen + 1})")
         if self.correction not in CORRECTIONS:
@@ -814,10 +816,10 @@ def fit_photos(
     fit_key, noise_key, sobol_key = jax.random.split(key, 3)
     sobol_seed = int(jax.random.randint(sobol_key, (), 0, 2**31 - 1))
     done, total = 0, len(crops)
-    # Curliness is left to the scans of the discrete + GL pipeline, not to the solver (see
-    # scan_curliness), where GL can draw the views.
-    scanning = bool(opts.curl_scan) and "curliness" in free and opts.correction == "gl" and all(isinstance(v, PatchView) for v in views)
-    solver_free = tuple(name for name in free if name != "curliness") if scanning else free
+    # Curliness is left to a regression on discrete + GL samples, not to the solver (see
+    # regress_curliness), where GL can draw the views.
+    regressing = bool(opts.curl_samples) and "curliness" in free and opts.correction == "gl" and all(isinstance(v, PatchView) for v in views)
+    solver_free = tuple(name for name in free if name != "curliness") if regressing else free
     for shape, members in by_shape.items():
         report("prepare", done, total)
         problem = Problem(
@@ -837,7 +839,7 @@ def fit_photos(
         targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
 
         x0s, scales, whitens, screen_losses = _screen(problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors, lambda j: report("screen", done + j, total))
-        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, scanning, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
+        fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, regressing, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
 
         for j, i in enumerate(members):
             losses = fit["losses"][j]
@@ -874,7 +876,7 @@ def fit_photos(
                         "result": result_name(fit["codes"][j, k]),
                         "values": {
                             **{name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(problem.free)},
-                            **({"curliness": fitted["curliness"]} if scanning else {}),
+                            **({"curliness": fitted["curliness"]} if regressing else {}),
                         },
                     }
                     for k in order
@@ -893,7 +895,7 @@ def fit_photos(
                 whiten=whitens[j],
                 offset=np.asarray(fit["offsets"][j, best]),
                 placement=np.asarray(fit["placements"][j, best]),
-                curl_scan=fit["scans"][j] or None,
+                curl_regression=fit["regressions"][j] or None,
             )
         done += len(members)
         report("done", done, total)
@@ -974,7 +976,7 @@ def whitening(deviations: np.ndarray, *, dof: int, shrink: float = 0.5) -> np.nd
     return (vectors @ np.diag(1.0 / np.sqrt(np.maximum(eigenvalues, 1e-6))) @ vectors.T).astype(np.float32)
 
 
-def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, scan, report) -> dict:
+def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, regress, report) -> dict:
     """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts.
 
     The solver works on the smooth soft model (every hair its first attempt, overlaps
@@ -992,14 +994,15 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
       (``place_hairs``) minus without (no GL needed).
     * ``"none"``: no offset.
 
-    With ``scan`` curliness is not among the solver's variables: after each round it is
-    set, for every start of a photo, by :func:`scan_curliness` at the photo's best start
-    (``fulls`` is updated in place).
+    With ``regress`` curliness is not among the solver's variables: after each round it
+    is set, for every start of a photo, by :func:`regress_curliness` around the photo's
+    best start, its training samples pooled over the rounds (``fulls`` is updated in
+    place).
 
     Photos are dispatched round-robin over the JAX devices (asynchronously, so they run
     in parallel). Returns arrays per photo and start: ``x``, ``losses`` (of the corrected
     model at ``x``), ``steps``, ``codes``, ``offsets``, ``placements``, and per photo its
-    scans.
+    ``regressions``.
     """
     devices = jax.devices()
     correction = _correction(problem, opts)
@@ -1009,7 +1012,8 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
     n = targets.shape[-1]
     offsets = np.zeros((B, K, n), np.float32)
     placements = np.zeros((B, K, problem.pools, problem.settings.max_hairs), np.int32)
-    scans: list[list[dict]] = [[] for _ in range(B)]
+    regressions: list[list[dict]] = [[] for _ in range(B)]
+    training: list = [None] * B
     losses = np.full((B, K), np.inf)
     steps = np.zeros((B, K), np.int64)
     codes = np.zeros((B, K), np.int64)
@@ -1041,19 +1045,22 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
         round_losses = np.zeros((B, K))
         for b, out in enumerate(pending):
             if out is None:
-                continue  # nothing for the solver: curliness alone, by scans
+                continue  # nothing for the solver: curliness alone, by regression
             x_new, round_losses[b], round_steps, code = (np.asarray(a) for a in out)
             # A start whose round went non-finite keeps its previous point.
             ok = np.isfinite(x_new).all(axis=-1)
             x[b] = np.where(ok[:, None], x_new, x[b])
             codes[b] = code
             steps[b] += round_steps
-        if scan:
+        if regress:
             for b in range(B):
                 best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
-                previous = scans[b][-1]["curliness"] if scans[b] else None
-                scans[b].append(scan_curliness(problem, compiled, jax.random.fold_in(key, 7), x[b, best], fulls[b], base_vectors[b], targets[b], scales[b], whitens[b], points=opts.curl_scan, around=previous, ctx=ctx))
-                fulls[b, NAMES.index("curliness")] = scans[b][-1]["curliness"]
+                summary, training[b] = regress_curliness(
+                    problem, compiled, jax.random.fold_in(key, 7 + round_), x[b, best], fulls[b], base_vectors[b], targets[b],
+                    samples=opts.curl_samples, previous=training[b], around=regressions[b][-1]["curliness"] if regressions[b] else None, ctx=ctx,
+                )
+                regressions[b].append(summary)
+                fulls[b, NAMES.index("curliness")] = summary["curliness"]
     def final_loss(b, k):
         if not np.isfinite(x[b, k]).all():
             return  # a start that never left NaN keeps an infinite loss
@@ -1065,47 +1072,65 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
     for b in range(B):
         for k in range(K):
             final_loss(b, k)
-    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "scans": scans}
+    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "regressions": regressions}
 
 
-#: Hair pools each point of the curliness scan averages over.
-SCAN_POOLS = 3
+#: Curliness regression: the discrete + GL samples' density and thickness are drawn
+#: uniformly within this of the round's fit (so the regression learns to look past the
+#: solver's small errors in them, which curliness trades against).
+CURL_JITTER = 0.04
+#: After the first round the samples' curliness spans this either side of the previous
+#: answer: a ridge regression shrinks towards its samples' mean, so a first answer near
+#: an end of [0, 1] is refined by samples centred on it.
+CURL_WINDOW = 0.3
 
 
-def scan_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, scales, whiten, *, points: int = 9, around: float | None = None, ctx=None) -> dict:
-    """Curliness by a scan of the discrete generator + GL pipeline, the solver's variables
-    held at ``x`` (curliness is not one of them): ``points`` values over [0.02, 0.98] —
-    or, ``around`` an earlier scan's answer, ``points // 2 + 1`` values over ±2 of its
-    steps — each drawn with the same :data:`SCAN_POOLS` hair pools (common random
-    numbers, so the scan is smooth in c) and scored by the whitened loss of their mean
-    statistics; the minimum is refined by a parabola through it and its neighbours.
+def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, *, samples: int = 48, previous=None, around: float | None = None, ctx=None) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+    """Curliness of ``target`` (statistics) by regression on discrete + GL samples drawn
+    around the solver's variables ``x``: ``samples`` type sets, each with its own hair
+    pool, curliness stratified over [0.02, 0.98] (or over :data:`CURL_WINDOW` either side
+    of ``around``, an earlier round's answer), density and thickness within
+    :data:`CURL_JITTER` of the fit, the rest at the fit; their statistics regressed on
+    curliness by ridge (:func:`~furfit.fit._regression.ridge_loo`, penalty by
+    leave-one-out error), and the fit applied to the target, clipped to [0, 1].
+    ``previous`` — the (statistics, curliness) samples of earlier rounds — join the
+    training set. Returns (``curliness``, ``sd`` (the leave-one-out RMS error, an
+    estimate of this estimate's), ``penalty``, ``samples``, ``values`` and ``loo`` (each
+    sample's curliness and its leave-one-out prediction): JSON-able; the training set,
+    for the next round).
 
-    Why: the soft model's derivative in curliness follows its one hair pool — where its
-    hairs happen to fall — as much as the texture, so Levenberg–Marquardt moves
-    curliness at random (docs/fitting.md measures it); the scan uses only ensemble
-    statistics. Returns ``curliness``, ``values`` and ``losses``."""
-    index = NAMES.index("curliness")
-    if around is None:
-        values = np.linspace(0.02, 0.98, points)
-    else:
-        half = 2 * 0.96 / (points - 1)
-        values = np.linspace(max(0.02, around - half), min(0.98, around + half), points // 2 + 1)
-    losses = []
-    for value in values:
-        full_c = np.array(full, np.float32)
-        full_c[index] = value
-        point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full_c)))
-        stats = np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, point, base, pools=SCAN_POOLS, ctx=ctx)))).mean(axis=0)
-        losses.append(float(np.mean((whiten @ ((stats - target) / scales)) ** 2)))
-    losses = np.asarray(losses)
-    i = int(np.argmin(np.where(np.isfinite(losses), losses, np.inf)))
-    best = values[i]
-    if 0 < i < len(values) - 1:
-        left, middle, right = losses[i - 1 : i + 2]
-        curvature = left - 2 * middle + right
-        if curvature > 0:
-            best = float(np.clip(values[i] + 0.5 * (values[1] - values[0]) * (left - right) / curvature, values[0], values[-1]))
-    return {"curliness": float(best), "values": values.tolist(), "losses": losses.tolist()}
+    Why a regression and not the solver or a loss scan: the soft model's derivative in
+    curliness follows its one hair pool — where its hairs happen to fall — as much as the
+    texture, and a scan of the loss over curliness at fixed density and thickness was
+    thrown off by their small errors and the noise of its few pools (docs/fitting.md
+    measures both). The regression uses only ensemble statistics of the pipeline the
+    targets come from, averages the noise of every sample, and is unbiased by
+    construction over the range it is trained on."""
+    index = {name: NAMES.index(name) for name in FUR}
+    point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full)), np.float32)
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
+    low, high = (0.02, 0.98) if around is None else (max(0.02, around - CURL_WINDOW), min(0.98, around + CURL_WINDOW))
+    curl = low + (high - low) * (rng.permutation(samples) + rng.uniform(size=samples)) / samples
+    stats, values = [], []
+    for i, c in enumerate(curl):
+        sample = point.copy()
+        for name in ("density", "thickness"):
+            sample[index[name]] = np.clip(point[index[name]] + rng.uniform(-CURL_JITTER, CURL_JITTER), 0.0, 1.0)
+        sample[index["curliness"]] = c
+        images = gl_pool_renders(problem, jax.random.fold_in(key, i), sample, base, pools=1, ctx=ctx)
+        stats.append(np.asarray(compiled.image_stats(jnp.asarray(images)))[0])
+        values.append(c)
+    stats, values = np.asarray(stats), np.asarray(values)
+    if previous is not None:
+        stats, values = np.concatenate([previous[0], stats]), np.concatenate([previous[1], values])
+    finite = np.isfinite(stats).all(axis=1)
+    regression = ridge_loo(stats[finite], values[finite])
+    curliness = float(np.clip(regression.predict(np.asarray(target, np.float64)), 0.0, 1.0))
+    summary = {
+        "curliness": curliness, "sd": regression.loo_rmse, "penalty": regression.penalty, "samples": int(finite.sum()),
+        "values": values[finite].tolist(), "loo": regression.loo.tolist(),
+    }
+    return summary, (stats[finite], values[finite])
 
 
 def _correction(problem: Problem, opts: FitOptions) -> str:
@@ -1197,10 +1222,10 @@ def fit_photo(
     ``supersample`` samples per pixel side, ``correction`` what the smooth soft model is
     corrected by each round: ``"gl"`` (default; the fitter's own hair pools through the
     discrete generator and the GL renderer), ``"collisions"`` (the generator's collision
-    outcome only, no GL) or ``"none"`` (see :func:`_refine`); ``curl_scan`` the points of
-    the curliness scans on the discrete + GL pipeline after each round, which then set
-    curliness instead of the solver (:func:`scan_curliness`; 0: the solver fits it; only
-    with the ``"gl"`` correction on flat patches).
+    outcome only, no GL) or ``"none"`` (see :func:`_refine`); ``curl_samples`` the
+    discrete + GL samples drawn after each round for the curliness regression, which then
+    sets curliness instead of the solver (:func:`regress_curliness`; 0: the solver fits
+    it; only with the ``"gl"`` correction on flat patches).
 
     Raises :class:`~furfit.FitFailed` when every start fails.
     """
