@@ -38,3 +38,28 @@ def test_thin_hairs_hide_their_curl(thin, gl_ctx):
     """Table 4.1 scales the curl magnitudes by the radius (c·r texels): thin hairs barely
     wander, so curliness is far less identified than thickness (docs/fitting.md)."""
     assert thin["sd"]["curliness"] > 3 * thin["sd"]["thickness"]
+
+
+def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, monkeypatch):
+    """The measured curliness error: leave-one-out errors of the ridge regression on the
+    samples' statistics (reference: ridge_loo on the same samples, recomputed here), and
+    on fur of thickness 0.6 seen straight down (the bench's generator) it beats always
+    answering the mean."""
+    from furfit.fit import _regression
+
+    fits = []
+    real = _regression.ridge_loo
+
+    def recording(features, targets, **kwargs):
+        fits.append((np.array(features), np.array(targets)))
+        return real(features, targets, **kwargs)
+
+    monkeypatch.setattr(_regression, "ridge_loo", recording)
+    view = dataclasses.replace(I.TOP_VIEW, height=96, width=96, pixels_per_texel=0.75)
+    measured = I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=40, ctx=gl_ctx)
+    features, curl = fits[0]
+    assert features.shape[0] == 40 and np.all((curl > 0.02) & (curl < 0.98))
+    np.testing.assert_array_equal(np.floor((curl - 0.02) / 0.96 * 40), np.arange(40))
+    reference = np.abs(np.clip(real(features, curl).loo, 0, 1) - curl)
+    assert measured["mae"] == pytest.approx(reference.mean()) and measured["rmse"] >= measured["mae"]
+    assert measured["mae"] < 0.8 * measured["prior_mae"]

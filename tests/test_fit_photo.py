@@ -283,3 +283,33 @@ def test_curliness_regression_tells_curly_from_straight_fur():
     print(answers, first, second["sd"])
     assert answers[0] < answers[1]
     assert abs(answers[0] - 0.15) < 0.3 and abs(answers[1] - 0.85) < 0.3
+
+@pytest.mark.parametrize("placed", [False, True])
+def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
+    """_shell_maps' custom forward rule (one tangent per fur parameter) against plain
+    forward and reverse mode through soft_shell_maps, under jit and vmap over tangents,
+    with every hair's first attempt and with the generator's collision outcome."""
+    from furfit.model import place_hairs
+    from furfit.render._soft import soft_shell_maps
+
+    key = jax.random.key(2)
+    placement = jnp.asarray(place_hairs(key, TRUTH, settings=TINY_SETTINGS).attempt) if placed else None
+
+    def through(maps_fn):
+        def scalar(v):
+            params = FurParams(v[0], v[1], v[2])
+            maps = maps_fn(params)
+            return jnp.stack([jnp.sum(maps.alpha * maps.variance), jnp.sum(maps.normals[..., 0] ** 2), jnp.sum(maps.dominance)])
+        return scalar
+
+    ruled = through(lambda p: P._shell_maps(key, p, TINY_SETTINGS, placement))
+    plain = through(lambda p: soft_shell_maps(key, p, settings=TINY_SETTINGS, placement=placement))
+    v = jnp.asarray([0.6, 0.7, 0.4])
+    np.testing.assert_allclose(jax.jit(ruled)(v), plain(v), rtol=1e-6)
+    expected = jax.jacfwd(plain)(v)
+    np.testing.assert_allclose(jax.jit(jax.jacfwd(ruled))(v), expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+    np.testing.assert_allclose(jax.jacrev(ruled)(v), expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+    # A tangent that is a combination of parameters, and tangents batched under vmap.
+    tangents = jnp.asarray([[1.0, 0.0, 0.0], [0.3, -0.2, 0.5]])
+    pushed = jax.vmap(lambda t: jax.jvp(ruled, (v,), (t,))[1])(tangents)
+    np.testing.assert_allclose(pushed, tangents @ expected.T, rtol=1e-4, atol=1e-4 * np.abs(expected).max())

@@ -35,6 +35,8 @@ GRID_LEVELS = (0.2, 0.55, 0.9)
 #: Target seeds start here; the seed-to-seed floor uses a second set. The fitter's own
 #: key is ``jax.random.key(--seed)`` (default 0), never one of these.
 TARGET_SEED, FLOOR_SEED, WARMUP_SEED = 10_000, 20_000, 30_000
+#: Seeds of :func:`curliness_regression_error`'s samples (and its draw of their values).
+REGRESSION_SEED = 50_000
 
 
 def bench_grid(count: int) -> list[tuple[float, float, float]]:
@@ -265,6 +267,49 @@ def identifiability(
     }
 
 
+def curliness_regression_error(
+    params: FurParams,
+    *,
+    view: PatchView | tuple[PatchView, ...] = BENCH_VIEW,
+    samples: int = 96,
+    settings: GeneratorSettings = _photo.FIT_SETTINGS,
+    ctx=None,
+) -> dict:
+    """How well curliness can be read from one image at ``params`` by what the fitter does
+    (``_photo.regress_curliness``), measured rather than bounded: ``samples`` discrete
+    type sets (seeds unseen by the bench), curliness uniform over [0.02, 0.98], density
+    and thickness within ``_photo.CURL_JITTER`` of ``params``, drawn by GL in ``view``
+    (several views: stacked); the ridge regression of curliness on their statistics and
+    its leave-one-out errors. Returns ``mae`` and ``rmse`` (leave-one-out) and, for
+    scale, ``prior_mae`` (always answering the samples' mean curliness).
+
+    Unlike the Cramér–Rao bound of :func:`identifiability` (local, ±``step``, and only as
+    good as its few seeds' noise estimate in hundreds of statistics) this is an error an
+    estimator reaches, over the whole range, non-monotonic curl included."""
+    from ..model._generator import generate_typeset
+    from ..render import create_context
+    from ..render._gl import render_patch_gl
+    from ._regression import ridge_loo
+
+    ctx = create_context() if ctx is None else ctx
+    image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_statistics(image)))
+    views = view if isinstance(view, tuple) else (view,)
+    rng = np.random.default_rng(REGRESSION_SEED)
+    stats, curl = [], []
+    for i in range(samples):
+        values = params.as_dict()
+        for name in ("density", "thickness"):
+            values[name] = float(np.clip(values[name] + rng.uniform(-_photo.CURL_JITTER, _photo.CURL_JITTER), 0.0, 1.0))
+        values["curliness"] = float(0.02 + 0.96 * (i + rng.uniform()) / samples)
+        typeset = generate_typeset(REGRESSION_SEED + i, FurParams(**values), settings=settings)
+        stats.append(np.concatenate([np.asarray(image_stats(jnp.asarray(render_patch_gl(typeset, v, ctx=ctx)))) for v in views]))
+        curl.append(values["curliness"])
+    curl = np.asarray(curl)
+    fit = ridge_loo(np.asarray(stats), curl)
+    errors = np.abs(np.clip(fit.loo, 0.0, 1.0) - curl)
+    return {"mae": float(errors.mean()), "rmse": float(np.sqrt(np.mean(errors**2))), "prior_mae": float(np.abs(curl - curl.mean()).mean()), "samples": samples}
+
+
 #: The views :func:`identifiability_table` compares: the bench's two, and each at four
 #: times the scale (a close-up: 2 pixels a texel, a quarter of the tile's width).
 IDENTIFY_VIEWS = {
@@ -277,10 +322,11 @@ IDENTIFY_VIEWS = {
 IDENTIFY_POINTS = ((0.55, 0.55, 0.55), (0.55, 0.2, 0.55), (0.55, 0.9, 0.55), (0.2, 0.55, 0.2), (0.9, 0.9, 0.9))
 
 
-def identifiability_table(*, points=IDENTIFY_POINTS, views=IDENTIFY_VIEWS, seeds: int = 8, progress: Callable[[str, int, int], None] | None = None) -> dict:
-    """:func:`identifiability` at every point of ``points`` in every view of ``views``
-    (name → view), plus the bench's two views of the same type sets jointly ("angled +
-    top"). JSON-able rows (an unbounded deviation or condition is ``None``)."""
+def identifiability_table(*, points=IDENTIFY_POINTS, views=IDENTIFY_VIEWS, seeds: int = 8, regression_samples: int = 96, progress: Callable[[str, int, int], None] | None = None) -> dict:
+    """:func:`identifiability` and :func:`curliness_regression_error` (``regression_samples``
+    samples; 0: skipped) at every point of ``points`` in every view of ``views`` (name →
+    view), plus the bench's two views of the same type sets jointly ("angled + top").
+    JSON-able rows (an unbounded deviation or condition is ``None``)."""
     from ..render import create_context
 
     report = progress or (lambda stage, done, total: None)
@@ -296,8 +342,10 @@ def identifiability_table(*, points=IDENTIFY_POINTS, views=IDENTIFY_VIEWS, seeds
         for j, (name, view) in enumerate(scenes.items()):
             report("identify", i * len(scenes) + j, total)
             row = identifiability(FurParams(*point), view=view, seeds=seeds, ctx=ctx)
+            regression = curliness_regression_error(FurParams(*point), view=view, samples=regression_samples, ctx=ctx) if regression_samples else None
             rows.append(
                 {
+                    "curliness_regression": regression,
                     "point": list(point),
                     "view": name,
                     "condition": finite(row["condition"]),
@@ -314,13 +362,16 @@ def format_identifiability(table: dict) -> str:
     def number(value, width):
         return f"{'inf':>{width}}" if value is None else f"{value:{width}.3f}"
 
-    lines = [f"{'d t c':>15}  {'view':<16} {'cond':>9}  {'sd density':>10} {'thickness':>9} {'curliness':>9}   {'diagonal weights: d t c':>24}"]
+    lines = [f"{'d t c':>15}  {'view':<16} {'cond':>9}  {'sd density':>10} {'thickness':>9} {'curliness':>9}   {'diagonal weights: d t c':>24}   {'curliness regression MAE':>24}"]
     for row in table["rows"]:
         sd, diagonal = row["sd"], row["sd_diagonal_weights"]
         tail = " ".join(number(diagonal[n], 7) for n in _photo.FUR)
         point = " ".join(f"{v:.2f}" for v in row["point"])
-        lines.append(f"{point:>15}  {row['view']:<16} {number(row['condition'], 9)}  {number(sd['density'], 10)} {number(sd['thickness'], 9)} {number(sd['curliness'], 9)}   {tail:>24}")
-    lines.append(f"({table['seeds']} discrete-generator + GL seeds per point and view; the Cramér–Rao bound of one image, docs/fitting.md)")
+        regression = row.get("curliness_regression")
+        measured = f"{regression['mae']:.3f} (prior {regression['prior_mae']:.3f})" if regression else "—"
+        lines.append(f"{point:>15}  {row['view']:<16} {number(row['condition'], 9)}  {number(sd['density'], 10)} {number(sd['thickness'], 9)} {number(sd['curliness'], 9)}   {tail:>24}   {measured:>24}")
+    lines.append(f"({table['seeds']} discrete-generator + GL seeds per point and view: the Cramér–Rao bound of one image; the regression column is the"
+                 " leave-one-out error of the fitter's curliness regression over [0.02, 0.98] — docs/fitting.md)")
     return "\n".join(lines)
 
 

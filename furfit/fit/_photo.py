@@ -257,6 +257,44 @@ def _supersampled(view, factor: int):
     return dataclasses.replace(view, height=view.height * factor, width=view.width * factor, pixels_per_texel=view.pixels_per_texel * factor)
 
 
+def _maps_of(static, fur, key, attempt):
+    from ..render._soft import soft_shell_maps
+
+    treedef, settings, placed = static
+    params = jax.tree_util.tree_unflatten(treedef, list(fur))
+    return soft_shell_maps(key, params, settings=settings, placement=attempt if placed else None)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _maps_with_rule(static, fur, key, attempt):
+    return _maps_of(static, fur, key, attempt)
+
+
+@_maps_with_rule.defjvp
+def _maps_jvp(static, primals, tangents):
+    fur, key, attempt = primals
+    fur_dot = tangents[0]  # the key's and the placement's tangents are symbolic zeros
+    maps, column = jax.linearize(lambda f: _maps_of(static, f, key, attempt), fur)
+    columns = jax.vmap(column)(jnp.eye(fur.shape[0], dtype=fur.dtype))
+    return maps, jax.tree_util.tree_map(lambda c: jnp.tensordot(fur_dot, c, axes=1), columns)
+
+
+def _shell_maps(key, params: FurParams, settings: GeneratorSettings, placement):
+    """``soft_shell_maps`` with a forward-mode rule that pushes tangents through the maps
+    once per fur parameter (three), not once per tangent.
+
+    Why: the solver's Jacobian is forward mode with one tangent per free variable (nine
+    for a photo: the comb, length, scale and colours too), yet only the fur parameters
+    reach the maps, which cost most of a render. The rule computes the maps' three
+    columns from the primal alone — under the Jacobian's ``vmap`` they are not batched —
+    and contracts them with the incoming tangent (linear in it, so reverse mode still
+    transposes it)."""
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    fur = jnp.stack([jnp.asarray(leaf, jnp.float32) for leaf in leaves])
+    attempt = jnp.zeros((settings.max_hairs,), jnp.int32) if placement is None else jnp.asarray(getattr(placement, "attempt", placement), jnp.int32)
+    return _maps_with_rule((treedef, settings, placement is not None), fur, key, attempt)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem:
     """Everything static about a fit (hashable: one compilation per distinct problem).
@@ -331,10 +369,8 @@ class Problem:
     def render(self, key, full, base, placement=None) -> Float[Array, "views h w 3"]:
         """The soft render of every view at ``full``/``base`` (one hair pool, ``key``;
         ``placement`` the collision outcome or ``None``), at the fit image's size."""
-        from ..render._soft import soft_shell_maps
-
         params, views, weights = self.scenes(full, base)
-        maps = soft_shell_maps(key, params, settings=self.settings, placement=placement)
+        maps = _shell_maps(key, params, self.settings, placement)
         return jnp.stack([_box_downsample(render_maps(maps, _supersampled(view, self.supersample), weights, self.bend), self.supersample) for view in views])
 
     def statistics(self, images: Float[Array, "views h w 3"]) -> Float[Array, "n"]:
@@ -741,7 +777,7 @@ class FitOptions:
     pools: int = 1
     supersample: int = 2
     correction: str = "gl"
-    curl_samples: int = 48
+    curl_samples: int = 32
 
     def __post_init__(self):
         def need(name, low, high):
@@ -1085,7 +1121,7 @@ CURL_JITTER = 0.04
 CURL_WINDOW = 0.3
 
 
-def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, *, samples: int = 48, previous=None, around: float | None = None, ctx=None) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, *, samples: int = 32, previous=None, around: float | None = None, ctx=None) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
     """Curliness of ``target`` (statistics) by regression on discrete + GL samples drawn
     around the solver's variables ``x``: ``samples`` type sets, each with its own hair
     pool, curliness stratified over [0.02, 0.98] (or over :data:`CURL_WINDOW` either side
