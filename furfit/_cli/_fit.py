@@ -86,7 +86,7 @@ def add_bench(bench_subparsers) -> None:
         "--lighting", nargs="?", const="both", choices=("patch", "sphere", "both"), default=None,
         help="also validate the lighting-weight fit: on flat patches under four lights, on furry spheres under three, or both (default with no value)",
     )  # fmt: skip
-    parser.add_argument("--identify", action="store_true", help="instead of fitting, print what each view's statistics identify (Cramér–Rao standard deviations from the GL ensemble; the fit options do not apply)")
+    parser.add_argument("--identify", action="store_true", help="instead of fitting, print what each view's statistics identify (Cramér–Rao standard deviations from the GL ensemble, and the curliness error a regression on GL samples reaches; the fit options do not apply)")
     _add_fit_options(parser, fit_size=False)
 
 

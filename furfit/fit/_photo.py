@@ -27,7 +27,10 @@ statistics (:mod:`furfit.fit._stats`) match the photo's:
 5. **refinement**: Levenberg–Marquardt (optimistix) on the residual vector for every start
    at once under ``vmap``, ``throw=False``; each start reports its optimistix result, and
    a start that fails or returns a non-finite loss is ranked last and never replaces a
-   finite one. The best start is the fit; :class:`FitResult` keeps every start.
+   finite one. The best start is the fit; :class:`FitResult` keeps every start. Before
+   each round the smooth soft model is offset to the discrete generator + GL pipeline
+   (:func:`_refine`), and after it curliness is set by a regression on samples of that
+   pipeline (:func:`regress_curliness`), not by the solver.
 
 Several photos are fitted together (:func:`fit_photos`): targets are stacked and the
 screen and refinement run batched, sharded over the available JAX devices when there are
