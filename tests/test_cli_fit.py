@@ -13,7 +13,7 @@ from PIL import Image
 
 from furfit._cli import main
 
-TINY_ARGS = ["--starts", "2", "--screen", "3", "--steps", "2", "--rounds", "1", "--fit-size", "32", "--json"]
+TINY_ARGS = ["--starts", "2", "--screen", "3", "--steps", "2", "--rounds", "1", "--fit-size", "32", "--curl-samples", "12", "--json"]
 
 
 def _run(argv, capsys):
@@ -62,7 +62,7 @@ def test_crop_outside_the_image(tmp_path, capsys, photo):
     assert code == 2 and "outside" in err and not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("argv, message", [(["--shells", "1"], "--shells"), (["--correction", "soft"], "invalid choice"), (["--crop", "1,2,3"], "X,Y,W,H"), (["--fix", "density"], "NAME=VALUE"), (["--what", "hair"], "invalid choice"), (["--fix", "colour=1"], "unknown parameter")])
+@pytest.mark.parametrize("argv, message", [(["--shells", "1"], "--shells"), (["--correction", "soft"], "invalid choice"), (["--curl-samples", "-1"], "--curl-samples"), (["--crop", "1,2,3"], "X,Y,W,H"), (["--fix", "density"], "NAME=VALUE"), (["--what", "hair"], "invalid choice"), (["--fix", "colour=1"], "unknown parameter")])
 def test_bad_options(tmp_path, capsys, photo, argv, message):
     code, _, err = _run(["fit", str(photo), *argv, "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and message in err and not (tmp_path / "out").exists()
@@ -120,19 +120,20 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     assert Image.open(out_dir / "compare.png").size[0] > 3 * 32
 
 
-def test_shells_and_correction_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
-    """--shells N fits with the fitter's generator settings but N shells; --correction is
-    passed through (the fitter itself is stopped at once: this checks the wiring)."""
+def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
+    """--shells N fits with the fitter's generator settings but N shells; --correction and
+    --curl-samples are passed through (the fitter itself is stopped at once: this checks
+    the wiring)."""
     from furfit.fit import _photo
 
     seen = {}
 
-    def stop(images, *, settings, correction, **kwargs):
-        seen.update(shells=settings.shells, size=settings.size, correction=correction)
+    def stop(images, *, settings, correction, curl_samples, **kwargs):
+        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples)
         raise _photo.InvalidInput("stopped by the test")
 
     monkeypatch.setattr(_photo, "fit_photos", stop)
-    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "-o", str(tmp_path / "out")], capsys)
+    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and "stopped by the test" in err
-    assert seen == {"shells": 12, "size": _photo.FIT_SETTINGS.size, "correction": "collisions"}
+    assert seen == {"shells": 12, "size": _photo.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16}
     assert not (tmp_path / "out").exists()

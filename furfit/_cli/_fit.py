@@ -47,6 +47,10 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
         help="what corrects the smooth soft model each round: the fitter's own hairs through the discrete generator and GL "
         "(default), the generator's collisions only (no GL needed), or nothing",
     )  # fmt: skip
+    parser.add_argument(
+        "--curl-samples", type=number(0, 1024, int), default=32, metavar="N",
+        help="discrete + GL samples per round for the curliness regression (default 32; more: steadier curliness, slower; 0: the solver fits curliness)",
+    )  # fmt: skip
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
     parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
@@ -130,7 +134,7 @@ def _photo_paths(paths: list[Path]) -> list[Path]:
 
 
 def _options(args) -> dict:
-    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction)
+    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples)
     if hasattr(args, "fit_size"):
         options["fit_size"] = args.fit_size
     return options
