@@ -373,7 +373,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    names = args.only or [name for name in BENCHES if name not in args.from_json]
+    # A bench given by --from-json is never also run (with or without --only).
+    names = [name for name in (args.only or BENCHES) if name not in args.from_json]
     if args.dry_run:
         for name in names:
             bench = BENCHES[name]

@@ -198,6 +198,11 @@ def test_benchmarks_from_json_and_unknown_layouts(benchmarks, monkeypatch, tmp_p
     text = page.read_text()
     assert f"From a result saved earlier, `{saved}`" in text
     assert text.count("raw JSON below") == 2 and '"something": "else"' in text
+    # A bench given by --from-json is not also run, even when --only names it.
+    calls = []
+    monkeypatch.setattr(benchmarks, "run_furfit", _fake_furfit(sys.modules["_runner"], calls, {}))
+    assert benchmarks.main(["--only", "fit", "--from-json", f"fit={saved}", "--out", str(page)]) == 0
+    assert calls == [] and f"From a result saved earlier, `{saved}`" in page.read_text()
 
 
 def test_gallery_fit_caption_gives_the_fitted_numbers(gallery):
