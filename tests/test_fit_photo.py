@@ -313,3 +313,14 @@ def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
     tangents = jnp.asarray([[1.0, 0.0, 0.0], [0.3, -0.2, 0.5]])
     pushed = jax.vmap(lambda t: jax.jvp(ruled, (v,), (t,))[1])(tangents)
     np.testing.assert_allclose(pushed, tangents @ expected.T, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+
+
+def test_a_curliness_regression_without_finite_samples_fails_clearly(fits):
+    """Renders whose statistics are all non-finite give FitFailed naming the count, never
+    a NaN curliness."""
+    _, results = fits
+    result = results[0]
+    problem = result.problem
+    broken = P._compiled(problem)._replace(image_stats=lambda images: np.full((len(images), len(result.target)), np.nan))
+    with pytest.raises(FitFailed, match="only 0 of 8 discrete"):
+        P.regress_curliness(problem, broken, jax.random.key(0), result.x, result.full, result.base.vector(), result.target, samples=8)

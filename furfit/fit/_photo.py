@@ -261,6 +261,8 @@ def _supersampled(view, factor: int):
 
 
 def _maps_of(static, fur, key, attempt):
+    """soft_shell_maps of the fur parameters stacked in ``fur`` (``static`` = their
+    pytree structure, the generator settings, whether ``attempt`` is a placement)."""
     from ..render._soft import soft_shell_maps
 
     treedef, settings, placed = static
@@ -1163,6 +1165,8 @@ def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray,
     if previous is not None:
         stats, values = np.concatenate([previous[0], stats]), np.concatenate([previous[1], values])
     finite = np.isfinite(stats).all(axis=1)
+    if finite.sum() < 3:
+        raise FitFailed(f"curliness regression: only {int(finite.sum())} of {len(finite)} discrete + GL samples gave finite statistics")
     regression = ridge_loo(stats[finite], values[finite])
     curliness = float(np.clip(regression.predict(np.asarray(target, np.float64)), 0.0, 1.0))
     summary = {
