@@ -277,8 +277,8 @@ def curliness_regression_error(
 ) -> dict:
     """How well curliness can be read from one image at ``params`` by what the fitter does
     (``_photo.regress_curliness``), measured rather than bounded: ``samples`` discrete
-    type sets (seeds unseen by the bench), curliness uniform over [0.02, 0.98], density
-    and thickness within ``_photo.CURL_JITTER`` of ``params``, drawn by GL in ``view``
+    type sets (seeds unseen by the bench) of the fitter's design (``_photo.curl_design``
+    around ``params``, curliness over [0.02, 0.98]), drawn by GL in ``view``
     (several views: stacked); the ridge regression of curliness on their statistics and
     its leave-one-out errors. Returns ``mae`` and ``rmse`` (leave-one-out) and, for
     scale, ``prior_mae`` (always answering the samples' mean curliness).
@@ -294,17 +294,12 @@ def curliness_regression_error(
     ctx = create_context() if ctx is None else ctx
     image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_statistics(image)))
     views = view if isinstance(view, tuple) else (view,)
-    rng = np.random.default_rng(REGRESSION_SEED)
-    stats, curl = [], []
-    for i in range(samples):
-        values = params.as_dict()
-        for name in ("density", "thickness"):
-            values[name] = float(np.clip(values[name] + rng.uniform(-_photo.CURL_JITTER, _photo.CURL_JITTER), 0.0, 1.0))
-        values["curliness"] = float(0.02 + 0.96 * (i + rng.uniform()) / samples)
-        typeset = generate_typeset(REGRESSION_SEED + i, FurParams(**values), settings=settings)
+    design = _photo.curl_design(np.random.default_rng(REGRESSION_SEED), samples, float(params.density), float(params.thickness), shuffle=False)
+    stats = []
+    for i, fur in enumerate(design):
+        typeset = generate_typeset(REGRESSION_SEED + i, FurParams(*map(float, fur)), settings=settings)
         stats.append(np.concatenate([np.asarray(image_stats(jnp.asarray(render_patch_gl(typeset, v, ctx=ctx)))) for v in views]))
-        curl.append(values["curliness"])
-    curl = np.asarray(curl)
+    curl = design[:, 2]
     fit = ridge_loo(np.asarray(stats), curl)
     errors = np.abs(np.clip(fit.loo, 0.0, 1.0) - curl)
     return {"mae": float(errors.mean()), "rmse": float(np.sqrt(np.mean(errors**2))), "prior_mae": float(np.abs(curl - curl.mean()).mean()), "samples": samples}

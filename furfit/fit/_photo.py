@@ -1126,12 +1126,23 @@ CURL_JITTER = 0.04
 CURL_WINDOW = 0.3
 
 
+def curl_design(rng: np.random.Generator, samples: int, density: float, thickness: float, *, around: float | None = None, shuffle: bool = True) -> np.ndarray:
+    """(samples, 3) (density, thickness, curliness) of a curliness regression's samples:
+    curliness one per stratum of [0.02, 0.98] (or of :data:`CURL_WINDOW` either side of
+    ``around``), in random order with ``shuffle``; density and thickness uniform within
+    :data:`CURL_JITTER` of the given values, clipped to [0, 1]."""
+    low, high = (0.02, 0.98) if around is None else (max(0.02, around - CURL_WINDOW), min(0.98, around + CURL_WINDOW))
+    strata = rng.permutation(samples) if shuffle else np.arange(samples)
+    curl = low + (high - low) * (strata + rng.uniform(size=samples)) / samples
+    jitter = rng.uniform(-CURL_JITTER, CURL_JITTER, size=(samples, 2))
+    return np.column_stack([np.clip(np.array([density, thickness]) + jitter, 0.0, 1.0), curl])
+
+
 def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, *, samples: int = 32, previous=None, around: float | None = None, ctx=None) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
     """Curliness of ``target`` (statistics) by regression on discrete + GL samples drawn
     around the solver's variables ``x``: ``samples`` type sets, each with its own hair
-    pool, curliness stratified over [0.02, 0.98] (or over :data:`CURL_WINDOW` either side
-    of ``around``, an earlier round's answer), density and thickness within
-    :data:`CURL_JITTER` of the fit, the rest at the fit; their statistics regressed on
+    pool, drawn by :func:`curl_design` (``around``: an earlier round's answer), the rest
+    at the fit; their statistics regressed on
     curliness by ridge (:func:`~furfit.fit._regression.ridge_loo`, penalty by
     leave-one-out error), and the fit applied to the target, clipped to [0, 1].
     ``previous`` — the (statistics, curliness) samples of earlier rounds — join the
@@ -1150,17 +1161,14 @@ def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray,
     index = {name: NAMES.index(name) for name in FUR}
     point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full)), np.float32)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
-    low, high = (0.02, 0.98) if around is None else (max(0.02, around - CURL_WINDOW), min(0.98, around + CURL_WINDOW))
-    curl = low + (high - low) * (rng.permutation(samples) + rng.uniform(size=samples)) / samples
+    design = curl_design(rng, samples, point[index["density"]], point[index["thickness"]], around=around)
     stats, values = [], []
-    for i, c in enumerate(curl):
+    for i, fur in enumerate(design):
         sample = point.copy()
-        for name in ("density", "thickness"):
-            sample[index[name]] = np.clip(point[index[name]] + rng.uniform(-CURL_JITTER, CURL_JITTER), 0.0, 1.0)
-        sample[index["curliness"]] = c
+        sample[[index[name] for name in FUR]] = fur
         images = gl_pool_renders(problem, jax.random.fold_in(key, i), sample, base, pools=1, ctx=ctx)
         stats.append(np.asarray(compiled.image_stats(jnp.asarray(images)))[0])
-        values.append(c)
+        values.append(fur[2])
     stats, values = np.asarray(stats), np.asarray(values)
     if previous is not None:
         stats, values = np.concatenate([previous[0], stats]), np.concatenate([previous[1], values])
