@@ -215,6 +215,31 @@ def test_gl_correction_is_the_discrete_gl_render_of_the_fitters_hairs(fits):
     assert result.loss == pytest.approx(float(np.mean(whitened**2)), rel=1e-3)
 
 
+def test_gl_renders_draw_every_job_in_order(fits, monkeypatch):
+    """gl_renders (type sets generated on worker threads) gives, job by job and in job
+    order, what generate_typeset then render_patch_gl give one after another."""
+    from furfit.model import generate_typeset
+    from furfit.render._gl import render_patch_gl
+
+    _, results = fits
+    result = results[0]
+    problem, base = result.problem, result.base.vector()
+    monkeypatch.setattr(P, "GENERATOR_THREADS", 2)
+    curl = P.NAMES.index("curliness")
+    jobs = [(jax.random.key(seed), result.full.copy()) for seed in (5, 6, 7)]
+    for (_, full), c in zip(jobs, (0.1, 0.5, 0.9)):
+        full[curl] = c
+    images = P.gl_renders(problem, jobs, base)
+    assert images.shape == (3, 1, *result.fit_shape, 3)
+    params, views, weights = problem.scenes(jnp.asarray(result.full), jnp.asarray(base))
+    for (key, full), image in zip(jobs, images):
+        typeset = generate_typeset(key, FurParams(params.density, params.thickness, full[curl]), settings=problem.settings)
+        s = problem.supersample
+        reference = P._box_downsample(jnp.asarray(render_patch_gl(typeset, P._supersampled(views[0], s), weights=weights, bend=problem.bend)), s)
+        np.testing.assert_allclose(image[0], reference, atol=1e-6)
+    assert np.abs(images[0] - images[2]).max() > 0.05
+
+
 def test_without_gl_the_gl_correction_says_what_to_do(monkeypatch):
     from furfit import NoGLContext
     from furfit.render import _gl
@@ -236,13 +261,13 @@ def test_curliness_regression_draws_stratified_samples_around_the_fit(fits, monk
     result = results[0]
     problem, compiled = result.problem, P._compiled(result.problem)
     drawn = []
-    real = P.gl_pool_renders
+    real = P.gl_renders
 
-    def recording(problem, key, full, base, **kwargs):
-        drawn.append(np.array(full))
-        return real(problem, key, full, base, **kwargs)
+    def recording(problem, jobs, base, **kwargs):
+        drawn.extend(np.array(full) for _, full in jobs)
+        return real(problem, jobs, base, **kwargs)
 
-    monkeypatch.setattr(P, "gl_pool_renders", recording)
+    monkeypatch.setattr(P, "gl_renders", recording)
     first, training = P.regress_curliness(problem, compiled, jax.random.key(3), result.x, result.full, result.base.vector(), result.target, samples=8)
     drawn, first_draws = [], np.asarray(drawn)
     point = np.asarray(problem.values(jnp.asarray(result.x), jnp.asarray(result.full)))

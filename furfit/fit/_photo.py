@@ -42,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import time
 from typing import Callable, Mapping, NamedTuple, Sequence
 
@@ -1018,7 +1019,9 @@ def whitening(deviations: np.ndarray, *, dof: int, shrink: float = 0.5) -> np.nd
 
 
 def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, regress, report) -> dict:
-    """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts.
+    """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts: the first
+    round refines every start, later rounds only the one with the lowest loss (the
+    others keep their first-round point and are still scored at the end).
 
     The solver works on the smooth soft model (every hair its first attempt, overlaps
     allowed: the density gradient intact) plus a constant offset per start, refreshed
@@ -1073,31 +1076,38 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
         smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
         offsets[b, k] = corrected - smooth
 
+    # Each photo's starts still in the running: all of them in the first round, then only
+    # the best — one round of the GL-corrected model tells the screen's basins apart, and
+    # the solver's time is most of a fit's.
+    active = [np.arange(K) for _ in range(B)]
     for round_ in range(opts.rounds):
         report(round_ + 1)
         for b in range(B):
-            for k in range(K):
+            for k in active[b]:
                 correct(b, k)
         pending = []
         for b in range(B):
             device = devices[b % len(devices)]
-            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
+            args = [jax.device_put(np.asarray(a), device) for a in (x[b, active[b]], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b, active[b]], whitens[b])]
             pending.append(compiled.refine(args[0], key, *args[1:]) if problem.free else None)
-        round_losses = np.zeros((B, K))
+        round_losses = np.full((B, K), np.inf)
         for b, out in enumerate(pending):
             if out is None:
-                continue  # nothing for the solver: curliness alone, by regression
-            x_new, round_losses[b], round_steps, code = (np.asarray(a) for a in out)
+                round_losses[b] = 0.0  # nothing for the solver: curliness alone, by regression
+                continue
+            x_new, losses_new, round_steps, code = (np.asarray(a) for a in out)
             # A start whose round went non-finite keeps its previous point.
             ok = np.isfinite(x_new).all(axis=-1)
-            x[b] = np.where(ok[:, None], x_new, x[b])
-            codes[b] = code
-            steps[b] += round_steps
+            x[b, active[b]] = np.where(ok[:, None], x_new, x[b, active[b]])
+            round_losses[b, active[b]] = np.where(np.isfinite(losses_new), losses_new, np.inf)
+            codes[b, active[b]] = code
+            steps[b, active[b]] += round_steps
+        best = np.argmin(round_losses, axis=1)
+        active = [best[b : b + 1] for b in range(B)]
         if regress:
             for b in range(B):
-                best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
                 summary, training[b] = regress_curliness(
-                    problem, compiled, jax.random.fold_in(key, 7 + round_), x[b, best], fulls[b], base_vectors[b], targets[b],
+                    problem, compiled, jax.random.fold_in(key, 7 + round_), x[b, best[b]], fulls[b], base_vectors[b], targets[b],
                     samples=opts.curl_samples, previous=training[b], around=regressions[b][-1]["curliness"] if regressions[b] else None, ctx=ctx,
                 )
                 regressions[b].append(summary)
@@ -1162,14 +1172,11 @@ def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray,
     point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full)), np.float32)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
     design = curl_design(rng, samples, point[index["density"]], point[index["thickness"]], around=around)
-    stats, values = [], []
-    for i, fur in enumerate(design):
-        sample = point.copy()
-        sample[[index[name] for name in FUR]] = fur
-        images = gl_pool_renders(problem, jax.random.fold_in(key, i), sample, base, pools=1, ctx=ctx)
-        stats.append(np.asarray(compiled.image_stats(jnp.asarray(images)))[0])
-        values.append(fur[2])
-    stats, values = np.asarray(stats), np.asarray(values)
+    drawn = np.repeat(point[None], len(design), axis=0)
+    drawn[:, [index[name] for name in FUR]] = design
+    jobs = [(jax.random.split(jax.random.fold_in(key, i), 1)[0], sample) for i, sample in enumerate(drawn)]
+    stats = np.asarray(compiled.image_stats(jnp.asarray(gl_renders(problem, jobs, base, ctx=ctx))))
+    values = design[:, 2]
     if previous is not None:
         stats, values = np.concatenate([previous[0], stats]), np.concatenate([previous[1], values])
     finite = np.isfinite(stats).all(axis=1)
@@ -1205,23 +1212,44 @@ def _correction_context(correction: str):
         raise NoGLContext(f"{error}; fit with correction='collisions' (CLI --correction collisions) to work without GL") from None
 
 
-def gl_pool_renders(problem: Problem, key, full: np.ndarray, base: np.ndarray, *, pools: int | None = None, ctx=None) -> np.ndarray:
-    """(pools, views, H, W, 3): the fitter's own hair pools (``problem.pool_keys(key)``,
-    the soft model's hairs; or ``pools`` keys split from ``key``) as discrete type sets (``generate_typeset``) drawn by
-    ``render_patch_gl`` in every view at ``full``/``base``, at the problem's supersampling
-    box-filtered to the fit size — the ``"gl"`` correction's images."""
+#: Worker threads that generate the discrete type sets of :func:`gl_renders` (the
+#: generator's numpy and scipy work releases the GIL: 32 type sets 4.6 → 2.6 s on this
+#: 2-core machine; the GL draws stay on the calling thread, which owns the context).
+GENERATOR_THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
+def gl_renders(problem: Problem, jobs: Sequence[tuple], base: np.ndarray, *, ctx=None) -> np.ndarray:
+    """(jobs, views, H, W, 3): for each (key, full) of ``jobs`` the discrete type set
+    (``generate_typeset`` with that key, at the fur parameters of ``full``) drawn by
+    ``render_patch_gl`` in every view at ``full``/``base``, at the problem's
+    supersampling box-filtered to the fit size. Type sets are generated on
+    :data:`GENERATOR_THREADS` threads while the caller's thread draws them, in order."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from ..model._generator import generate_typeset
     from ..render._gl import render_patch_gl
 
-    params, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
-    params = FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR})
-    weights = jax.tree_util.tree_map(np.asarray, weights)
-    views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
+    def typeset(job):
+        key, full = job
+        params = problem.scenes(jnp.asarray(full), jnp.asarray(base))[0]
+        return generate_typeset(key, FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR}), settings=problem.settings)
+
     images = []
-    for pool_key in problem.pool_keys(key) if pools is None else jax.random.split(key, pools):
-        typeset = generate_typeset(pool_key, params, settings=problem.settings)
-        images.append([_box_downsample(jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
+    with ThreadPoolExecutor(GENERATOR_THREADS) as threads:
+        for (_, full), drawn in zip(jobs, threads.map(typeset, jobs)):
+            _, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
+            weights = jax.tree_util.tree_map(np.asarray, weights)
+            views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
+            images.append([_box_downsample(jnp.asarray(render_patch_gl(drawn, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
     return np.asarray(images, np.float32)
+
+
+def gl_pool_renders(problem: Problem, key, full: np.ndarray, base: np.ndarray, *, pools: int | None = None, ctx=None) -> np.ndarray:
+    """(pools, views, H, W, 3): :func:`gl_renders` of the fitter's own hair pools
+    (``problem.pool_keys(key)``, the soft model's hairs; or ``pools`` keys split from
+    ``key``) at ``full`` — the ``"gl"`` correction's images."""
+    keys = problem.pool_keys(key) if pools is None else jax.random.split(key, pools)
+    return gl_renders(problem, [(pool_key, full) for pool_key in keys], base, ctx=ctx)
 
 
 def _solve_exposure(problem, compiled, key, full, base: _Base, placements, images: np.ndarray) -> float:
@@ -1266,7 +1294,8 @@ def fit_photo(
     the generator's (default :data:`FIT_SETTINGS`); ``progress(stage, done, total)``:
     called as the fit goes.
 
-    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
+    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best; after
+    the first round only the best of them),
     ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
     statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
     collision correction refreshed before each), ``pools`` hair pools per render,
