@@ -215,16 +215,15 @@ def test_gl_correction_is_the_discrete_gl_render_of_the_fitters_hairs(fits):
     assert result.loss == pytest.approx(float(np.mean(whitened**2)), rel=1e-3)
 
 
-def test_gl_renders_draw_every_job_in_order(fits, monkeypatch):
-    """gl_renders (type sets generated on worker threads) gives, job by job and in job
-    order, what generate_typeset then render_patch_gl give one after another."""
+def test_gl_renders_draw_every_job_in_order(fits):
+    """gl_renders gives, job by job and in job order, what generate_typeset then
+    render_patch_gl give for each job's key and parameters."""
     from furfit.model import generate_typeset
     from furfit.render._gl import render_patch_gl
 
     _, results = fits
     result = results[0]
     problem, base = result.problem, result.base.vector()
-    monkeypatch.setattr(P, "GENERATOR_THREADS", 2)
     curl = P.NAMES.index("curliness")
     jobs = [(jax.random.key(seed), result.full.copy()) for seed in (5, 6, 7)]
     for (_, full), c in zip(jobs, (0.1, 0.5, 0.9)):

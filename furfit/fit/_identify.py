@@ -45,6 +45,10 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
     return [grid[i % len(grid)] for i in range(count)]
 
 
+#: The nuisance values each ``--nuisance`` row reports, fitted against true.
+NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel")
+
+
 def _nuisance_truth(view: PatchView) -> dict:
     return {
         "comb_tilt": float(view.comb_tilt),
@@ -118,6 +122,7 @@ def validate(
     image_stats = _photo._compiled(results[0].problem).image_stats
     floor_stats = np.asarray(image_stats(jnp.asarray(np.stack(floors))))
     rows = []
+    truth = _nuisance_truth(views[0])
     for dtc, result, floor in zip(truths, results, floor_stats):
         fitted = [result.values[name] for name in _photo.FUR]
         rows.append(
@@ -129,6 +134,8 @@ def validate(
                 "floor": float(np.mean((result.whiten @ ((floor - result.target) / result.scales)) ** 2)),
                 "result": result.result,
                 "steps": result.steps,
+                # (fitted, true) of the scene's numbers a photo leaves open.
+                **({"nuisance": {name: [result.values[name], truth[name]] for name in NUISANCE_CHECKED}} if nuisance else {}),
             }
         )
     errors = np.abs(np.array([row["error"] for row in rows]))
@@ -147,8 +154,20 @@ def validate(
         "seconds_per_fit": seconds,
         "compile_seconds": max(0.0, warm_seconds - seconds),
         "devices": [str(d) for d in jax.devices()],
+        **({"nuisance_mae": _nuisance_errors(rows)} if nuisance else {}),
         "rows": rows,
     }
+
+
+def _nuisance_errors(rows: list[dict]) -> dict:
+    """Mean absolute error of each reported nuisance value (azimuths wrapped to ±π)."""
+    errors = {}
+    for name in NUISANCE_CHECKED:
+        difference = np.array([fitted - true for fitted, true in (row["nuisance"][name] for row in rows)])
+        if name == "comb_azimuth":
+            difference = np.remainder(difference + np.pi, 2 * np.pi) - np.pi
+        errors[name] = float(np.abs(difference).mean())
+    return errors
 
 
 def format_table(table: dict) -> str:
@@ -162,6 +181,8 @@ def format_table(table: dict) -> str:
     lines.append(f"{'':12}{'density':>10}{'thickness':>11}{'curliness':>11}")
     for label, key in (("MAE", "mae"), ("within 0.05", "within_0.05"), ("max error", "max_error")):
         lines.append(f"{label:12}" + "".join(f"{table[key][name]:>10.3f} " for name in _photo.FUR))
+    if "nuisance_mae" in table:
+        lines.append("nuisance MAE: " + ", ".join(f"{name} {value:.3f}" for name, value in table["nuisance_mae"].items()))
     lines.append(f"loss / seed-to-seed floor (median): {table['loss_over_floor']:.2f}")
     lines.append(f"seconds per fit: {table['seconds_per_fit']:.2f} (compile {table['compile_seconds']:.1f} s once), devices {table['devices']}")
     return "\n".join(lines)

@@ -42,7 +42,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
 import time
 from typing import Callable, Mapping, NamedTuple, Sequence
 
@@ -623,6 +622,7 @@ class FitResult:
     offset: np.ndarray = dataclasses.field(repr=False)  # the correction (gl or collisions) at the fit
     placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
     curl_regression: list[dict] | None = None  # each round's regress_curliness summary, when curliness was regressed
+    strokes: dict | None = None  # the photo's stroke_orientation and whether it placed the screen's comb azimuths
 
     @property
     def params(self) -> FurParams:
@@ -667,6 +667,7 @@ class FitResult:
             fit_shape=list(self.fit_shape),
             curl_regression=self.curl_regression,
             curliness_sd=self.curl_regression[-1]["sd"] if self.curl_regression else None,
+            strokes=self.strokes,
         )
         return out
 
@@ -745,26 +746,106 @@ def _starting_point(image: np.ndarray, view: PatchView, weights: LightingWeights
     return full, base
 
 
-def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray) -> np.ndarray:
+#: Below this coherence of an image's structure tensor (1: one stroke direction
+#: everywhere, 0: none) its strokes do not say which way the fur is combed: the bench's
+#: GL targets reach 0.16–0.60, the bundled chelsea crown (swirls) 0.08.
+STROKE_COHERENCE = 0.15
+
+
+def stroke_orientation(image: np.ndarray, *, sigma: float = 1.5) -> tuple[float, float]:
+    """(angle, coherence) of the strokes of an (H, W, 3) image: the angle in [0, π) from
+    screen right towards screen up of the direction the luminance varies least along
+    (perpendicular to the dominant gradient of the image-wide structure tensor at
+    ``sigma`` pixels, ``skimage.feature.structure_tensor``), and that tensor's coherence
+    ((Jxx − Jyy)² + 4Jxy²)^½ / (Jxx + Jyy)."""
+    from skimage.feature import structure_tensor
+
+    rows_rows, rows_cols, cols_cols = (float(np.mean(a)) for a in structure_tensor(np.asarray(image, np.float64) @ _LUMA, sigma=sigma, order="rc"))
+    spread = rows_rows + cols_cols
+    coherence = math.hypot(cols_cols - rows_rows, 2.0 * rows_cols) / spread if spread > 0 else 0.0
+    gradient = 0.5 * math.atan2(2.0 * rows_cols, cols_cols - rows_rows)  # from +column towards +row (down)
+    return float((math.pi / 2 - gradient) % math.pi), float(coherence)
+
+
+#: Comb azimuths (rad) at which :func:`comb_azimuth_candidates` compares stroke angles.
+_AZIMUTH_GRID = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+
+
+def comb_azimuth_candidates(view: PatchView, comb_tilt: np.ndarray, fur_length: np.ndarray, stroke: float) -> np.ndarray:
+    """(N, 2) comb azimuths (rad) whose hairs, at each of the N tilts and lengths, project
+    onto the screen of ``view`` along the angle ``stroke`` (of
+    :func:`stroke_orientation`): where a hair's top shell lies from its root
+    (``shell_offsets``, the bend of eqs. 3.14–3.16 included) seen through the camera. A
+    line's angle is blind to which end is the root, so there are two: column 0 the
+    azimuth whose tips point along +``stroke`` on screen, column 1 the one whose tips
+    point against it (the best-matched azimuth of each way)."""
+
+    def angles(tilt, length):
+        def one(azimuth):
+            scene_ = dataclasses.replace(view, comb_tilt=tilt, fur_length=length, comb_azimuth=azimuth)
+            right, up, _ = scene_.camera_basis()
+            top = scene_.shell_offsets(16)[-1]
+            return jnp.arctan2(top @ up, top @ right)
+
+        return jax.vmap(one)(jnp.asarray(_AZIMUTH_GRID, jnp.float32))
+
+    theta = np.asarray(jax.jit(jax.vmap(angles))(jnp.asarray(comb_tilt, jnp.float32), jnp.asarray(fur_length, jnp.float32)), np.float64)
+    along = np.cos(theta - stroke)  # > 0: tips along +stroke
+    mismatch = 1.0 - along**2  # sin² of the angle between the lines
+    candidates = np.empty((len(theta), 2))
+    for column, way in enumerate((along > 0, along <= 0)):
+        candidates[:, column] = _AZIMUTH_GRID[np.argmin(np.where(way, mismatch, np.inf), axis=1)]
+    return candidates
+
+
+def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *, stroke: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``count`` scrambled-Sobol points (free variables x) over the screen ranges, after
-    the starting point itself (the defaults and any known values)."""
+    the starting point itself (the defaults and any known values), and each point's
+    side (0 or 1).
+
+    With a ``stroke`` angle (the photo's, :func:`stroke_orientation`) and the comb
+    azimuth free, each point's azimuth is not drawn but one of the two that make its
+    hairs lie along the photo's strokes (:func:`comb_azimuth_candidates` at its tilt and
+    length): the first for the starting point, otherwise the one its Sobol coordinate
+    picks — its side. Without, every side is 0."""
     from scipy.stats import qmc
 
     f = len(problem.free)
     if f == 0:
-        return np.zeros((1, 0), np.float32)
+        return np.zeros((1, 0), np.float32), np.zeros(1, np.int64)
     unit = qmc.Sobol(d=f, scramble=True, seed=seed).random_base2(math.ceil(math.log2(count)))[:count] if count else np.zeros((0, f))
-    xs = np.empty((count + 1, f))
+    values = np.empty((count + 1, f))
     for i, name in enumerate(problem.free):
         bound = BOUNDS[name]
         low, high = _SCREEN_RANGES.get(name, bound.screen_range())
         if bound.kind == "log":
-            values = np.exp(np.log(low) + (np.log(high) - np.log(low)) * unit[:, i])
+            values[1:, i] = np.exp(np.log(low) + (np.log(high) - np.log(low)) * unit[:, i])
         else:
-            values = low + (high - low) * unit[:, i]
-        xs[1:, i] = bound.to_free(values)
-        xs[0, i] = bound.to_free(full[NAMES.index(name)])
-    return xs.astype(np.float32)
+            values[1:, i] = low + (high - low) * unit[:, i]
+        values[0, i] = full[NAMES.index(name)]
+    sides = np.zeros(count + 1, np.int64)
+    if stroke is not None and "comb_azimuth" in problem.free:
+
+        def column(name):
+            return values[:, problem.free.index(name)] if name in problem.free else np.full(count + 1, full[NAMES.index(name)])
+
+        candidates = comb_azimuth_candidates(problem.view, column("comb_tilt"), column("fur_length"), stroke)
+        a = problem.free.index("comb_azimuth")
+        sides[1:] = unit[:, a] >= 0.5
+        values[:, a] = candidates[np.arange(count + 1), sides]
+    xs = np.column_stack([BOUNDS[name].to_free(values[:, i]) for i, name in enumerate(problem.free)])
+    return xs.astype(np.float32), sides
+
+
+def _pick_starts(losses: np.ndarray, sides: np.ndarray, starts: int) -> np.ndarray:
+    """Indices of ``starts`` screen points by loss, the best of each side first: a
+    photo's strokes leave the comb direction two-sided, and only the GL-corrected
+    refinement tells the sides apart."""
+    order = np.argsort(losses, kind="stable")
+    leaders = [order[sides[order] == side][0] for side in np.unique(sides)]
+    leaders = sorted(leaders, key=lambda i: losses[i])
+    rest = [i for i in order if i not in leaders]
+    return np.asarray((leaders + rest)[:starts])
 
 
 #: What the per-round offset added to the smooth soft model stands for (see :func:`_refine`).
@@ -880,7 +961,13 @@ def fit_photos(
         base_vectors = np.stack([b.vector() for b in bases])
         targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
 
-        x0s, scales, whitens, screen_losses = _screen(problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors, lambda j: report("screen", done + j, total))
+        # The first view's strokes place the screen's comb azimuths (see _screen_points).
+        strokes = [stroke_orientation(stack[0]) for stack in fit_images]
+        placing = ["comb_azimuth" in solver_free and coherence >= STROKE_COHERENCE for _, coherence in strokes]
+        x0s, scales, whitens, screen_losses = _screen(
+            problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors,
+            [angle if use else None for (angle, _), use in zip(strokes, placing)], lambda j: report("screen", done + j, total),
+        )
         fit = _refine(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, regressing, lambda r: report(f"refine {r}/{opts.rounds}", done, total))
 
         for j, i in enumerate(members):
@@ -938,6 +1025,7 @@ def fit_photos(
                 offset=np.asarray(fit["offsets"][j, best]),
                 placement=np.asarray(fit["placements"][j, best]),
                 curl_regression=fit["regressions"][j] or None,
+                strokes={"angle": strokes[j][0], "coherence": strokes[j][1], "placed_comb_azimuth": placing[j]},
             )
         done += len(members)
         report("done", done, total)
@@ -947,7 +1035,7 @@ def fit_photos(
     return results
 
 
-def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_vectors, report):
+def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_vectors, strokes, report):
     """Score the screen's quasi-random points against each target with the smooth model:
     per target the best ``opts.starts`` points, the statistic scales, the whitening and
     the best screen loss. Targets with the same known values share their screen renders.
@@ -970,9 +1058,9 @@ def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_
     cache: dict = {}
     groups = _stats.group_index(statistic_names(problem))
     for j in range(len(targets)):
-        xs = _screen_points(problem, opts.screen, seed, fulls[j])
+        xs, sides = _screen_points(problem, opts.screen, seed, fulls[j], stroke=strokes[j])
         full, base = jnp.asarray(fulls[j]), jnp.asarray(base_vectors[j])
-        signature = (fulls[j].tobytes(), base_vectors[j].tobytes())
+        signature = (fulls[j].tobytes(), base_vectors[j].tobytes(), strokes[j])
         if signature not in cache:
             cache[signature] = np.asarray(compiled.screen(key, jnp.asarray(xs), full, base))
         stats = cache[signature]
@@ -991,7 +1079,7 @@ def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_
             whiten = whitening((gl - gl.mean(axis=1, keepdims=True)).reshape(-1, gl.shape[-1]) / scale, dof=gl.shape[0] * (gl.shape[1] - 1))
         losses = np.mean(((stats - targets[j]) / scale) ** 2, axis=-1)
         losses = np.where(np.isfinite(losses), losses, np.inf)
-        best = np.argsort(losses, kind="stable")[: opts.starts]
+        best = _pick_starts(losses, sides, opts.starts)
         x0s.append(xs[best])
         scales.append(scale)
         whitens.append(whiten)
@@ -1019,9 +1107,7 @@ def whitening(deviations: np.ndarray, *, dof: int, shrink: float = 0.5) -> np.nd
 
 
 def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, base_vectors, regress, report) -> dict:
-    """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts: the first
-    round refines every start, later rounds only the one with the lowest loss (the
-    others keep their first-round point and are still scored at the end).
+    """``opts.rounds`` rounds of Levenberg–Marquardt from each photo's starts.
 
     The solver works on the smooth soft model (every hair its first attempt, overlaps
     allowed: the density gradient intact) plus a constant offset per start, refreshed
@@ -1076,38 +1162,31 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
         smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
         offsets[b, k] = corrected - smooth
 
-    # Each photo's starts still in the running: all of them in the first round, then only
-    # the best — one round of the GL-corrected model tells the screen's basins apart, and
-    # the solver's time is most of a fit's.
-    active = [np.arange(K) for _ in range(B)]
     for round_ in range(opts.rounds):
         report(round_ + 1)
         for b in range(B):
-            for k in active[b]:
+            for k in range(K):
                 correct(b, k)
         pending = []
         for b in range(B):
             device = devices[b % len(devices)]
-            args = [jax.device_put(np.asarray(a), device) for a in (x[b, active[b]], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b, active[b]], whitens[b])]
+            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
             pending.append(compiled.refine(args[0], key, *args[1:]) if problem.free else None)
-        round_losses = np.full((B, K), np.inf)
+        round_losses = np.zeros((B, K))
         for b, out in enumerate(pending):
             if out is None:
-                round_losses[b] = 0.0  # nothing for the solver: curliness alone, by regression
-                continue
-            x_new, losses_new, round_steps, code = (np.asarray(a) for a in out)
+                continue  # nothing for the solver: curliness alone, by regression
+            x_new, round_losses[b], round_steps, code = (np.asarray(a) for a in out)
             # A start whose round went non-finite keeps its previous point.
             ok = np.isfinite(x_new).all(axis=-1)
-            x[b, active[b]] = np.where(ok[:, None], x_new, x[b, active[b]])
-            round_losses[b, active[b]] = np.where(np.isfinite(losses_new), losses_new, np.inf)
-            codes[b, active[b]] = code
-            steps[b, active[b]] += round_steps
-        best = np.argmin(round_losses, axis=1)
-        active = [best[b : b + 1] for b in range(B)]
+            x[b] = np.where(ok[:, None], x_new, x[b])
+            codes[b] = code
+            steps[b] += round_steps
         if regress:
             for b in range(B):
+                best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
                 summary, training[b] = regress_curliness(
-                    problem, compiled, jax.random.fold_in(key, 7 + round_), x[b, best[b]], fulls[b], base_vectors[b], targets[b],
+                    problem, compiled, jax.random.fold_in(key, 7 + round_), x[b, best], fulls[b], base_vectors[b], targets[b],
                     samples=opts.curl_samples, previous=training[b], around=regressions[b][-1]["curliness"] if regressions[b] else None, ctx=ctx,
                 )
                 regressions[b].append(summary)
@@ -1212,35 +1291,21 @@ def _correction_context(correction: str):
         raise NoGLContext(f"{error}; fit with correction='collisions' (CLI --correction collisions) to work without GL") from None
 
 
-#: Worker threads that generate the discrete type sets of :func:`gl_renders` (the
-#: generator's numpy and scipy work releases the GIL: 32 type sets 4.6 → 2.6 s on this
-#: 2-core machine; the GL draws stay on the calling thread, which owns the context).
-GENERATOR_THREADS = max(1, min(4, os.cpu_count() or 1))
-
-
 def gl_renders(problem: Problem, jobs: Sequence[tuple], base: np.ndarray, *, ctx=None) -> np.ndarray:
     """(jobs, views, H, W, 3): for each (key, full) of ``jobs`` the discrete type set
     (``generate_typeset`` with that key, at the fur parameters of ``full``) drawn by
     ``render_patch_gl`` in every view at ``full``/``base``, at the problem's
-    supersampling box-filtered to the fit size. Type sets are generated on
-    :data:`GENERATOR_THREADS` threads while the caller's thread draws them, in order."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    supersampling box-filtered to the fit size."""
     from ..model._generator import generate_typeset
     from ..render._gl import render_patch_gl
 
-    def typeset(job):
-        key, full = job
-        params = problem.scenes(jnp.asarray(full), jnp.asarray(base))[0]
-        return generate_typeset(key, FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR}), settings=problem.settings)
-
     images = []
-    with ThreadPoolExecutor(GENERATOR_THREADS) as threads:
-        for (_, full), drawn in zip(jobs, threads.map(typeset, jobs)):
-            _, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
-            weights = jax.tree_util.tree_map(np.asarray, weights)
-            views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
-            images.append([_box_downsample(jnp.asarray(render_patch_gl(drawn, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
+    for key, full in jobs:
+        params, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
+        typeset = generate_typeset(key, FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR}), settings=problem.settings)
+        weights = jax.tree_util.tree_map(np.asarray, weights)
+        views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
+        images.append([_box_downsample(jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
     return np.asarray(images, np.float32)
 
 
@@ -1294,8 +1359,7 @@ def fit_photo(
     the generator's (default :data:`FIT_SETTINGS`); ``progress(stage, done, total)``:
     called as the fit goes.
 
-    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best; after
-    the first round only the best of them),
+    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
     ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
     statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
     collision correction refreshed before each), ``pools`` hair pools per render,
