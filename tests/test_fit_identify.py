@@ -63,3 +63,25 @@ def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, monkeypatch
     reference = np.abs(np.clip(real(features, curl).loo, 0, 1) - curl)
     assert measured["mae"] == pytest.approx(reference.mean()) and measured["rmse"] >= measured["mae"]
     assert measured["mae"] < 0.8 * measured["prior_mae"]
+
+
+def test_bench_known_nuisance_values_are_checked_before_any_work(monkeypatch):
+    """validate(known=...) names what it cannot give, and wants the nuisance fitted;
+    both before a target is drawn (create_context would be the first work)."""
+    from furfit import InvalidInput
+
+    monkeypatch.setattr("furfit.render.create_context", lambda *a, **k: pytest.fail("work started"))
+    with pytest.raises(InvalidInput, match="scale not among the nuisance values"):
+        I.validate(count=1, nuisance=True, known=("scale",))
+    with pytest.raises(InvalidInput, match="needs nuisance=True"):
+        I.validate(count=1, known=("pixels_per_texel",))
+    assert set(I.NUISANCE_KNOWABLE) == set(I._nuisance_truth(I.BENCH_VIEW))
+    assert set(I.NUISANCE_CHECKED) <= set(I.NUISANCE_KNOWABLE)
+
+
+def test_bench_nuisance_errors_wrap_the_comb_azimuth():
+    rows = [{"nuisance": {"comb_tilt": [1.1, 1.0], "comb_azimuth": [3.1, -3.1], "fur_length": [30.0, 40.0], "pixels_per_texel": [0.4, 0.5]}},
+            {"nuisance": {"comb_tilt": [0.8, 1.0], "comb_azimuth": [0.5, 0.0], "fur_length": [45.0, 40.0], "pixels_per_texel": [0.5, 0.5]}}]
+    errors = I._nuisance_errors(rows)
+    assert errors["comb_azimuth"] == pytest.approx((2 * np.pi - 6.2 + 0.5) / 2)
+    assert errors["comb_tilt"] == pytest.approx(0.15) and errors["fur_length"] == pytest.approx(7.5) and errors["pixels_per_texel"] == pytest.approx(0.05)

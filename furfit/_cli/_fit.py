@@ -85,6 +85,10 @@ def add_bench(bench_subparsers) -> None:
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours) instead of giving their true values")
+    parser.add_argument(
+        "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
+        help="with --nuisance: give these nuisance values their truth and fit the rest (comb_tilt, comb_azimuth, fur_length, pixels_per_texel, fur_colour, skin_colour)",
+    )  # fmt: skip
     parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
     parser.add_argument(
         "--lighting", nargs="?", const="both", choices=("patch", "sphere", "both"), default=None,
@@ -289,7 +293,7 @@ def run_bench(args) -> dict:
         else:
             views = (_identify.BENCH_VIEW, _identify.TOP_VIEW)[: args.views]
             table = _identify.validate(
-                count=args.targets, nuisance=args.nuisance, views=views, seed=args.seed,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._errors import InvalidInput
 from ..model._params import FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from . import _photo, _stats
@@ -45,6 +46,8 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
     return [grid[i % len(grid)] for i in range(count)]
 
 
+#: Nuisance values ``validate(known=...)`` can give while fitting the rest.
+NUISANCE_KNOWABLE = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "fur_colour", "skin_colour")
 #: The nuisance values each ``--nuisance`` row reports, fitted against true.
 NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel")
 
@@ -64,6 +67,7 @@ def validate(
     *,
     count: int = 27,
     nuisance: bool = False,
+    known: tuple[str, ...] = (),
     views: tuple[PatchView, ...] = (BENCH_VIEW, TOP_VIEW),
     seed: int = 0,
     progress: Callable[[str, int, int], None] | None = None,
@@ -74,7 +78,8 @@ def validate(
     Each target is one discrete type set (its own seed) drawn by GL in every view of
     ``views`` (one view: a photo; several: fitted jointly). With ``nuisance`` False the
     scene's comb, fur length, scale and colours are given their true values (fitting d,
-    t, c); with True they are fitted too. ``options`` go to
+    t, c); with True they are fitted too, except those named in ``known`` (any of
+    :data:`NUISANCE_KNOWABLE`: a photo whose scale, say, is known). ``options`` go to
     :func:`~furfit.fit.fit_photos` (``supersample`` is 1: the GL targets are not
     antialiased). One extra target is fitted first to compile (its time is reported as
     ``compile_seconds``, not counted in ``seconds_per_fit``).
@@ -88,10 +93,16 @@ def validate(
     from ..render import create_context
     from ..render._gl import render_patch_gl
 
+    unknown = sorted(set(known) - set(NUISANCE_KNOWABLE))
+    if unknown:
+        raise InvalidInput(f"known: {', '.join(unknown)} not among the nuisance values {', '.join(NUISANCE_KNOWABLE)}")
+    if known and not nuisance:
+        raise InvalidInput("known gives nuisance values while the rest of the nuisance is fitted: it needs nuisance=True (CLI --nuisance)")
     report = progress or (lambda stage, done, total: None)
     ctx = create_context()
     settings = _photo.FIT_SETTINGS
     views = tuple(views)
+    truth = _nuisance_truth(views[0])
 
     def target(params, seed_):
         typeset = generate_typeset(seed_, params, settings=settings)
@@ -103,7 +114,7 @@ def validate(
         report("targets", i, count)
         targets.append(target(FurParams(*dtc), TARGET_SEED + i))
         floors.append(target(FurParams(*dtc), FLOOR_SEED + i))
-    fixed = {} if nuisance else _nuisance_truth(views[0])
+    fixed = {name: truth[name] for name in known} if nuisance else truth
     options = {"supersample": 1, "fit_size": max(views[0].height, views[0].width), **options}
     where = {"views": views} if len(views) > 1 else {"view": views[0]}
     images = targets if len(views) > 1 else [t[0] for t in targets]
@@ -122,7 +133,6 @@ def validate(
     image_stats = _photo._compiled(results[0].problem).image_stats
     floor_stats = np.asarray(image_stats(jnp.asarray(np.stack(floors))))
     rows = []
-    truth = _nuisance_truth(views[0])
     for dtc, result, floor in zip(truths, results, floor_stats):
         fitted = [result.values[name] for name in _photo.FUR]
         rows.append(
@@ -142,6 +152,7 @@ def validate(
     return {
         "targets": count,
         "nuisance_fitted": nuisance,
+        "nuisance_known": sorted(known),
         "views": [
             {"height": v.height, "width": v.width, "pixels_per_texel": float(v.pixels_per_texel), "view_elevation": float(v.view_elevation), "comb_tilt": float(v.comb_tilt), "fur_length": float(v.fur_length)}
             for v in views
