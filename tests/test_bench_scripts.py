@@ -218,3 +218,24 @@ def test_runner_reports_a_failing_command_in_one_line(gallery):
     assert "--density" in outcome.error and "\n" not in outcome.error
     assert not (REPO / "never.fts").exists()
     assert runner.shown(["render", "/tmp/x y/a.fo"], {"/tmp/x y": "work"}) == "furfit render 'work/a.fo'"
+
+
+def test_profile_fit_times_stages_and_passes_results_through(monkeypatch):
+    """bench/profile_fit.py's timer: each wrapped call is counted and timed, its result
+    returned unchanged; instrument wraps the fitter's compiled steps of every problem."""
+    profile = _load("profile_fit")
+    timer = profile.StageTimer()
+    double = timer.wrap("double", lambda x: 2 * x)
+    assert double(3) == 6 and double(4) == 8
+    assert timer.calls["double"] == 2 and timer.seconds["double"] >= 0
+    assert list(timer.table()) == ["double"]
+    from furfit.fit import _photo
+
+    for name in ("_compiled", *profile.TIMED_FUNCTIONS):
+        monkeypatch.setattr(_photo, name, getattr(_photo, name))  # restored after the test
+    timer.clear()
+    profile.instrument(timer)
+    problem = _photo.Problem(shape=(16, 16), free=("density",), views=(_photo.PatchView(height=16, width=16),))
+    steps = _photo._compiled(problem)
+    assert set(steps._fields) == {"image_stats", "screen", "placed", "refine", "residuals", "render"}
+    assert steps.image_stats.__name__ == "timed"

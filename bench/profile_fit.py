@@ -1,0 +1,143 @@
+"""Where a photo fit's time goes: fit a bundled crop several times in one process and print
+the seconds spent in each stage, then the parts of one solver Jacobian.
+
+    python bench/profile_fit.py [--photo chelsea-crown] [--reps 3] [--json] [FIT OPTION=VALUE ...]
+
+Stages are the fitter's compiled steps (``screen``, ``refine``, ``image_stats``, …) and
+its discrete + GL work (``gl_renders``: the generator and GL; ``regress_curliness``
+includes its own ``gl_renders``), each timed to completion (``block_until_ready``), so
+the stages add up to about the wall time. The first repetition includes tracing and
+compilation (or loading the compilation cache). Fit options go to ``fit_photo``, e.g.
+``curl_samples=16 starts=1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from furfit._cli._fit import enable_compilation_cache  # noqa: E402
+from furfit.fit import _photo  # noqa: E402
+
+#: Module-level functions of ``furfit.fit._photo`` timed besides its compiled steps.
+TIMED_FUNCTIONS = ("_screen", "_refine", "regress_curliness", "gl_renders", "_solve_exposure")
+
+
+class StageTimer:
+    """Accumulates seconds and calls per stage of functions wrapped by :meth:`wrap`."""
+
+    def __init__(self):
+        self.seconds = collections.defaultdict(float)
+        self.calls = collections.Counter()
+
+    def wrap(self, name, function):
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            result = jax.block_until_ready(function(*args, **kwargs))
+            self.seconds[name] += time.perf_counter() - start
+            self.calls[name] += 1
+            return result
+
+        return timed
+
+    def table(self) -> dict:
+        return {name: {"seconds": round(self.seconds[name], 3), "calls": self.calls[name]} for name in sorted(self.seconds, key=self.seconds.get, reverse=True)}
+
+    def clear(self):
+        self.seconds.clear()
+        self.calls.clear()
+
+
+def instrument(timer: StageTimer) -> None:
+    """Time every compiled step of every problem and :data:`TIMED_FUNCTIONS`."""
+    compiled = _photo._compiled
+
+    def timed_compiled(problem):
+        steps = compiled(problem)
+        return steps._replace(**{name: timer.wrap(name, getattr(steps, name)) for name in steps._fields})
+
+    _photo._compiled = timed_compiled
+    for name in TIMED_FUNCTIONS:
+        setattr(_photo, name, timer.wrap(name, getattr(_photo, name)))
+
+
+def jacobian_parts(result: _photo.FitResult, repeats: int = 5) -> dict:
+    """Milliseconds of one residual evaluation and its forward-mode Jacobian, and of the
+    soft render's Jacobian split into the maps (their fur-parameter columns) and the
+    drawing of fixed maps, at the fit."""
+    problem, full, base = result.problem, jnp.asarray(result.full), jnp.asarray(result.base.vector())
+    args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), full, base, jnp.asarray(result.offset), jnp.asarray(result.whiten))
+    pool = problem.pool_keys(result.key)[0]
+    x = jnp.asarray(result.x)
+    params, views, weights = problem.scenes(problem.values(x, full), base)
+    maps = _photo._shell_maps(pool, params, problem.settings, None)
+
+    def draw_fixed_maps(x):
+        _, views, weights = problem.scenes(problem.values(x, full), base)
+        return _photo.render_maps(maps, _photo._supersampled(views[0], problem.supersample), weights, problem.bend)
+
+    def maps_of(x):
+        return _photo._shell_maps(pool, problem.scenes(problem.values(x, full), base)[0], problem.settings, None)
+
+    parts = {
+        "residuals": lambda x: problem.residuals(x, args),
+        "residuals_jacobian": jax.jacfwd(lambda x: problem.residuals(x, args)),
+        "maps": maps_of,
+        "maps_jacobian": jax.jacfwd(maps_of),
+        "draw_fixed_maps": draw_fixed_maps,
+        "draw_fixed_maps_jacobian": jax.jacfwd(draw_fixed_maps),
+    }
+    out = {}
+    for name, function in parts.items():
+        function = jax.jit(function)
+        jax.block_until_ready(function(x))
+        start = time.perf_counter()
+        for _ in range(repeats):
+            jax.block_until_ready(function(x))
+        out[name] = round(1000 * (time.perf_counter() - start) / repeats, 1)
+    return {"free": list(problem.free), "milliseconds": out}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--photo", default=_photo.BUNDLED_PHOTOS[0], choices=_photo.BUNDLED_PHOTOS)
+    parser.add_argument("--reps", type=int, default=3)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("options", nargs="*", metavar="OPTION=VALUE", help="fit options (integers), e.g. curl_samples=16")
+    args = parser.parse_args(argv)
+    options = {}
+    for item in args.options:
+        name, _, value = item.partition("=")
+        options[name] = int(value)
+    enable_compilation_cache()
+    timer = StageTimer()
+    instrument(timer)
+    reps = []
+    for rep in range(args.reps):
+        timer.clear()
+        start = time.perf_counter()
+        result = _photo.fit_photo(_photo.bundled_photo(args.photo), key=jax.random.key(0), **options)
+        reps.append({"seconds": round(time.perf_counter() - start, 2), "loss": result.loss, "fur": {name: result.values[name] for name in _photo.FUR}, "stages": timer.table()})
+        if not args.json:
+            print(f"rep {rep}: {reps[-1]['seconds']:.1f} s, loss {result.loss:.2f}")
+            for name, row in reps[-1]["stages"].items():
+                print(f"    {name:20s} {row['seconds']:7.2f} s  ({row['calls']} calls)")
+    jacobian = jacobian_parts(result)
+    if args.json:
+        print(json.dumps({"photo": args.photo, "options": options, "reps": reps, "jacobian": jacobian}, indent=1))
+    else:
+        print("one solver step's parts at the fit (ms):", jacobian["milliseconds"], "free:", ", ".join(jacobian["free"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
