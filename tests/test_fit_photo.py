@@ -348,3 +348,14 @@ def test_a_curliness_regression_without_finite_samples_fails_clearly(fits):
     broken = P._compiled(problem)._replace(image_stats=lambda images: np.full((len(images), len(result.target)), np.nan))
     with pytest.raises(FitFailed, match="only 0 of 8 discrete"):
         P.regress_curliness(problem, broken, jax.random.key(0), result.x, result.full, result.base.vector(), result.target, samples=8)
+
+
+def test_results_report_the_photos_strokes(fits):
+    """Each result says the stroke angle and coherence of its fit image (the first view)
+    and whether they placed the screen's comb azimuths (here the comb is free)."""
+    images, results = fits
+    for image, result in zip(images, results):
+        angle, coherence = P.stroke_orientation(P.downsample(image, result.fit_shape))
+        assert result.strokes == {"angle": pytest.approx(angle), "coherence": pytest.approx(coherence), "placed_comb_azimuth": coherence >= P.STROKE_COHERENCE}
+        assert 0 <= result.strokes["angle"] < math.pi and "comb_azimuth" in result.free
+        assert result.as_dict()["strokes"] == result.strokes
