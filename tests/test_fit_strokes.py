@@ -95,5 +95,9 @@ def test_screen_points_place_the_azimuth_on_a_side_and_starts_take_both():
     wrapped = np.remainder(xs[:, 2] - candidates[np.arange(17), sides] + math.pi, 2 * math.pi) - math.pi
     np.testing.assert_allclose(wrapped, 0.0, atol=1e-5)
     assert sides[0] == 0 and 0 < sides.sum() < 16
-    np.testing.assert_array_equal(P._pick_starts(np.array([5.0, 1.0, 2.0, 3.0]), np.array([0, 0, 0, 1]), 2), [1, 3])
-    np.testing.assert_array_equal(P._pick_starts(np.array([5.0, 1.0, 2.0, 3.0]), np.array([0, 0, 0, 0]), 2), [1, 2])
+    losses = np.array([5.0, 1.0, 2.0, 3.0, 0.5, 4.0])
+    np.testing.assert_array_equal(P._pick_starts(losses[:4], np.array([0, 0, 0, 1]), 2), [1, 3])
+    np.testing.assert_array_equal(P._pick_starts(losses[:4], np.array([0, 0, 0, 0]), 2), [1, 2])
+    # Sides in turn, the side with the better best point first, then the rest by loss.
+    np.testing.assert_array_equal(P._pick_starts(losses, np.array([0, 0, 0, 1, 1, 1]), 4), [4, 1, 3, 2])
+    np.testing.assert_array_equal(P._pick_starts(losses, np.array([0, 1, 0, 0, 0, 0]), 4), [4, 1, 2, 3])

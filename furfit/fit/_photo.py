@@ -838,14 +838,15 @@ def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *,
 
 
 def _pick_starts(losses: np.ndarray, sides: np.ndarray, starts: int) -> np.ndarray:
-    """Indices of ``starts`` screen points by loss, the best of each side first: a
-    photo's strokes leave the comb direction two-sided, and only the GL-corrected
-    refinement tells the sides apart."""
+    """Indices of ``starts`` screen points, taking the sides in turn (each side's points
+    by loss; the side with the better best point first) until one runs out, then the
+    rest by loss: a photo's strokes leave the comb direction two-sided, and only the
+    GL-corrected refinement tells the sides apart."""
     order = np.argsort(losses, kind="stable")
-    leaders = [order[sides[order] == side][0] for side in np.unique(sides)]
-    leaders = sorted(leaders, key=lambda i: losses[i])
-    rest = [i for i in order if i not in leaders]
-    return np.asarray((leaders + rest)[:starts])
+    by_side = sorted((list(order[sides[order] == side]) for side in np.unique(sides)), key=lambda ranked: losses[ranked[0]])
+    turns = [ranked[rank] for rank in range(min(map(len, by_side))) for ranked in by_side]
+    rest = [i for i in order if i not in set(turns)]
+    return np.asarray((turns + rest)[:starts])
 
 
 #: What the per-round offset added to the smooth soft model stands for (see :func:`_refine`).
