@@ -75,7 +75,6 @@ def test_bench_known_nuisance_values_are_checked_before_any_work(monkeypatch):
         I.validate(count=1, nuisance=True, known=("scale",))
     with pytest.raises(InvalidInput, match="needs nuisance=True"):
         I.validate(count=1, known=("pixels_per_texel",))
-    assert set(I.NUISANCE_KNOWABLE) == set(I._nuisance_truth(I.BENCH_VIEW))
     assert set(I.NUISANCE_CHECKED) <= set(I.NUISANCE_KNOWABLE)
 
 

@@ -46,8 +46,6 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
     return [grid[i % len(grid)] for i in range(count)]
 
 
-#: Nuisance values ``validate(known=...)`` can give while fitting the rest.
-NUISANCE_KNOWABLE = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "fur_colour", "skin_colour")
 #: The nuisance values each ``--nuisance`` row reports, fitted against true.
 NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel")
 
@@ -61,6 +59,10 @@ def _nuisance_truth(view: PatchView) -> dict:
         "fur_colour": np.asarray(view.fur_colour, np.float64),
         "skin_colour": np.asarray(view.skin_colour, np.float64),
     }
+
+
+#: Nuisance values ``validate(known=...)`` can give while fitting the rest.
+NUISANCE_KNOWABLE = tuple(_nuisance_truth(BENCH_VIEW))
 
 
 def validate(
