@@ -771,6 +771,21 @@ def stroke_orientation(image: np.ndarray, *, sigma: float = 1.5) -> tuple[float,
 _AZIMUTH_GRID = np.linspace(-np.pi, np.pi, 360, endpoint=False)
 
 
+@jax.jit
+def _screen_hair_angles(view: PatchView, comb_tilt: Float[Array, "n"], fur_length: Float[Array, "n"]) -> Float[Array, "n grid"]:
+    """Screen angle (from right towards up) of a hair's top shell from its root, for each
+    tilt and length and each azimuth of :data:`_AZIMUTH_GRID` (one compilation per view size)."""
+
+    def angle(tilt, length, azimuth):
+        scene_ = dataclasses.replace(view, comb_tilt=tilt, fur_length=length, comb_azimuth=azimuth)
+        right, up, _ = scene_.camera_basis()
+        top = scene_.shell_offsets(16)[-1]
+        return jnp.arctan2(top @ up, top @ right)
+
+    over_azimuths = jax.vmap(angle, in_axes=(None, None, 0))
+    return jax.vmap(over_azimuths, in_axes=(0, 0, None))(comb_tilt, fur_length, jnp.asarray(_AZIMUTH_GRID, jnp.float32))
+
+
 def comb_azimuth_candidates(view: PatchView, comb_tilt: np.ndarray, fur_length: np.ndarray, stroke: float) -> np.ndarray:
     """(N, 2) comb azimuths (rad) whose hairs, at each of the N tilts and lengths, project
     onto the screen of ``view`` along the angle ``stroke`` (of
@@ -779,17 +794,7 @@ def comb_azimuth_candidates(view: PatchView, comb_tilt: np.ndarray, fur_length: 
     line's angle is blind to which end is the root, so there are two: column 0 the
     azimuth whose tips point along +``stroke`` on screen, column 1 the one whose tips
     point against it (the best-matched azimuth of each way)."""
-
-    def angles(tilt, length):
-        def one(azimuth):
-            scene_ = dataclasses.replace(view, comb_tilt=tilt, fur_length=length, comb_azimuth=azimuth)
-            right, up, _ = scene_.camera_basis()
-            top = scene_.shell_offsets(16)[-1]
-            return jnp.arctan2(top @ up, top @ right)
-
-        return jax.vmap(one)(jnp.asarray(_AZIMUTH_GRID, jnp.float32))
-
-    theta = np.asarray(jax.jit(jax.vmap(angles))(jnp.asarray(comb_tilt, jnp.float32), jnp.asarray(fur_length, jnp.float32)), np.float64)
+    theta = np.asarray(_screen_hair_angles(view, jnp.asarray(comb_tilt, jnp.float32), jnp.asarray(fur_length, jnp.float32)), np.float64)
     along = np.cos(theta - stroke)  # > 0: tips along +stroke
     mismatch = 1.0 - along**2  # sin² of the angle between the lines
     candidates = np.empty((len(theta), 2))
