@@ -1045,6 +1045,9 @@ def _screen(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_
     """Score the screen's quasi-random points against each target with the smooth model:
     per target the best ``opts.starts`` points, the statistic scales, the whitening and
     the best screen loss. Targets with the same known values share their screen renders.
+    ``strokes`` holds per target its photo's stroke angle, or ``None``: with an angle the
+    points' comb azimuths lie along it and the starts take both ways
+    (:func:`_screen_points`, :func:`_pick_starts`).
 
     The scales need the seed-to-seed noise *where the target is* (near-bald points of the
     box are far noisier): the points are first ranked with each statistic scaled by its
