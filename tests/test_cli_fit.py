@@ -94,7 +94,7 @@ def test_modes_are_converted_not_refused(tmp_path):
 
 def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     """One tiny fit through the command: fitted.json (the promised keys), fitted.fts (a
-    loadable type set at the fit), render.png at the crop's size, compare.png and
+    loadable type set at the fit, its variance range fitted too), render.png at the crop's size, compare.png and
     loss.png; the folder appears whole."""
     from furfit.fit import _photo
     from furfit.model import load_typeset
@@ -116,6 +116,9 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     assert saved["density"] == pytest.approx(summary["density"])
     typeset = load_typeset(out_dir / "fitted.fts")
     assert typeset.manifest["params"]["density"] == pytest.approx(summary["density"], abs=1e-6)
+    # The type set is drawn with the fitted hair-brightness range (table 4.1's variance).
+    assert typeset.manifest["settings"]["variance_range"][0] == pytest.approx(saved["values"]["variance_low"], abs=1e-6)
+    assert 0.0 < saved["values"]["variance_low"] < 0.8
     assert Image.open(out_dir / "render.png").size == (32, 32)
     assert Image.open(out_dir / "compare.png").size[0] > 3 * 32
 

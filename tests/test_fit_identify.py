@@ -79,8 +79,9 @@ def test_bench_known_nuisance_values_are_checked_before_any_work(monkeypatch):
 
 
 def test_bench_nuisance_errors_wrap_the_comb_azimuth():
-    rows = [{"nuisance": {"comb_tilt": [1.1, 1.0], "comb_azimuth": [3.1, -3.1], "fur_length": [30.0, 40.0], "pixels_per_texel": [0.4, 0.5]}},
-            {"nuisance": {"comb_tilt": [0.8, 1.0], "comb_azimuth": [0.5, 0.0], "fur_length": [45.0, 40.0], "pixels_per_texel": [0.5, 0.5]}}]
+    rows = [{"nuisance": {"comb_tilt": [1.1, 1.0], "comb_azimuth": [3.1, -3.1], "fur_length": [30.0, 40.0], "pixels_per_texel": [0.4, 0.5], "variance_low": [0.1, 0.0]}},
+            {"nuisance": {"comb_tilt": [0.8, 1.0], "comb_azimuth": [0.5, 0.0], "fur_length": [45.0, 40.0], "pixels_per_texel": [0.5, 0.5], "variance_low": [0.0, 0.0]}}]
     errors = I._nuisance_errors(rows)
     assert errors["comb_azimuth"] == pytest.approx((2 * np.pi - 6.2 + 0.5) / 2)
     assert errors["comb_tilt"] == pytest.approx(0.15) and errors["fur_length"] == pytest.approx(7.5) and errors["pixels_per_texel"] == pytest.approx(0.05)
+    assert errors["variance_low"] == pytest.approx(0.05)

@@ -60,6 +60,7 @@ def test_free_parameters_follow_what_and_fixed():
     assert "fur_tint_red" not in fur and "pixels_per_texel" not in fur and "skin_gain" in fur
     assert P.free_parameters("lighting", {"light_direction": (0, 0, 1)}) == ("ambient", "diffuse", "lambert", "specular", "exponent")
     assert "view_elevation" in P.free_parameters("fur", fit_view=True)
+    assert "variance_low" in P.free_parameters("fur") and "variance_low" not in P.free_parameters("fur", {"variance_low": 0.2})
     with pytest.raises(InvalidInput, match="what must be"):
         P.free_parameters("hair")
 
@@ -224,15 +225,17 @@ def test_gl_renders_draw_every_job_in_order(fits):
     _, results = fits
     result = results[0]
     problem, base = result.problem, result.base.vector()
-    curl = P.NAMES.index("curliness")
+    curl, low = P.NAMES.index("curliness"), P.NAMES.index("variance_low")
     jobs = [(jax.random.key(seed), result.full.copy()) for seed in (5, 6, 7)]
-    for (_, full), c in zip(jobs, (0.1, 0.5, 0.9)):
-        full[curl] = c
+    for (_, full), c, v in zip(jobs, (0.1, 0.5, 0.9), (0.0, 0.3, 0.6)):
+        full[curl], full[low] = c, v
     images = P.gl_renders(problem, jobs, base)
     assert images.shape == (3, 1, *result.fit_shape, 3)
     params, views, weights = problem.scenes(jnp.asarray(result.full), jnp.asarray(base))
     for (key, full), image in zip(jobs, images):
-        typeset = generate_typeset(key, FurParams(params.density, params.thickness, full[curl]), settings=problem.settings)
+        settings = problem.settings_at(full)
+        assert settings.variance_range == (pytest.approx(full[low]), problem.settings.variance_range[1])
+        typeset = generate_typeset(key, FurParams(params.density, params.thickness, full[curl]), settings=settings)
         s = problem.supersample
         reference = P._box_downsample(jnp.asarray(render_patch_gl(typeset, P._supersampled(views[0], s), weights=weights, bend=problem.bend)), s)
         np.testing.assert_allclose(image[0], reference, atol=1e-6)
@@ -291,7 +294,7 @@ def test_curliness_regression_tells_curly_from_straight_fur():
     view = P.PatchView(height=128, width=128, pixels_per_texel=0.5, view_elevation=0.0)
     problem = P.Problem(shape=(128, 128), free=("density", "thickness"), views=(view,), settings=P.FIT_SETTINGS)
     compiled = P._compiled(problem)
-    full = P._defaults(view, P.LightingWeights())
+    full = P._defaults(view, P.LightingWeights(), P.FIT_SETTINGS)
     full[:3] = (0.55, 0.55, 0.5)
     base = P._Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), 1.0)
     x = np.asarray([P.BOUNDS[name].to_free(full[P.NAMES.index(name)]) for name in problem.free], np.float32)
@@ -307,6 +310,36 @@ def test_curliness_regression_tells_curly_from_straight_fur():
     print(answers, first, second["sd"])
     assert answers[0] < answers[1]
     assert abs(answers[0] - 0.15) < 0.3 and abs(answers[1] - 0.85) < 0.3
+
+def test_variance_low_maps_soft_maps_onto_those_of_its_range():
+    """with_variance_low (table 4.1's variance U[low, 0.8] from the same uniforms) against
+    soft maps drawn with that range, under jit and vmap, and its derivative in low
+    against a central difference."""
+    import dataclasses
+
+    from furfit.render._soft import soft_shell_maps
+
+    key = jax.random.key(3)
+    maps = soft_shell_maps(key, TRUTH, settings=TINY_SETTINGS)
+    remap = jax.jit(lambda m, low: P.with_variance_low(m, low, TINY_SETTINGS))
+    hair = np.asarray(maps.alpha) > 0
+    lows = (0.0, 0.3, 0.6)
+    for low in lows:
+        reference = soft_shell_maps(key, TRUTH, settings=dataclasses.replace(TINY_SETTINGS, variance_range=(low, 0.8)))
+        remapped = remap(maps, jnp.float32(low))
+        np.testing.assert_array_equal(remapped.alpha, maps.alpha)
+        # Both store (int)(v·255)/255, one before the map and one after: a byte apart at most.
+        np.testing.assert_allclose(np.asarray(remapped.variance)[hair], np.asarray(reference.variance)[hair], atol=1.01 / 255)
+    np.testing.assert_array_equal(remap(maps, jnp.float32(0.0)).variance, maps.variance)
+    batched = jax.vmap(lambda low: P.with_variance_low(maps, low, TINY_SETTINGS).variance)(jnp.asarray(lows))
+    np.testing.assert_allclose(batched[1], remap(maps, jnp.float32(0.3)).variance, rtol=1e-6)
+    shade = lambda low: jnp.sum(maps.alpha * P.with_variance_low(maps, low, TINY_SETTINGS).variance)  # noqa: E731
+    h = 1e-2
+    numeric = (shade(0.3 + h) - shade(0.3 - h)) / (2 * h)
+    assert float(jax.grad(shade)(0.3)) == pytest.approx(float(numeric), rel=1e-3)
+    with pytest.raises(InvalidInput, match="variance_range"):
+        P.with_variance_low(maps, 0.3, dataclasses.replace(TINY_SETTINGS, variance_range=(0.5, 0.5)))
+
 
 @pytest.mark.parametrize("placed", [False, True])
 def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):

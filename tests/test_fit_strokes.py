@@ -85,7 +85,7 @@ def test_strokes_of_a_gl_render_recover_its_comb_azimuth():
 
 def test_screen_points_place_the_azimuth_on_a_side_and_starts_take_both():
     problem = P.Problem(shape=(32, 32), free=("density", "comb_tilt", "comb_azimuth"), views=(P.PatchView(height=32, width=32),))
-    full = P._defaults(problem.view, P.LightingWeights())
+    full = P._defaults(problem.view, P.LightingWeights(), problem.settings)
     plain, sides = P._screen_points(problem, 16, 3, full)
     assert (sides == 0).all() and np.ptp(plain[:, 2]) > 3  # azimuths spread over the circle
     xs, sides = P._screen_points(problem, 16, 3, full, stroke=0.5)

@@ -17,7 +17,9 @@ from furfit.model._generator import (
     _quantise,
     decode_direction,
     fur_weight,
+    _kernels,
     generate_typeset,
+    hair_variance,
     place_hairs,
     requested_hairs,
 )
@@ -97,7 +99,8 @@ def test_table_4_1_ranges_hold_for_every_candidate(params):
     assert hairs.length.shape == (101, 1500)
     assert np.all((hairs.root >= 0) & (hairs.root < 256))
     assert np.all((hairs.length >= 0) & (hairs.length <= 0.5))
-    assert np.all((hairs.variance >= 0) & (hairs.variance <= 0.8))
+    variance = hair_variance(hairs.variance, s.variance_range)  # the JAX draw holds its uniform
+    assert np.all((variance >= 0) & (variance <= 0.8)) and variance.max() > 0.79
     np.testing.assert_allclose(hairs.radius, float(params.thickness) * 6.0, rtol=1e-6)
     assert np.all((hairs.phase1 >= 4.0) & (hairs.phase1 <= 7.141))
     assert np.all((hairs.phase2 >= 2.0) & (hairs.phase2 <= 5.141))
@@ -117,6 +120,25 @@ def test_typeset_channels_stay_in_table_4_1_ranges(furry):
         assert variance[hair].max() <= math.floor(0.8 * 255)
         assert dom[hair].min() >= math.floor(0.2 * 255) and dom[hair].max() <= 255
     assert set(np.unique(filled.shells[..., 2])) <= {0, 255}
+
+
+def test_the_variance_range_changes_only_the_variance_bytes_and_compiles_nothing(furry):
+    """Table 4.1's variance U[low, high] of the same hairs under another range: every
+    other byte identical, the variance that of the same uniform draw, and no new JAX
+    kernels (a fit varies the range)."""
+    _, filled, _, _ = furry
+    misses = _kernels.cache_info().misses
+    shifted = generate_typeset(7, FURRY, settings=GeneratorSettings(**{**SMALL.__dict__, "variance_range": (0.5, 0.75)}))
+    assert _kernels.cache_info().misses == misses
+    np.testing.assert_array_equal(shifted.shells[..., 1:], filled.shells[..., 1:])
+    np.testing.assert_array_equal(shifted.normals, filled.normals)
+    np.testing.assert_array_equal(shifted.fin[..., 1:], filled.fin[..., 1:])
+    for new, old in ((shifted.shells, filled.shells), (shifted.fin, filled.fin)):
+        hair = old[..., 2] > 0
+        uniform = old[..., 0][hair] / (0.8 * 255.0)  # the bytes floor v·255: u to within 1/204
+        expected = 255.0 * (0.5 + 0.25 * uniform)
+        assert np.all(np.abs(new[..., 0][hair] - expected) <= 1.5)
+        assert new[..., 0][hair].min() >= math.floor(0.5 * 255) and new[..., 0][hair].max() <= math.floor(0.75 * 255)
 
 
 def test_clumping_gathers_hairs_around_guides_and_scales_with_curliness():
@@ -227,7 +249,7 @@ def test_shell_discs_and_normals_match_a_loop_reference(furry):
     position, qradius = _quantise(root[chosen], centre[chosen], radius[chosen], s)
     ramp = np.asarray(dominance(placement.requested, s.max_hairs))
     hairs = furry[3][0]
-    variance = np.asarray(hairs.variance).ravel()[chosen]
+    variance = hair_variance(np.asarray(hairs.variance).ravel()[chosen], s.variance_range)
     expected = np.zeros_like(fast.shells)
     expected_normal = np.full(fast.normals.shape, (128, 128, 255), np.uint8)
     directions = []
@@ -290,13 +312,14 @@ def test_fin_matches_the_fig_4_6_loop(furry):
     picked = jax.tree.map(lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])[chosen[strip]], hairs)
     centre, radius = (np.asarray(a) for a in shellify(picked, fin_heights))
     ramp = np.asarray(dominance(placement.requested, s.max_hairs))[placement.hairs[strip]]
+    variance = hair_variance(picked.variance, s.variance_range)
     expected = np.zeros_like(filled.fin)
     for k in range(len(centre)):  # later hairs overwrite earlier ones, as in fig. 4.6
         for row in range(s.fin_height):
             r = math.floor(radius[k, row])
             cy = math.floor(picked.root[k, 1]) + math.trunc(float(centre[k, row, 1] - picked.root[k, 1]))
             for dx in range(-r, r):
-                expected[row, (cy + dx) % size] = (math.floor(picked.variance[k] * 255), math.floor(ramp[k] * 255), 255)
+                expected[row, (cy + dx) % size] = (math.floor(variance[k] * 255), math.floor(ramp[k] * 255), 255)
     np.testing.assert_array_equal(filled.fin, expected)
     hair = filled.fin[..., 2] > 0
     np.testing.assert_allclose(np.linalg.norm(decode_direction(filled.fin_normals[hair]), axis=-1), 1.0, atol=0.01)

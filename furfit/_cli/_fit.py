@@ -207,7 +207,7 @@ def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, 
     from ..fit import _photo
     from ..model import generate_typeset, save_typeset
 
-    typeset = generate_typeset(seed, result.params, settings=result.problem.settings)
+    typeset = generate_typeset(seed, result.params, settings=result.settings)
     save_typeset(typeset, folder / "fitted.fts")
     gl = _photo.gl_render(typeset, result, ctx=ctx)
     soft = _photo.soft_render(result)

@@ -47,7 +47,7 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
 
 
 #: The nuisance values each ``--nuisance`` row reports, fitted against true.
-NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel")
+NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "variance_low")
 
 
 def _nuisance_truth(view: PatchView) -> dict:
@@ -56,6 +56,7 @@ def _nuisance_truth(view: PatchView) -> dict:
         "comb_azimuth": float(view.comb_azimuth),
         "fur_length": float(view.fur_length),
         "pixels_per_texel": float(view.pixels_per_texel),
+        "variance_low": float(_photo.FIT_SETTINGS.variance_range[0]),
         "fur_colour": np.asarray(view.fur_colour, np.float64),
         "skin_colour": np.asarray(view.skin_colour, np.float64),
     }

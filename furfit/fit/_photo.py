@@ -110,6 +110,7 @@ BOUNDS: dict[str, Bound] = {
     "fur_tint_red": Bound(-1.0, 1.0),  # log of the red/green ratio change
     "fur_tint_blue": Bound(-1.0, 1.0),  # log of the blue/green ratio change
     "skin_gain": Bound(0.1, 3.0, "log"),  # multiplies the skin colour
+    "variance_low": Bound(0.0, 0.8),  # table 4.1's per-hair variance is U[variance_low, 0.8] (thesis: 0)
     "ambient": Bound(0.0, 1.0),
     "diffuse": Bound(0.0, 1.0),
     "lambert": Bound(0.0, 1.0),
@@ -120,7 +121,7 @@ BOUNDS: dict[str, Bound] = {
 }
 NAMES: tuple[str, ...] = tuple(BOUNDS)
 FUR = ("density", "thickness", "curliness")
-NUISANCE = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "fur_tint_red", "fur_tint_blue", "skin_gain")
+NUISANCE = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "fur_tint_red", "fur_tint_blue", "skin_gain", "variance_low")
 LIGHTING = ("ambient", "diffuse", "lambert", "specular", "exponent", "light_polar", "light_azimuth")
 #: Parameters fitted by default for each ``what`` (minus those fixed).
 WHAT = {"fur": FUR + NUISANCE, "lighting": LIGHTING, "all": FUR + NUISANCE + LIGHTING}
@@ -131,6 +132,7 @@ _SCREEN_RANGES = {
     "fur_tint_red": (-0.2, 0.2),
     "fur_tint_blue": (-0.2, 0.2),
     "skin_gain": (0.6, 1.6),
+    "variance_low": (0.0, 0.7),
     "exponent": (10.0, 200.0),
 }
 #: The generator settings the fitter assumes by default: the thesis's, but with thin hairs
@@ -161,8 +163,9 @@ class _Base:
         return np.asarray([*self.fur_colour, *self.skin_colour, self.exposure], np.float32)
 
 
-def _defaults(view, weights: LightingWeights) -> np.ndarray:
-    """The full parameter vector at ``view`` and ``weights`` (fur parameters at 0.5)."""
+def _defaults(view, weights: LightingWeights, settings: GeneratorSettings) -> np.ndarray:
+    """The full parameter vector at ``view``, ``weights`` and the generator's ``settings``
+    (fur parameters at 0.5)."""
     polar, azimuth = _polar_azimuth(view.light_direction)
     values = {
         "density": 0.5,
@@ -176,6 +179,7 @@ def _defaults(view, weights: LightingWeights) -> np.ndarray:
         "fur_tint_red": 0.0,
         "fur_tint_blue": 0.0,
         "skin_gain": 1.0,
+        "variance_low": float(settings.variance_range[0]),
         "ambient": float(weights.ambient),
         "diffuse": float(weights.diffuse),
         "lambert": float(weights.lambert),
@@ -300,6 +304,20 @@ def _shell_maps(key, params: FurParams, settings: GeneratorSettings, placement):
     return _maps_with_rule((treedef, settings, placement is not None), fur, key, attempt)
 
 
+def with_variance_low(maps, low: Float[Array, ""], settings: GeneratorSettings):
+    """``maps`` drawn with ``settings.variance_range`` (l, h) as if drawn with (``low``, h).
+
+    Table 4.1's variance is l + (h − l)·u of one uniform u per hair, so the two draws are
+    affine images of each other, v ↦ low + (h − low)·(v − l)/(h − l); the fill's weighted
+    means and the renderer's bilinear sampling commute with it (their weights sum to 1).
+    The identity at ``low`` = l."""
+    l0, high = (float(v) for v in settings.variance_range)
+    if high == l0:
+        raise InvalidInput(f"settings.variance_range must not be empty, got {settings.variance_range}")
+    variance = low + (high - low) * ((maps.variance - l0) / (high - l0))
+    return eqx.tree_at(lambda m: m.variance, maps, variance)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Problem:
     """Everything static about a fit (hashable: one compilation per distinct problem).
@@ -371,11 +389,17 @@ class Problem:
         scenes = [scene(full, base, view, self.weights, own=own) for view in self.views]
         return scenes[0][0], [view for _, view, _ in scenes], scenes[0][2]
 
+    def settings_at(self, full) -> GeneratorSettings:
+        """The discrete generator's settings at ``full``: :attr:`settings` with table 4.1's
+        variance range starting at ``full``'s ``variance_low``."""
+        low = float(np.asarray(full)[NAMES.index("variance_low")])
+        return dataclasses.replace(self.settings, variance_range=(low, float(self.settings.variance_range[1])))
+
     def render(self, key, full, base, placement=None) -> Float[Array, "views h w 3"]:
         """The soft render of every view at ``full``/``base`` (one hair pool, ``key``;
         ``placement`` the collision outcome or ``None``), at the fit image's size."""
         params, views, weights = self.scenes(full, base)
-        maps = _shell_maps(key, params, self.settings, placement)
+        maps = with_variance_low(_shell_maps(key, params, self.settings, placement), full[NAMES.index("variance_low")], self.settings)
         return jnp.stack([_box_downsample(render_maps(maps, _supersampled(view, self.supersample), weights, self.bend), self.supersample) for view in views])
 
     def statistics(self, images: Float[Array, "views h w 3"]) -> Float[Array, "n"]:
@@ -629,6 +653,12 @@ class FitResult:
         return FurParams(**{name: float(np.clip(self.values[name], 0.0, 1.0)) for name in FUR})
 
     @property
+    def settings(self) -> GeneratorSettings:
+        """The generator settings at the fit (the fitted variance range): with
+        :attr:`params`, what ``generate_typeset`` needs to draw the fitted type set."""
+        return self.problem.settings_at(self.full)
+
+    @property
     def weights(self) -> LightingWeights:
         return self.problem.scenes(jnp.asarray(self.full), jnp.asarray(self.base.vector()))[2]
 
@@ -723,9 +753,9 @@ def _check_fixed(fixed: Mapping[str, object]) -> dict:
     return checked
 
 
-def _starting_point(image: np.ndarray, view: PatchView, weights: LightingWeights, fixed: dict, lighting: bool) -> tuple[np.ndarray, _Base]:
+def _starting_point(image: np.ndarray, view: PatchView, weights: LightingWeights, settings: GeneratorSettings, fixed: dict, lighting: bool) -> tuple[np.ndarray, _Base]:
     """The full parameter vector (defaults, then ``fixed``) and the base colours."""
-    full = _defaults(view, weights)
+    full = _defaults(view, weights, settings)
     for name, value in fixed.items():
         if name in BOUNDS:
             full[NAMES.index(name)] = value
@@ -959,7 +989,7 @@ def fit_photos(
         fit_images = np.stack([np.stack([downsample(image, shape) for image in crops[i]]) for i in members])  # (B, V, H, W, 3)
         # pixels_per_texel is fitted in fit-image pixels; the view's and fixed are in crop pixels.
         zoom = np.array([shape[1] / crops[i].shape[2] for i in members])
-        starting = [_starting_point(stack[0], problem.view, weights, fixed, lighting) for stack in fit_images]
+        starting = [_starting_point(stack[0], problem.view, weights, settings, fixed, lighting) for stack in fit_images]
         for (full, _), z in zip(starting, zoom):
             full[NAMES.index("pixels_per_texel")] *= z
         fulls = np.stack([full for full, _ in starting])
@@ -1302,7 +1332,8 @@ def _correction_context(correction: str):
 
 def gl_renders(problem: Problem, jobs: Sequence[tuple], base: np.ndarray, *, ctx=None) -> np.ndarray:
     """(jobs, views, H, W, 3): for each (key, full) of ``jobs`` the discrete type set
-    (``generate_typeset`` with that key, at the fur parameters of ``full``) drawn by
+    (``generate_typeset`` with that key, at the fur parameters and variance range of
+    ``full``, :meth:`Problem.settings_at`) drawn by
     ``render_patch_gl`` in every view at ``full``/``base``, at the problem's
     supersampling box-filtered to the fit size."""
     from ..model._generator import generate_typeset
@@ -1311,7 +1342,7 @@ def gl_renders(problem: Problem, jobs: Sequence[tuple], base: np.ndarray, *, ctx
     images = []
     for key, full in jobs:
         params, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
-        typeset = generate_typeset(key, FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR}), settings=problem.settings)
+        typeset = generate_typeset(key, FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR}), settings=problem.settings_at(full))
         weights = jax.tree_util.tree_map(np.asarray, weights)
         views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
         images.append([_box_downsample(jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
@@ -1411,7 +1442,7 @@ def soft_render(result: FitResult, height: int | None = None, width: int | None 
     problem = result.problem
     key = problem.pool_keys(result.key)[0]
     placement = jnp.asarray(result.placement[0]) if problem.collisions else None
-    maps = soft_shell_maps(key, result.params, settings=problem.settings, placement=placement)
+    maps = with_variance_low(soft_shell_maps(key, result.params, settings=problem.settings, placement=placement), result.values["variance_low"], problem.settings)
     weights = result.weights
     return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
 

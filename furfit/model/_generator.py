@@ -95,8 +95,17 @@ class Placement:
 
 def _jax_settings(settings: GeneratorSettings) -> GeneratorSettings:
     """The settings with the fields JAX never sees reset, so that e.g. ``fill`` or
-    ``thin_hairs`` do not cause a recompile."""
-    return dataclasses.replace(settings, fill=True, thin_hairs=False)
+    ``thin_hairs`` do not cause a recompile. The JAX draw's variance is table 4.1's
+    uniform itself (range [0, 1]); :func:`hair_variance` scales it to the settings' range
+    in numpy, so a fit that varies the range does not recompile either."""
+    return dataclasses.replace(settings, fill=True, thin_hairs=False, variance_range=(0.0, 1.0))
+
+
+def hair_variance(uniform: np.ndarray, variance_range: tuple[float, float]) -> np.ndarray:
+    """Table 4.1's per-hair variance U[low, high] from its uniform draw in [0, 1), as
+    ``sample_hairs`` computes it (float32: the same bytes)."""
+    low, high = variance_range
+    return np.float32(low) + np.float32(high - low) * np.asarray(uniform, np.float32)
 
 
 class _Kernels:
@@ -550,7 +559,7 @@ def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: Generat
     clock = time.perf_counter()
     values, centre, radius = kernels.paths(hairs, flat, kernels.shell_heights)
     position, qradius = _quantise(values["root"], centre, radius, settings)
-    variance = _byte(values["variance"])
+    variance = _byte(hair_variance(values["variance"], settings.variance_range))
     dominance_bytes = _byte(np.asarray(dominance(placement.requested, N, settings.dominance_range))[placed])
     timings["paths"] = time.perf_counter() - clock
 
