@@ -101,3 +101,20 @@ def test_screen_points_place_the_azimuth_on_a_side_and_starts_take_both():
     # Sides in turn, the side with the better best point first, then the rest by loss.
     np.testing.assert_array_equal(P._pick_starts(losses, np.array([0, 0, 0, 1, 1, 1]), 4), [4, 1, 3, 2])
     np.testing.assert_array_equal(P._pick_starts(losses, np.array([0, 1, 0, 0, 0, 0]), 4), [4, 1, 2, 3])
+
+
+def test_screen_points_hold_the_variance_low_and_search_the_rest():
+    """A free variance_low is held at its screen value in every point (its thesis value 0
+    is the bound, where the solver could not move it); the other free parameters are
+    searched as if it were not there."""
+    view = P.PatchView(height=32, width=32)
+    free = ("density", "comb_tilt", "variance_low", "fur_length")
+    held = P.Problem(shape=(32, 32), free=free, views=(view,))
+    searched = P.Problem(shape=(32, 32), free=("density", "comb_tilt", "fur_length"), views=(view,))
+    full = P._defaults(view, P.LightingWeights(), held.settings)
+    xs, _ = P._screen_points(held, 16, 3, full)
+    low = np.asarray(P.BOUNDS["variance_low"].to_value(jnp.asarray(xs[:, 2])))
+    np.testing.assert_allclose(low, P._SCREEN_HELD["variance_low"], rtol=1e-5)
+    others, _ = P._screen_points(searched, 16, 3, full)
+    np.testing.assert_array_equal(xs[:, [0, 1, 3]], others)
+    assert np.ptp(others, axis=0).min() > 0.5

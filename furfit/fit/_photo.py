@@ -132,9 +132,14 @@ _SCREEN_RANGES = {
     "fur_tint_red": (-0.2, 0.2),
     "fur_tint_blue": (-0.2, 0.2),
     "skin_gain": (0.6, 1.6),
-    "variance_low": (0.0, 0.7),
     "exponent": (10.0, 200.0),
 }
+#: Free parameters the screen does not search but holds, at a value the solver can move
+#: from: the hair-brightness range's low end, whose thesis value 0 is its bound (where
+#: the logistic's gradient vanishes). Searched too, it took a screen dimension and
+#: Levenberg–Marquardt's steps from the comb and density (``bench fit --nuisance``:
+#: direction right in 16 of 27 instead of 21).
+_SCREEN_HELD = {"variance_low": 0.1}
 #: The generator settings the fitter assumes by default: the thesis's, but with thin hairs
 #: kept (``thin_hairs``) — the thesis's generator draws no fur below thickness ≈ 0.3, so
 #: fine fur (and thickness in [0.2, 0.3]) could not be fitted at all.
@@ -836,7 +841,8 @@ def comb_azimuth_candidates(view: PatchView, comb_tilt: np.ndarray, fur_length: 
 def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *, stroke: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``count`` scrambled-Sobol points (free variables x) over the screen ranges, after
     the starting point itself (the defaults and any known values), and each point's
-    side (0 or 1).
+    side (0 or 1). Free parameters of :data:`_SCREEN_HELD` take their held value in
+    every point.
 
     With a ``stroke`` angle (the photo's, :func:`stroke_orientation`) and the comb
     azimuth free, each point's azimuth is not drawn but one of the two that make its
@@ -848,15 +854,19 @@ def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *,
     f = len(problem.free)
     if f == 0:
         return np.zeros((1, 0), np.float32), np.zeros(1, np.int64)
-    unit = qmc.Sobol(d=f, scramble=True, seed=seed).random_base2(math.ceil(math.log2(count)))[:count] if count else np.zeros((0, f))
+    searched = [name for name in problem.free if name not in _SCREEN_HELD]
+    unit = qmc.Sobol(d=len(searched), scramble=True, seed=seed).random_base2(math.ceil(math.log2(count)))[:count] if count and searched else np.zeros((count, len(searched)))
     values = np.empty((count + 1, f))
     for i, name in enumerate(problem.free):
-        bound = BOUNDS[name]
+        if name in _SCREEN_HELD:
+            values[:, i] = _SCREEN_HELD[name]
+            continue
+        bound, u = BOUNDS[name], unit[:, searched.index(name)]
         low, high = _SCREEN_RANGES.get(name, bound.screen_range())
         if bound.kind == "log":
-            values[1:, i] = np.exp(np.log(low) + (np.log(high) - np.log(low)) * unit[:, i])
+            values[1:, i] = np.exp(np.log(low) + (np.log(high) - np.log(low)) * u)
         else:
-            values[1:, i] = low + (high - low) * unit[:, i]
+            values[1:, i] = low + (high - low) * u
         values[0, i] = full[NAMES.index(name)]
     sides = np.zeros(count + 1, np.int64)
     if stroke is not None and "comb_azimuth" in problem.free:
@@ -866,7 +876,7 @@ def _screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *,
 
         candidates = comb_azimuth_candidates(problem.view, column("comb_tilt"), column("fur_length"), stroke)
         a = problem.free.index("comb_azimuth")
-        sides[1:] = unit[:, a] >= 0.5
+        sides[1:] = unit[:, searched.index("comb_azimuth")] >= 0.5
         values[:, a] = candidates[np.arange(count + 1), sides]
     xs = np.column_stack([BOUNDS[name].to_free(values[:, i]) for i, name in enumerate(problem.free)])
     return xs.astype(np.float32), sides
