@@ -140,3 +140,17 @@ def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, p
     assert code == 2 and "stopped by the test" in err
     assert seen == {"shells": 12, "size": _photo.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16}
     assert not (tmp_path / "out").exists()
+
+
+def test_bench_fit_help_names_every_knowable_nuisance_value(capsys):
+    """The CLI keeps jax out of its parser, so --known's help spells the names out: all of
+    furfit.fit._identify.NUISANCE_KNOWABLE, in its order."""
+    import re
+
+    from furfit.fit._identify import NUISANCE_KNOWABLE
+
+    code, out, _ = _run(["bench", "fit", "--help"], capsys)
+    assert code == 0
+    text = " ".join(out.split())
+    listed = re.search(r"fit the rest \(([^)]*)\)", text).group(1)
+    assert [name.strip() for name in listed.split(",")] == list(NUISANCE_KNOWABLE)

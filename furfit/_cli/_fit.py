@@ -84,10 +84,10 @@ def add_bench(bench_subparsers) -> None:
         "fitted loss over the seed-to-seed noise floor and the seconds per fit.",
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
-    parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours) instead of giving their true values")
+    parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours, hair brightness) instead of giving their true values")
     parser.add_argument(
         "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
-        help="with --nuisance: give these nuisance values their truth and fit the rest (comb_tilt, comb_azimuth, fur_length, pixels_per_texel, fur_colour, skin_colour)",
+        help="with --nuisance: give these nuisance values their truth and fit the rest (comb_tilt, comb_azimuth, fur_length, pixels_per_texel, variance_low, fur_colour, skin_colour)",
     )  # fmt: skip
     parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
     parser.add_argument(
