@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from furfit import InvalidInput
 from furfit.fit import _identify as I
 from furfit.model import FurParams, GeneratorSettings
 
@@ -40,11 +41,10 @@ def test_thin_hairs_hide_their_curl(thin, gl_ctx):
     assert thin["sd"]["curliness"] > 3 * thin["sd"]["thickness"]
 
 
-def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, monkeypatch):
-    """The measured curliness error: leave-one-out errors of the ridge regression on the
-    samples' statistics (reference: ridge_loo on the same samples, recomputed here), and
-    on fur of thickness 0.6 seen straight down (the bench's generator) it beats always
-    answering the mean."""
+@pytest.fixture
+def ridge_fits(monkeypatch):
+    """([(features, targets) of every ridge_loo call], the real ridge_loo): the calls
+    recorded while a test runs."""
     from furfit.fit import _regression
 
     fits = []
@@ -55,6 +55,15 @@ def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, monkeypatch
         return real(features, targets, **kwargs)
 
     monkeypatch.setattr(_regression, "ridge_loo", recording)
+    return fits, real
+
+
+def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, ridge_fits):
+    """The measured curliness error: leave-one-out errors of the ridge regression on the
+    samples' statistics (reference: ridge_loo on the same samples, recomputed here), and
+    on fur of thickness 0.6 seen straight down (the bench's generator) it beats always
+    answering the mean."""
+    fits, real = ridge_fits
     view = dataclasses.replace(I.TOP_VIEW, height=96, width=96, pixels_per_texel=0.75)
     measured = I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=40, ctx=gl_ctx)
     features, curl = fits[0]
@@ -65,11 +74,26 @@ def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, monkeypatch
     assert measured["mae"] < 0.8 * measured["prior_mae"]
 
 
+def test_curliness_regression_curve_fits_prefixes_of_a_shuffled_design(gl_ctx, ridge_fits):
+    """curve=(n, …): the regression on the first n samples alone, whose curliness strata
+    come in random order (a prefix covers the whole range); the full count is ``mae``."""
+    fits, real = ridge_fits
+    view = dataclasses.replace(I.TOP_VIEW, height=64, width=64, pixels_per_texel=0.75)
+    with pytest.raises(InvalidInput, match="curve"):
+        I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=12, curve=(20,), ctx=gl_ctx)
+    measured = I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=12, curve=(6, 12), ctx=gl_ctx)
+    (full, curl), (first, first_curl), (again, _) = fits
+    np.testing.assert_array_equal(first, full[:6])
+    np.testing.assert_array_equal(again, full)
+    np.testing.assert_array_equal(np.sort(np.floor((curl - 0.02) / 0.96 * 12)), np.arange(12))
+    assert not np.all(np.diff(curl) > 0)  # shuffled
+    assert measured["curve"][12] == pytest.approx(measured["mae"])
+    assert measured["curve"][6] == pytest.approx(np.abs(np.clip(real(first, first_curl).loo, 0, 1) - first_curl).mean())
+
+
 def test_bench_known_nuisance_values_are_checked_before_any_work(monkeypatch):
     """validate(known=...) names what it cannot give, and wants the nuisance fitted;
     both before a target is drawn (create_context would be the first work)."""
-    from furfit import InvalidInput
-
     monkeypatch.setattr("furfit.render.create_context", lambda *a, **k: pytest.fail("work started"))
     with pytest.raises(InvalidInput, match="scale not among the nuisance values"):
         I.validate(count=1, nuisance=True, known=("scale",))

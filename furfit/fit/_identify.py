@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -307,6 +307,7 @@ def curliness_regression_error(
     *,
     view: PatchView | tuple[PatchView, ...] = BENCH_VIEW,
     samples: int = 96,
+    curve: Sequence[int] = (),
     settings: GeneratorSettings = _photo.FIT_SETTINGS,
     ctx=None,
 ) -> dict:
@@ -316,7 +317,10 @@ def curliness_regression_error(
     around ``params``, curliness over [0.02, 0.98]), drawn by GL in ``view``
     (several views: stacked); the ridge regression of curliness on their statistics and
     its leave-one-out errors. Returns ``mae`` and ``rmse`` (leave-one-out) and, for
-    scale, ``prior_mae`` (always answering the samples' mean curliness).
+    scale, ``prior_mae`` (always answering the samples' mean curliness). With ``curve``
+    (sample counts ≤ ``samples``) the design's strata come in random order and
+    ``curve`` maps each count n to the leave-one-out MAE of the regression on the first
+    n samples alone: whether more samples would help.
 
     Unlike the Cramér–Rao bound of :func:`identifiability` (local, ±``step``, and only as
     good as its few seeds' noise estimate in hundreds of statistics) this is an error an
@@ -329,15 +333,25 @@ def curliness_regression_error(
     ctx = create_context() if ctx is None else ctx
     image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_statistics(image)))
     views = view if isinstance(view, tuple) else (view,)
-    design = _photo.curl_design(np.random.default_rng(REGRESSION_SEED), samples, float(params.density), float(params.thickness), shuffle=False)
+    curve = tuple(int(n) for n in curve)
+    if any(not 3 <= n <= samples for n in curve):
+        raise InvalidInput(f"curve: every sample count must be in [3, samples={samples}], got {curve}")
+    # A prefix of strata in order would cover only part of [0.02, 0.98]: shuffle for a curve.
+    design = _photo.curl_design(np.random.default_rng(REGRESSION_SEED), samples, float(params.density), float(params.thickness), shuffle=bool(curve))
     stats = []
     for i, fur in enumerate(design):
         typeset = generate_typeset(REGRESSION_SEED + i, FurParams(*map(float, fur)), settings=settings)
         stats.append(np.concatenate([np.asarray(image_stats(jnp.asarray(render_patch_gl(typeset, v, ctx=ctx)))) for v in views]))
-    curl = design[:, 2]
-    fit = ridge_loo(np.asarray(stats), curl)
-    errors = np.abs(np.clip(fit.loo, 0.0, 1.0) - curl)
-    return {"mae": float(errors.mean()), "rmse": float(np.sqrt(np.mean(errors**2))), "prior_mae": float(np.abs(curl - curl.mean()).mean()), "samples": samples}
+    curl, stats = design[:, 2], np.asarray(stats)
+
+    def loo_errors(n):
+        return np.abs(np.clip(ridge_loo(stats[:n], curl[:n]).loo, 0.0, 1.0) - curl[:n])
+
+    errors = loo_errors(samples)
+    out = {"mae": float(errors.mean()), "rmse": float(np.sqrt(np.mean(errors**2))), "prior_mae": float(np.abs(curl - curl.mean()).mean()), "samples": samples}
+    if curve:
+        out["curve"] = {n: float(loo_errors(n).mean()) for n in curve}
+    return out
 
 
 #: The views :func:`identifiability_table` compares: the bench's two, and each at four
