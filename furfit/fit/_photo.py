@@ -783,7 +783,8 @@ def _starting_point(image: np.ndarray, view: PatchView, weights: LightingWeights
 
 #: Below this coherence of an image's structure tensor (1: one stroke direction
 #: everywhere, 0: none) its strokes do not say which way the fur is combed: the bench's
-#: GL targets reach 0.16–0.60, the bundled chelsea crown (swirls) 0.08.
+#: GL targets reach 0.16–0.60; the bundled crops at the default fit size 0.06 (crown,
+#: swirls), 0.32 (forehead), 0.10 (grass).
 STROKE_COHERENCE = 0.15
 
 
