@@ -383,12 +383,28 @@ def test_a_curliness_regression_without_finite_samples_fails_clearly(fits):
         P.regress_curliness(problem, broken, jax.random.key(0), result.x, result.full, result.base.vector(), result.target, samples=8)
 
 
+def check_strokes(image, result):
+    """The result reports the stroke angle and coherence of ``image`` and whether they
+    placed the screen's comb azimuths (the comb is free)."""
+    angle, coherence = P.stroke_orientation(image)
+    assert result.strokes == {"angle": pytest.approx(angle), "coherence": pytest.approx(coherence), "placed_comb_azimuth": coherence >= P.STROKE_COHERENCE}
+    assert 0 <= result.strokes["angle"] < math.pi and "comb_azimuth" in result.free
+    assert result.as_dict()["strokes"] == result.strokes
+
+
 def test_results_report_the_photos_strokes(fits):
-    """Each result says the stroke angle and coherence of its fit image (the first view)
-    and whether they placed the screen's comb azimuths (here the comb is free)."""
+    """Each result says the strokes of its photo (the first view) and whether they placed
+    the screen's comb azimuths."""
     images, results = fits
     for image, result in zip(images, results):
-        angle, coherence = P.stroke_orientation(P.downsample(image, result.fit_shape))
-        assert result.strokes == {"angle": pytest.approx(angle), "coherence": pytest.approx(coherence), "placed_comb_azimuth": coherence >= P.STROKE_COHERENCE}
-        assert 0 <= result.strokes["angle"] < math.pi and "comb_azimuth" in result.free
-        assert result.as_dict()["strokes"] == result.strokes
+        check_strokes(image, result)
+
+
+def test_strokes_are_read_from_the_crop_at_full_size():
+    """A crop bigger than the fit size gives its strokes at its own size: downsampling
+    blurs them (the bundled grass: coherence 0.17 at 96 pixels, 0.10 at the fit's 64)."""
+    image = np.kron(soft_target(), np.ones((2, 2, 1)))  # 64 × 64, fitted at 32 × 32 (the shared compilation)
+    result = P.fit_photos([image], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)[0]
+    assert result.fit_shape == (32, 32)
+    check_strokes(image, result)
+    assert result.strokes["coherence"] != pytest.approx(P.stroke_orientation(P.downsample(image, (32, 32)))[1], rel=0.05)

@@ -783,8 +783,8 @@ def _starting_point(image: np.ndarray, view: PatchView, weights: LightingWeights
 
 #: Below this coherence of an image's structure tensor (1: one stroke direction
 #: everywhere, 0: none) its strokes do not say which way the fur is combed: the bench's
-#: GL targets reach 0.16–0.60; the bundled crops at the default fit size 0.06 (crown,
-#: swirls), 0.32 (forehead), 0.10 (grass).
+#: GL targets reach 0.16–0.60, the bundled crops 0.08 (crown, swirls), 0.39 (forehead),
+#: 0.17 (grass).
 STROKE_COHERENCE = 0.15
 
 
@@ -1008,8 +1008,9 @@ def fit_photos(
         base_vectors = np.stack([b.vector() for b in bases])
         targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
 
-        # The first view's strokes place the screen's comb azimuths (see _screen_points).
-        strokes = [stroke_orientation(stack[0]) for stack in fit_images]
+        # The first view's strokes place the screen's comb azimuths (see _screen_points),
+        # read at the crop's own size: downsampling to the fit size blurs them.
+        strokes = [stroke_orientation(crops[i][0]) for i in members]
         placing = ["comb_azimuth" in solver_free and coherence >= STROKE_COHERENCE for _, coherence in strokes]
         x0s, scales, whitens, screen_losses = _screen(
             problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors,
