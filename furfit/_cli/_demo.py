@@ -110,7 +110,7 @@ def run(args) -> dict:
     photo = None if args.photo is None else load_image(args.photo)
     ctx = create_context()
 
-    _step("fitting the fur photo (density, thickness, curliness, colour, scale, comb) …")
+    _step("fitting the fur photo (density, thickness, curliness, colour, hair brightness, scale, comb) …")
     clock = time.perf_counter()
     result = _fit(args.photo, args.seed)
     timings["fit"] = time.perf_counter() - clock
