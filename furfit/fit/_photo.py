@@ -891,7 +891,8 @@ def _pick_starts(losses: np.ndarray, sides: np.ndarray, starts: int) -> np.ndarr
     order = np.argsort(losses, kind="stable")
     by_side = sorted((list(order[sides[order] == side]) for side in np.unique(sides)), key=lambda ranked: losses[ranked[0]])
     turns = [ranked[rank] for rank in range(min(map(len, by_side))) for ranked in by_side]
-    rest = [i for i in order if i not in set(turns)]
+    taken = set(turns)
+    rest = [i for i in order if i not in taken]
     return np.asarray((turns + rest)[:starts])
 
 
