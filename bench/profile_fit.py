@@ -79,14 +79,14 @@ def jacobian_parts(result: _photo.FitResult, repeats: int = 5) -> dict:
     pool = problem.pool_keys(result.key)[0]
     x = jnp.asarray(result.x)
     params, views, weights = problem.scenes(problem.values(x, full), base)
-    maps = _photo._shell_maps(pool, params, problem.settings, None)
+    maps = _photo._shell_maps(pool, params, problem.settings, None, varying=problem.varying_fur)
 
     def draw_fixed_maps(x):
         _, views, weights = problem.scenes(problem.values(x, full), base)
         return _photo.render_maps(maps, _photo._supersampled(views[0], problem.supersample), weights, problem.bend)
 
     def maps_of(x):
-        return _photo._shell_maps(pool, problem.scenes(problem.values(x, full), base)[0], problem.settings, None)
+        return _photo._shell_maps(pool, problem.scenes(problem.values(x, full), base)[0], problem.settings, None, varying=problem.varying_fur)
 
     parts = {
         "residuals": lambda x: problem.residuals(x, args),

@@ -345,7 +345,8 @@ def test_variance_low_maps_soft_maps_onto_those_of_its_range():
 def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
     """_shell_maps' custom forward rule (one tangent per fur parameter) against plain
     forward and reverse mode through soft_shell_maps, under jit and vmap over tangents,
-    with every hair's first attempt and with the generator's collision outcome."""
+    with every hair's first attempt and with the generator's collision outcome; with only
+    some parameters varying, their columns and none for the rest."""
     from furfit.model import place_hairs
     from furfit.render._soft import soft_shell_maps
 
@@ -370,6 +371,11 @@ def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
     tangents = jnp.asarray([[1.0, 0.0, 0.0], [0.3, -0.2, 0.5]])
     pushed = jax.vmap(lambda t: jax.jvp(ruled, (v,), (t,))[1])(tangents)
     np.testing.assert_allclose(pushed, tangents @ expected.T, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+    # Only the solver's fur parameters varying: their columns, and none for the others.
+    varying = through(lambda p: P._shell_maps(key, p, TINY_SETTINGS, placement, varying=("density", "thickness")))
+    restricted = jax.jit(jax.jacfwd(varying))(v)
+    np.testing.assert_allclose(restricted[:, :2], expected[:, :2], rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+    assert np.all(restricted[:, 2] == 0.0) and np.any(expected[:, 2] != 0.0)
 
 
 def test_a_curliness_regression_without_finite_samples_fails_clearly(fits):

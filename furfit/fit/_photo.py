@@ -271,10 +271,11 @@ def _supersampled(view, factor: int):
 
 def _maps_of(static, fur, key, attempt):
     """soft_shell_maps of the fur parameters stacked in ``fur`` (``static`` = their
-    pytree structure, the generator settings, whether ``attempt`` is a placement)."""
+    pytree structure, the generator settings, whether ``attempt`` is a placement, the
+    indices of the parameters whose tangents the rule pushes)."""
     from ..render._soft import soft_shell_maps
 
-    treedef, settings, placed = static
+    treedef, settings, placed, _ = static
     params = jax.tree_util.tree_unflatten(treedef, list(fur))
     return soft_shell_maps(key, params, settings=settings, placement=attempt if placed else None)
 
@@ -287,26 +288,30 @@ def _maps_with_rule(static, fur, key, attempt):
 @_maps_with_rule.defjvp
 def _maps_jvp(static, primals, tangents):
     fur, key, attempt = primals
-    fur_dot = tangents[0]  # the key's and the placement's tangents are symbolic zeros
+    varying = np.asarray(static[3], np.int32)
+    fur_dot = tangents[0][varying]  # the key's and the placement's tangents are symbolic zeros
     maps, column = jax.linearize(lambda f: _maps_of(static, f, key, attempt), fur)
-    columns = jax.vmap(column)(jnp.eye(fur.shape[0], dtype=fur.dtype))
+    columns = jax.vmap(column)(jnp.eye(fur.shape[0], dtype=fur.dtype)[varying])
     return maps, jax.tree_util.tree_map(lambda c: jnp.tensordot(fur_dot, c, axes=1), columns)
 
 
-def _shell_maps(key, params: FurParams, settings: GeneratorSettings, placement):
+def _shell_maps(key, params: FurParams, settings: GeneratorSettings, placement, *, varying: tuple[str, ...] = FUR):
     """``soft_shell_maps`` with a forward-mode rule that pushes tangents through the maps
-    once per fur parameter (three), not once per tangent.
+    once per fur parameter named in ``varying`` (static), not once per tangent; the
+    tangents of the others are taken as zero (pass the solver's free fur parameters).
 
-    Why: the solver's Jacobian is forward mode with one tangent per free variable (nine
-    for a photo: the comb, length, scale and colours too), yet only the fur parameters
-    reach the maps, which cost most of a render. The rule computes the maps' three
-    columns from the primal alone — under the Jacobian's ``vmap`` they are not batched —
-    and contracts them with the incoming tangent (linear in it, so reverse mode still
-    transposes it)."""
+    Why: the solver's Jacobian is forward mode with one tangent per free variable (ten
+    for a photo: the comb, length, scale, colours and hair brightness too), yet only the
+    fur parameters reach the maps, which cost most of a render — and of those the solver
+    moves density and thickness only (curliness is regressed). The rule computes the
+    maps' columns from the primal alone — under the Jacobian's ``vmap`` they are not
+    batched — and contracts them with the incoming tangent (linear in it, so reverse
+    mode still transposes it)."""
     leaves, treedef = jax.tree_util.tree_flatten(params)
     fur = jnp.stack([jnp.asarray(leaf, jnp.float32) for leaf in leaves])
     attempt = jnp.zeros((settings.max_hairs,), jnp.int32) if placement is None else jnp.asarray(getattr(placement, "attempt", placement), jnp.int32)
-    return _maps_with_rule((treedef, settings, placement is not None), fur, key, attempt)
+    index = tuple(FUR.index(name) for name in varying)
+    return _maps_with_rule((treedef, settings, placement is not None, index), fur, key, attempt)
 
 
 def with_variance_low(maps, low: Float[Array, ""], settings: GeneratorSettings):
@@ -378,6 +383,13 @@ class Problem:
         """The first (for photos: the only) view."""
         return self.views[0]
 
+    @property
+    def varying_fur(self) -> tuple[str, ...]:
+        """The fur parameters the solver moves: the only ones whose derivatives the soft
+        maps carry (:func:`_shell_maps`), so :meth:`render` and everything built on it
+        are differentiable in the free entries of ``full`` only."""
+        return tuple(name for name in FUR if name in self.free)
+
     def free_index(self) -> np.ndarray:
         return np.array([NAMES.index(name) for name in self.free], dtype=np.int32)
 
@@ -404,7 +416,8 @@ class Problem:
         """The soft render of every view at ``full``/``base`` (one hair pool, ``key``;
         ``placement`` the collision outcome or ``None``), at the fit image's size."""
         params, views, weights = self.scenes(full, base)
-        maps = with_variance_low(_shell_maps(key, params, self.settings, placement), full[NAMES.index("variance_low")], self.settings)
+        maps = _shell_maps(key, params, self.settings, placement, varying=self.varying_fur)
+        maps = with_variance_low(maps, full[NAMES.index("variance_low")], self.settings)
         return jnp.stack([_box_downsample(render_maps(maps, _supersampled(view, self.supersample), weights, self.bend), self.supersample) for view in views])
 
     def statistics(self, images: Float[Array, "views h w 3"]) -> Float[Array, "n"]:
