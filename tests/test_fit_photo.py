@@ -252,24 +252,28 @@ def test_without_gl_the_gl_correction_says_what_to_do(monkeypatch):
         P.fit_photos([soft_target()], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
 
 
-def test_curliness_regression_draws_stratified_samples_around_the_fit(fits, monkeypatch):
-    """regress_curliness draws one discrete + GL sample per curliness stratum of
-    [0.02, 0.98], density and thickness within CURL_JITTER of the fit, everything else at
-    the fit; pools the previous round's samples; and answers the ridge regression of
-    curliness on their statistics, applied to the target (clipped to [0, 1])."""
+def test_curliness_regression_draws_stratified_samples_around_the_fit(fits):
+    """regress_curliness draws one sample per curliness stratum of [0.02, 0.98], density
+    and thickness within CURL_JITTER of the fit, everything else at the fit, each with its
+    own hair pool and that pool's collision outcome; pools the previous round's samples;
+    and answers the ridge regression of curliness on their statistics, applied to the
+    target (clipped to [0, 1])."""
     from furfit.fit._regression import ridge_loo
+    from furfit.model import place_hairs
 
     _, results = fits
     result = results[0]
-    problem, compiled = result.problem, P._compiled(result.problem)
+    problem, real = result.problem, P._compiled(result.problem)
     drawn = []
-    real = P.gl_renders
 
-    def recording(problem, jobs, base, **kwargs):
-        drawn.extend(np.array(full) for _, full in jobs)
-        return real(problem, jobs, base, **kwargs)
+    def recording(keys, fulls, base, placements):
+        drawn.extend(np.asarray(fulls))
+        for k, full, placement in zip(keys, np.asarray(fulls), np.asarray(placements)):
+            np.testing.assert_array_equal(placement, place_hairs(k, P.fur_at(full), settings=problem.settings).attempt)
+        assert len({tuple(np.asarray(jax.random.key_data(k)).ravel()) for k in keys}) == len(keys)
+        return real.samples(keys, fulls, base, placements)
 
-    monkeypatch.setattr(P, "gl_renders", recording)
+    compiled = real._replace(samples=recording)
     first, training = P.regress_curliness(problem, compiled, jax.random.key(3), result.x, result.full, result.base.vector(), result.target, samples=8)
     drawn, first_draws = [], np.asarray(drawn)
     point = np.asarray(problem.values(jnp.asarray(result.x), jnp.asarray(result.full)))
@@ -378,14 +382,34 @@ def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
     assert np.all(restricted[:, 2] == 0.0) and np.any(expected[:, 2] != 0.0)
 
 
+def test_regression_samples_are_soft_renders_with_their_own_pools(fits):
+    """The compiled regression samples (lax.map over keys, parameters and collision
+    outcomes) against the soft statistics of each sample computed alone, under jit."""
+    from furfit.model import place_hairs
+
+    _, results = fits
+    result = results[0]
+    problem, compiled = result.problem, P._compiled(result.problem)
+    fulls = np.repeat(np.asarray(result.full, np.float32)[None], 2, axis=0)
+    fulls[1, P.NAMES.index("curliness")] = 0.9
+    keys = jax.random.split(jax.random.key(5), 2)
+    placements = np.stack([place_hairs(k, P.fur_at(f), settings=problem.settings).attempt for k, f in zip(keys, fulls)])
+    base = jnp.asarray(result.base.vector())
+    batched = np.asarray(compiled.samples(keys, jnp.asarray(fulls), base, jnp.asarray(placements)))
+    one = jax.jit(lambda k, f, p: problem.statistics(problem.render(k, f, base, p)))
+    for i in range(2):
+        np.testing.assert_allclose(batched[i], one(keys[i], jnp.asarray(fulls[i]), jnp.asarray(placements[i])), rtol=1e-4, atol=1e-5)
+    assert not np.allclose(batched[0], batched[1])
+
+
 def test_a_curliness_regression_without_finite_samples_fails_clearly(fits):
     """Renders whose statistics are all non-finite give FitFailed naming the count, never
     a NaN curliness."""
     _, results = fits
     result = results[0]
     problem = result.problem
-    broken = P._compiled(problem)._replace(image_stats=lambda images: np.full((len(images), len(result.target)), np.nan))
-    with pytest.raises(FitFailed, match="only 0 of 8 discrete"):
+    broken = P._compiled(problem)._replace(samples=lambda keys, *_: np.full((len(keys), len(result.target)), np.nan))
+    with pytest.raises(FitFailed, match="only 0 of 8 samples"):
         P.regress_curliness(problem, broken, jax.random.key(0), result.x, result.full, result.base.vector(), result.target, samples=8)
 
 

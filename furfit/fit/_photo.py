@@ -456,9 +456,15 @@ class Problem:
         (``place_hairs``) for each pool's key at the parameters of ``full``."""
         from ..model._generator import place_hairs
 
-        v = dict(zip(NAMES, np.asarray(full, np.float64)))
-        params = FurParams(**{name: float(np.clip(v[name], 0.0, 1.0)) for name in FUR})
+        params = fur_at(full)
         return np.stack([place_hairs(k, params, settings=self.settings).attempt for k in self.pool_keys(key)]).astype(np.int32)
+
+
+def fur_at(full) -> FurParams:
+    """The fur parameters of the full vector ``full``, clipped to [0, 1] (concrete
+    floats: what the discrete generator takes)."""
+    v = dict(zip(NAMES, np.asarray(full, np.float64)))
+    return FurParams(**{name: float(np.clip(v[name], 0.0, 1.0)) for name in FUR})
 
 
 def statistic_names(problem: Problem) -> tuple[tuple[str, str], ...]:
@@ -480,6 +486,7 @@ class _Compiled(NamedTuple):
     refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (K, n), whiten (n, n)) -> values, losses, steps, codes
     residuals: Callable  # (x (f,), args) -> (n,)
     render: Callable  # (key, full, base, placement (M,) or None) -> (H, W, 3)
+    samples: Callable  # (keys (N,), fulls (N, p), base, placements (N, M)) -> (N, n), each its own pool
 
 
 @functools.lru_cache(maxsize=16)
@@ -510,6 +517,7 @@ def _compiled(problem: Problem) -> _Compiled:
         refine=jax.jit(refine),
         residuals=jax.jit(problem.residuals),
         render=jax.jit(problem.render),
+        samples=jax.jit(lambda keys, fulls, base, placements: jax.lax.map(lambda a: problem.statistics(problem.render(a[0], a[1], base, a[2])), (keys, fulls, placements))),
     )
 
 
@@ -1252,7 +1260,7 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
                 best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
                 summary, training[b] = regress_curliness(
                     problem, compiled, jax.random.fold_in(key, 7 + round_), x[b, best], fulls[b], base_vectors[b], targets[b],
-                    samples=opts.curl_samples, previous=training[b], around=regressions[b][-1]["curliness"] if regressions[b] else None, ctx=ctx,
+                    samples=opts.curl_samples, previous=training[b], around=regressions[b][-1]["curliness"] if regressions[b] else None,
                 )
                 regressions[b].append(summary)
                 fulls[b, NAMES.index("curliness")] = summary["curliness"]
@@ -1292,40 +1300,47 @@ def curl_design(rng: np.random.Generator, samples: int, density: float, thicknes
     return np.column_stack([np.clip(np.array([density, thickness]) + jitter, 0.0, 1.0), curl])
 
 
-def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, *, samples: int = 32, previous=None, around: float | None = None, ctx=None) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
-    """Curliness of ``target`` (statistics) by regression on discrete + GL samples drawn
-    around the solver's variables ``x``: ``samples`` type sets, each with its own hair
-    pool, drawn by :func:`curl_design` (``around``: an earlier round's answer), the rest
-    at the fit; their statistics regressed on
-    curliness by ridge (:func:`~furfit.fit._regression.ridge_loo`, penalty by
-    leave-one-out error), and the fit applied to the target, clipped to [0, 1].
-    ``previous`` — the (statistics, curliness) samples of earlier rounds — join the
-    training set. Returns (``curliness``, ``sd`` (the leave-one-out RMS error, an
-    estimate of this estimate's), ``penalty``, ``samples``, ``values`` and ``loo`` (each
-    sample's curliness and its leave-one-out prediction): JSON-able; the training set,
-    for the next round).
+def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray, full: np.ndarray, base: np.ndarray, target, *, samples: int = 32, previous=None, around: float | None = None) -> tuple[dict, tuple[np.ndarray, np.ndarray]]:
+    """Curliness of ``target`` (statistics) by regression on samples drawn around the
+    solver's variables ``x``: ``samples`` soft renders (:meth:`Problem.render`), each with
+    its own hair pool and that pool's collision outcome from the discrete generator
+    (``place_hairs``), drawn by :func:`curl_design` (``around``: an earlier round's
+    answer), the rest at the fit; their statistics regressed on curliness by ridge
+    (:func:`~furfit.fit._regression.ridge_loo`, penalty by leave-one-out error), and the
+    fit applied to the target, clipped to [0, 1]. ``previous`` — the (statistics,
+    curliness) samples of earlier rounds — join the training set. Returns
+    (``curliness``, ``sd`` (the leave-one-out RMS error, an estimate of this
+    estimate's), ``penalty``, ``samples``, ``values`` and ``loo`` (each sample's
+    curliness and its leave-one-out prediction): JSON-able; the training set, for the
+    next round).
 
     Why a regression and not the solver or a loss scan: the soft model's derivative in
     curliness follows its one hair pool — where its hairs happen to fall — as much as the
     texture, and a scan of the loss over curliness at fixed density and thickness was
     thrown off by their small errors and the noise of its few pools (docs/fitting.md
-    measures both). The regression uses only ensemble statistics of the pipeline the
-    targets come from, averages the noise of every sample, and is unbiased by
-    construction over the range it is trained on."""
+    measures both). The regression uses only ensemble statistics, averages the noise of
+    every sample, and is unbiased by construction over the range it is trained on. Why
+    soft samples: trained on them, the regression reads curliness off discrete + GL
+    images as well as one trained on discrete + GL samples (measured in docs/fitting.md;
+    the collision outcome matters, the soft model's remaining bias does not), at a
+    fraction of the cost."""
+    from ..model._generator import place_hairs
+
     index = {name: NAMES.index(name) for name in FUR}
     point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full)), np.float32)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
     design = curl_design(rng, samples, point[index["density"]], point[index["thickness"]], around=around)
     drawn = np.repeat(point[None], len(design), axis=0)
     drawn[:, [index[name] for name in FUR]] = design
-    jobs = [(jax.random.split(jax.random.fold_in(key, i), 1)[0], sample) for i, sample in enumerate(drawn)]
-    stats = np.asarray(compiled.image_stats(jnp.asarray(gl_renders(problem, jobs, base, ctx=ctx))))
+    keys = jax.random.split(key, len(design))
+    placements = np.stack([place_hairs(k, fur_at(sample), settings=problem.settings).attempt for k, sample in zip(keys, drawn)]).astype(np.int32)
+    stats = np.asarray(compiled.samples(keys, jnp.asarray(drawn), jnp.asarray(base), jnp.asarray(placements)))
     values = design[:, 2]
     if previous is not None:
         stats, values = np.concatenate([previous[0], stats]), np.concatenate([previous[1], values])
     finite = np.isfinite(stats).all(axis=1)
     if finite.sum() < 3:
-        raise FitFailed(f"curliness regression: only {int(finite.sum())} of {len(finite)} discrete + GL samples gave finite statistics")
+        raise FitFailed(f"curliness regression: only {int(finite.sum())} of {len(finite)} samples gave finite statistics")
     regression = ridge_loo(stats[finite], values[finite])
     curliness = float(np.clip(regression.predict(np.asarray(target, np.float64)), 0.0, 1.0))
     summary = {
@@ -1367,8 +1382,8 @@ def gl_renders(problem: Problem, jobs: Sequence[tuple], base: np.ndarray, *, ctx
 
     images = []
     for key, full in jobs:
-        params, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
-        typeset = generate_typeset(key, FurParams(**{name: float(np.clip(getattr(params, name), 0.0, 1.0)) for name in FUR}), settings=problem.settings_at(full))
+        _, views, weights = problem.scenes(jnp.asarray(full), jnp.asarray(base))
+        typeset = generate_typeset(key, fur_at(full), settings=problem.settings_at(full))
         weights = jax.tree_util.tree_map(np.asarray, weights)
         views = [jax.tree_util.tree_map(np.asarray, _supersampled(view, problem.supersample)) for view in views]
         images.append([_box_downsample(jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=problem.bend, ctx=ctx)), problem.supersample) for view in views])
