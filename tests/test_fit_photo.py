@@ -438,24 +438,3 @@ def test_strokes_are_read_from_the_crop_at_full_size():
     assert result.fit_shape == (32, 32)
     check_strokes(image, result)
     assert result.strokes["coherence"] != pytest.approx(P.stroke_orientation(P.downsample(image, (32, 32)))[1], rel=0.05)
-
-
-def test_secant_offset_matches_both_ends_of_the_step():
-    """SecantOffset (the rank-one correction): the constant at its point, constant − slope
-    one step back (direction = δ/|δ|²), linear in between; under jit and vmap; its
-    derivative in x (slope ⊗ direction) against a central difference."""
-    rng = np.random.default_rng(0)
-    constant, slope = (jnp.asarray(rng.normal(size=5), jnp.float32) for _ in range(2))
-    point, step = jnp.asarray([0.3, -0.2, 1.0], jnp.float32), jnp.asarray([0.1, 0.05, -0.2], jnp.float32)
-    offset = P.SecantOffset(constant, slope, step / jnp.dot(step, step), point)
-    at = jax.jit(lambda o, x: o.at(x))
-    np.testing.assert_allclose(at(offset, point), constant, rtol=1e-6)
-    np.testing.assert_allclose(at(offset, point - step), constant - slope, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(at(offset, point - 0.5 * step), constant - 0.5 * slope, rtol=1e-5, atol=1e-6)
-    batched = jax.vmap(at, in_axes=(None, 0))(offset, jnp.stack([point, point - step]))
-    np.testing.assert_allclose(batched[1], constant - slope, rtol=1e-5, atol=1e-6)
-    jacobian = jax.jacfwd(lambda x: offset.at(x))(point)
-    h = 1e-2
-    numeric = np.stack([(offset.at(point + h * e) - offset.at(point - h * e)) / (2 * h) for e in jnp.eye(3)], axis=1)
-    np.testing.assert_allclose(jacobian, numeric, rtol=1e-3, atol=1e-4)
-    np.testing.assert_allclose(jacobian, np.outer(slope, offset.direction), rtol=1e-6)

@@ -445,11 +445,8 @@ class Problem:
     def residuals(self, x, args) -> Float[Array, "n"]:
         """whiten · (smooth model + offset − target) / scale at free variables ``x``;
         ``args`` = (key, target, scales, full, base, offset, whiten) — ``whiten`` (n, n)
-        decorrelates the statistics' seed-to-seed noise (identity: none). ``offset`` is
-        a constant (n,) or a :class:`SecantOffset`, affine in ``x``."""
+        decorrelates the statistics' seed-to-seed noise (identity: none)."""
         key, target, scales, full, base, offset, whiten = args
-        if isinstance(offset, SecantOffset):
-            offset = offset.at(x)
         r = whiten @ ((self.model_statistics(key, self.values(x, full), base) + offset - target) / scales)
         # A non-finite render must not poison the solve: give it a large, flat residual.
         return jnp.where(jnp.isfinite(r), r, 1e3)
@@ -461,28 +458,6 @@ class Problem:
 
         params = fur_at(full)
         return np.stack([place_hairs(k, params, settings=self.settings).attempt for k in self.pool_keys(key)]).astype(np.int32)
-
-
-class SecantOffset(eqx.Module):
-    """The correction of the smooth model, affine in the solver's variables: ``constant``
-    at ``point`` plus ``slope`` times the step along ``direction`` (scaled so that the
-    last step has length 1: direction = δ/|δ|²).
-
-    Why: the constant offset makes the corrected model right at the round's start, but
-    its derivative is the smooth model's, and where the discrete + GL pipeline responds
-    less (or more) to a parameter than the smooth model does, each round gets only part
-    of the way (thin dense fur: density climbed ≈ 0.15 a round from a low start). The
-    slope is the pipeline's response along the last round's step minus the smooth
-    model's — a rank-one (Broyden) update — so the corrected model matches the pipeline
-    at both ends of that step."""
-
-    constant: Float[Array, "n"]
-    slope: Float[Array, "n"]
-    direction: Float[Array, "f"]
-    point: Float[Array, "f"]
-
-    def at(self, x: Float[Array, "f"]) -> Float[Array, "n"]:
-        return self.constant + self.slope * jnp.dot(self.direction, x - self.point)
 
 
 def fur_at(full) -> FurParams:
@@ -508,7 +483,7 @@ class _Compiled(NamedTuple):
     image_stats: Callable  # (B, H, W, 3) -> (B, n)
     screen: Callable  # (key, xs (N, f), full (p,), base (7,)) -> (N, n) smooth-model statistics
     placed: Callable  # (key, full, base, placements (pools, M)) -> (n,) statistics with collisions
-    refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (SecantOffset of K), whiten (n, n)) -> values, losses, steps, codes
+    refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (K, n), whiten (n, n)) -> values, losses, steps, codes
     residuals: Callable  # (x (f,), args) -> (n,)
     render: Callable  # (key, full, base, placement (M,) or None) -> (H, W, 3)
     samples: Callable  # (keys (N,), fulls (N, p), base, placements (N, M)) -> (N, n), each its own pool
@@ -1246,48 +1221,19 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
     steps = np.zeros((B, K), np.int64)
     codes = np.zeros((B, K), np.int64)
 
-    # The secant part of each start's offset (SecantOffset), from its last round's step;
-    # and the corrected and smooth statistics at the start of the round, to measure it.
-    slopes = np.zeros((B, K, n), np.float32)
-    directions = np.zeros_like(x, dtype=np.float32)
-    started = [[None] * K for _ in range(B)]
-
-    def both_models(b, k):
-        """(the corrected model's statistics, the smooth model's, placements) of start k of
-        photo b at x[b, k] and the current fulls."""
-        full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
-        placed = problem.placements(key, full)
-        base = jnp.asarray(base_vectors[b])
-        if correction == "gl":
-            corrected = np.mean(np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, full, base_vectors[b], ctx=ctx)))), axis=0)
-        else:
-            corrected = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placed)))
-        smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
-        return corrected, smooth, placed
-
     def correct(b, k):
         """Refresh the offset (and placements) of start k of photo b at x[b, k]."""
         if correction == "none" or not np.isfinite(x[b, k]).all():
             return
-        corrected, smooth, placements[b, k] = both_models(b, k)
+        full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
+        placements[b, k] = problem.placements(key, full)
+        base = jnp.asarray(base_vectors[b])
+        if correction == "gl":
+            corrected = np.mean(np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, full, base_vectors[b], ctx=ctx)))), axis=0)
+        else:
+            corrected = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placements[b, k])))
+        smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
         offsets[b, k] = corrected - smooth
-        started[b][k] = (x[b, k].copy(), corrected, smooth)
-
-    def measure_secant(b, k):
-        """The slope of start k of photo b along its last step, at the curliness it was
-        taken at (before the regression moves it): the pipeline's change minus the
-        smooth model's."""
-        if started[b][k] is None or not np.isfinite(x[b, k]).all():
-            return
-        point, corrected_before, smooth_before = started[b][k]
-        step = x[b, k] - point
-        length2 = float(step @ step)
-        if length2 < 1e-8:
-            slopes[b, k], directions[b, k] = 0.0, 0.0
-            return
-        corrected, smooth, _ = both_models(b, k)
-        slopes[b, k] = (corrected - corrected_before) - (smooth - smooth_before)
-        directions[b, k] = step / length2
 
     for round_ in range(opts.rounds):
         report(round_ + 1)
@@ -1297,9 +1243,8 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
         pending = []
         for b in range(B):
             device = devices[b % len(devices)]
-            offset = SecantOffset(*(jax.device_put(np.asarray(a, np.float32), device) for a in (offsets[b], slopes[b], directions[b], x[b])))
-            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b])]
-            pending.append(compiled.refine(args[0], key, *args[1:], offset, jax.device_put(np.asarray(whitens[b]), device)) if problem.free else None)
+            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
+            pending.append(compiled.refine(args[0], key, *args[1:]) if problem.free else None)
         round_losses = np.zeros((B, K))
         for b, out in enumerate(pending):
             if out is None:
@@ -1310,10 +1255,6 @@ def _refine(problem, compiled, opts, key, x0s, targets, scales, whitens, fulls, 
             x[b] = np.where(ok[:, None], x_new, x[b])
             codes[b] = code
             steps[b] += round_steps
-        if correction != "none" and round_ + 1 < opts.rounds:
-            for b in range(B):
-                for k in range(K):
-                    measure_secant(b, k)
         if regress:
             for b in range(B):
                 best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
