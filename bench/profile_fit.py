@@ -3,10 +3,11 @@ the seconds spent in each stage, then the parts of one solver Jacobian.
 
     python bench/profile_fit.py [--photo chelsea-crown] [--reps 3] [--json] [FIT OPTION=VALUE ...]
 
-Stages are the fitter's compiled steps (``screen``, ``refine``, ``image_stats``, …) and
-its discrete + GL work (``gl_renders``: the generator and GL; ``regress_curliness``
-includes its own ``gl_renders``), each timed to completion (``block_until_ready``), so
-the stages add up to about the wall time. The first repetition includes tracing and
+Stages are the fitter's compiled steps (``screen``, ``refine``, ``image_stats``,
+``samples``, …) and its discrete + GL work (``gl_renders``: the generator and GL, for
+the corrections), each timed to completion (``block_until_ready``); a stage that calls
+others (``_refine``, ``regress_curliness``: its ``samples`` and the collision outcomes)
+includes their time. The first repetition includes tracing and
 compilation (or loading the compilation cache). Fit options go to ``fit_photo``, e.g.
 ``curl_samples=16 starts=1``.
 """

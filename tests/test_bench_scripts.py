@@ -237,5 +237,21 @@ def test_profile_fit_times_stages_and_passes_results_through(monkeypatch):
     profile.instrument(timer)
     problem = _photo.Problem(shape=(16, 16), free=("density",), views=(_photo.PatchView(height=16, width=16),))
     steps = _photo._compiled(problem)
-    assert set(steps._fields) == {"image_stats", "screen", "placed", "refine", "residuals", "render"}
+    assert set(steps._fields) == {"image_stats", "screen", "placed", "refine", "residuals", "render", "samples"}
     assert steps.image_stats.__name__ == "timed"
+
+
+def test_curl_training_samples_compares_the_three_kinds_of_training(monkeypatch, capsys):
+    """bench/curl_training_samples.py, on tiny settings and views: one test error per kind
+    of training sample, each between 0 and 1, beside the leave-one-out and prior errors."""
+    from furfit.model import GeneratorSettings
+    from furfit.render import PatchView
+
+    script = _load("curl_training_samples")
+    monkeypatch.setattr(script, "SETTINGS", GeneratorSettings(size=64, max_hairs=150, shells=8, thin_hairs=True))
+    monkeypatch.setattr(script, "VIEWS", (PatchView(height=24, width=24, pixels_per_texel=0.4), PatchView(height=24, width=24, pixels_per_texel=0.4, view_elevation=0.0)))
+    assert script.main(["0.6", "0.6", "--samples", "6", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["trained_on"]) == {"gl", "soft", "soft without collisions"}
+    assert all(0.0 <= v <= 1.0 for v in out["trained_on"].values()) and 0.0 < out["prior_mae"] <= 0.5
+    assert out["samples"] == 6 and set(out["seconds_per_sample"]) == set(out["trained_on"])
