@@ -317,8 +317,9 @@ def curliness_regression_error(
     around ``params``, curliness over [0.02, 0.98]), drawn by GL in ``view``
     (several views: stacked); the ridge regression of curliness on their statistics and
     its leave-one-out errors. (The fitter trains on soft samples instead, which read
-    discrete + GL images as well: ``bench/curl_training_samples.py``.) Returns ``mae`` and ``rmse`` (leave-one-out) and, for
-    scale, ``prior_mae`` (always answering the samples' mean curliness). With ``curve``
+    discrete + GL images about as well: ``bench/curl_training_samples.py``.) Returns
+    ``mae`` and ``rmse`` (leave-one-out) and, for scale, ``prior_mae`` (always answering
+    the samples' mean curliness). With ``curve``
     (sample counts ≤ ``samples``) the design's strata come in random order and
     ``curve`` maps each count n to the leave-one-out MAE of the regression on the first
     n samples alone: whether more samples would help.

@@ -454,10 +454,16 @@ class Problem:
     def placements(self, key, full: np.ndarray) -> np.ndarray:
         """(pools, max_hairs) int32: the discrete generator's collision outcome
         (``place_hairs``) for each pool's key at the parameters of ``full``."""
-        from ..model._generator import place_hairs
+        keys = self.pool_keys(key)
+        return collision_outcomes(self.settings, keys, np.broadcast_to(np.asarray(full), (len(keys),) + np.shape(full)))
 
-        params = fur_at(full)
-        return np.stack([place_hairs(k, params, settings=self.settings).attempt for k in self.pool_keys(key)]).astype(np.int32)
+
+def collision_outcomes(settings: GeneratorSettings, keys, fulls: np.ndarray) -> np.ndarray:
+    """(N, max_hairs) int32: the discrete generator's collision outcome (``place_hairs``)
+    for each of ``keys`` at the fur parameters of the matching row of ``fulls``."""
+    from ..model._generator import place_hairs
+
+    return np.stack([place_hairs(k, fur_at(full), settings=settings).attempt for k, full in zip(keys, fulls)]).astype(np.int32)
 
 
 def fur_at(full) -> FurParams:
@@ -1324,8 +1330,6 @@ def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray,
     images as well as one trained on discrete + GL samples (measured in docs/fitting.md;
     the collision outcome matters, the soft model's remaining bias does not), at a
     fraction of the cost."""
-    from ..model._generator import place_hairs
-
     index = {name: NAMES.index(name) for name in FUR}
     point = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full)), np.float32)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
@@ -1333,7 +1337,7 @@ def regress_curliness(problem: Problem, compiled: _Compiled, key, x: np.ndarray,
     drawn = np.repeat(point[None], len(design), axis=0)
     drawn[:, [index[name] for name in FUR]] = design
     keys = jax.random.split(key, len(design))
-    placements = np.stack([place_hairs(k, fur_at(sample), settings=problem.settings).attempt for k, sample in zip(keys, drawn)]).astype(np.int32)
+    placements = collision_outcomes(problem.settings, keys, drawn)
     stats = np.asarray(compiled.samples(keys, jnp.asarray(drawn), jnp.asarray(base), jnp.asarray(placements)))
     values = design[:, 2]
     if previous is not None:
