@@ -42,13 +42,9 @@ image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_sta
 
 @jax.jit
 def soft_stats(key, fur, attempt):
+    """Statistics of the soft render in every view; ``attempt`` the collision outcome or
+    ``None`` (every hair's first attempt)."""
     maps = soft_shell_maps(key, FurParams(fur[0], fur[1], fur[2]), settings=SETTINGS, placement=attempt)
-    return jnp.concatenate([image_stats(render_patch_soft(maps, view)) for view in VIEWS])
-
-
-@jax.jit
-def smooth_stats(key, fur):
-    maps = soft_shell_maps(key, FurParams(fur[0], fur[1], fur[2]), settings=SETTINGS)
     return jnp.concatenate([image_stats(render_patch_soft(maps, view)) for view in VIEWS])
 
 
@@ -80,7 +76,7 @@ def main(argv=None) -> int:
     training["soft"] = np.asarray([np.asarray(soft_stats(k, jnp.asarray(fur, jnp.float32), jnp.asarray(place_hairs(k, FurParams(*map(float, fur)), settings=SETTINGS).attempt))) for k, fur in zip(keys, train)])
     seconds["soft"] = (time.perf_counter() - clock) / n
     clock = time.perf_counter()
-    training["soft without collisions"] = np.asarray([np.asarray(smooth_stats(k, jnp.asarray(fur, jnp.float32))) for k, fur in zip(keys, train)])
+    training["soft without collisions"] = np.asarray([np.asarray(soft_stats(k, jnp.asarray(fur, jnp.float32), None)) for k, fur in zip(keys, train)])
     seconds["soft without collisions"] = (time.perf_counter() - clock) / n
     truth = test[:, 2]
     out = {
