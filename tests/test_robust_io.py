@@ -99,10 +99,10 @@ def test_atomic_directory_replaces_whole_or_nothing(tmp_path):
         with _io.atomic_directory(target) as folder:
             (folder / "b.txt").write_text("2")
             raise KeyboardInterrupt
-    assert sorted(p.name for p in target.iterdir()) == ["a.txt"] and _leftovers(tmp_path) == []
+    assert sorted(p.name for p in target.iterdir()) == [_io.MARKER, "a.txt"] and _leftovers(tmp_path) == []
     with _io.atomic_directory(target) as folder:
         (folder / "c.txt").write_text("3")
-    assert sorted(p.name for p in target.iterdir()) == ["c.txt"] and _leftovers(tmp_path) == []
+    assert sorted(p.name for p in target.iterdir()) == [_io.MARKER, "c.txt"] and _leftovers(tmp_path) == []
     (tmp_path / "plain").write_text("x")
     with pytest.raises(furfit.InvalidInput, match="a file of that name exists"):
         with _io.atomic_directory(tmp_path / "plain"):

@@ -26,7 +26,8 @@ def add_parser(subparsers) -> None:
         description="Fit the bundled photo crop (or --photo), make the fitted type sets, prepare the bundled "
         "demo creature and open the viewer; without a display write a turntable GIF and a still PNG.",
     )
-    parser.add_argument("--out", type=Path, default=Path("furfit-demo"), metavar="DIR", help="folder for the results (default ./furfit-demo; replaced as a whole)")
+    parser.add_argument("--out", type=Path, default=Path("furfit-demo"), metavar="DIR", help="folder for the results (default ./furfit-demo): made new, or replaced as a whole if an earlier furfit run wrote it")
+    parser.add_argument("--force", action="store_true", help="replace --out even if it holds files furfit did not write (never '.', home, '/' or a folder containing the current one)")
     parser.add_argument("--photo", type=Path, help="fit this photo instead of the bundled crop")
     parser.add_argument("--seed", type=number(0, 2**31 - 1, int), default=0, help="seed of the fitter and of the type sets (default 0)")
     parser.add_argument("--frames", type=number(2, 720, int), default=48, help="turntable frames without a display (default 48)")
@@ -98,11 +99,12 @@ def run(args) -> dict:
 
     from .._display import display_problem
     from .._images import load_image
-    from .._io import atomic_directory, write_bytes_atomic, write_text_atomic
+    from .._io import atomic_directory, check_output_folder, write_bytes_atomic, write_text_atomic
     from ..model import demo_creature, generate_typeset, save_fo, save_typeset
     from ..render import ModelRenderer, create_context, render_patch_gl
     from ._render import _encode
 
+    check_output_folder(args.out, force=args.force)  # before anything slow
     start = time.perf_counter()
     timings: dict[str, float] = {}
     no_window = args.no_window or display_problem() is not None
@@ -127,7 +129,7 @@ def run(args) -> dict:
     renderer = ModelRenderer(ctx, model, typesets, wind=(0.4, 0.0, 0.2))
     renderer.exposure = float(result.values.get("exposure", 1.0))
     written = {}
-    with atomic_directory(args.out) as folder:
+    with atomic_directory(args.out, force=args.force) as folder:
         write_text_atomic(folder / "fitted.json", json.dumps(result.as_dict(), indent=2, default=float))
         for name, typeset in zip(("fitted.fts", "tail.fts", "ears.fts"), typesets):
             save_typeset(typeset, folder / name)

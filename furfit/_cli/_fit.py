@@ -73,7 +73,8 @@ def add_parser(subparsers) -> None:
         help="shells of the fitted fur (default the thesis's 16; long combed-over fur needs more, e.g. 64, to be drawn as strokes, at a proportional cost)",
     )  # fmt: skip
     _add_fit_options(parser)
-    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR", help="folder to write (replaced atomically)")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUTDIR", help="folder to write: made new, or replaced as a whole if an earlier furfit run wrote it")
+    parser.add_argument("--force", action="store_true", help="replace OUTDIR even if it holds files furfit did not write (never '.', home, '/' or a folder containing the current one)")
 
 
 def add_bench(bench_subparsers) -> None:
@@ -154,17 +155,17 @@ def _folder_names(paths: list[Path]) -> list[str]:
 
 
 def run(args) -> dict:
+    from .._io import atomic_directory, check_output_folder, check_readable
+
+    check_output_folder(args.output, force=args.force)  # before anything slow
     import jax
 
     from .._images import load_image
-    from .._io import atomic_directory, check_readable
     from ..fit import _photo
     from ..render import create_context
 
     paths = _photo_paths(args.photos)
     enable_compilation_cache()
-    if args.output.exists() and not args.output.is_dir():
-        raise InvalidInput(f"cannot write folder {args.output}: a file of that name exists")
     # Every input is read and checked before any fitting, and GL before any writing.
     crops = [_photo.crop_image(load_image(check_readable(path, what="photo"), min_size=16), args.crop) for path in paths]
     fixed = dict(args.fix)
@@ -179,7 +180,7 @@ def run(args) -> dict:
         settings = _photo.FIT_SETTINGS if args.shells is None else dataclasses.replace(_photo.FIT_SETTINGS, shells=args.shells)
         results = _photo.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
         bar.set_postfix_str("writing")
-        with atomic_directory(args.output) as folder:
+        with atomic_directory(args.output, force=args.force) as folder:
             names = _folder_names(paths)
             summaries = []
             for path, crop, result, name in zip(paths, crops, results, names):
