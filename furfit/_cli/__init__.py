@@ -18,8 +18,14 @@ import os
 import sys
 from pathlib import Path
 
-from .._io import terminate_raises
+from .. import __version__
+from .._io import _signals_held, terminate_raises
 from ._common import EXIT_USER, FurfitArgumentParser, interrupted, run_command
+
+#: Imported with SIGINT/SIGTERM/SIGHUP held back before a command runs: a signal landing
+#: while an extension module initialises (jaxlib, moderngl) crashes the interpreter
+#: (ImportError, SIGSEGV, SIGABRT) instead of stopping it; held, it is honoured just after.
+HEAVY_IMPORTS = ("numpy", "jax", "jax.numpy", "moderngl", "PIL.Image", "trimesh")
 
 #: (subcommand, module) in the order ``furfit --help`` lists them.
 COMMANDS = (
@@ -41,6 +47,7 @@ def build_parser() -> FurfitArgumentParser:
         description="Fit shells-and-fins fur to photos and view it in real time.",
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
+    parser.add_argument("--version", action="version", version=f"furfit {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=FurfitArgumentParser)
     for name, module_name in COMMANDS:
         try:
@@ -80,20 +87,28 @@ def _enable_compile_cache() -> None:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 
+def _import_heavy() -> None:
+    for name in HEAVY_IMPORTS:
+        with contextlib.suppress(ImportError):  # an optional one missing fails later, clearly
+            importlib.import_module(name)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the process exit code (also for argparse errors and
     ``--help``, which do not raise ``SystemExit`` here, so that tests can call it)."""
     _enable_compile_cache()
     with terminate_raises():
         try:
-            parser = build_parser()
-            try:
-                args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-            except SystemExit as exit_:
-                return exit_.code if isinstance(exit_.code, int) else EXIT_USER
-            if getattr(args, "run", None) is None:
-                parser.print_help()
-                return EXIT_USER
+            with _signals_held():  # a held signal is delivered on release, inside the try
+                parser = build_parser()
+                try:
+                    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+                except SystemExit as exit_:
+                    return exit_.code if isinstance(exit_.code, int) else EXIT_USER
+                if getattr(args, "run", None) is None:
+                    parser.print_help()
+                    return EXIT_USER
+                _import_heavy()
             with _library_logging(getattr(args, "debug", False)):
                 return run_command(args)
         except KeyboardInterrupt as error:  # while importing or parsing, before any output
