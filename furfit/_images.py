@@ -155,6 +155,57 @@ def load_image(
     return _to_rgb(data, background)
 
 
+#: Output formats by file extension (:func:`image_format`).
+FORMATS = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".webp": "WEBP"}
+
+
+def image_format(path: str | os.PathLike) -> str:
+    """Pillow's format name for writing ``path``, from its extension (:data:`FORMATS`);
+    :class:`~furfit.InvalidInput` naming the file for any other extension."""
+    suffix = os.path.splitext(os.fsdecode(path))[1].lower()
+    if suffix not in FORMATS:
+        raise InvalidInput(f"cannot write image {os.fsdecode(path)}: the format follows the extension, which must be {', '.join(FORMATS)} (got {suffix or 'none'})")
+    return FORMATS[suffix]
+
+
+def _as_uint8(image) -> np.ndarray:
+    """(H, W), (H, W, 3) or (H, W, 4) uint8 from uint8 or floats in [0, 1] (clipped)."""
+    data = np.asarray(image)
+    if data.ndim == 3 and data.shape[-1] == 1:
+        data = data[..., 0]
+    if not (data.ndim == 2 or (data.ndim == 3 and data.shape[-1] in (3, 4))) or 0 in data.shape:
+        raise InvalidInput(f"image must have shape (H, W), (H, W, 3) or (H, W, 4), got {data.shape}")
+    if data.dtype == np.uint8:
+        return data
+    if np.issubdtype(data.dtype, np.floating) or data.dtype == np.bool_:
+        data = data.astype(np.float32)
+        if not np.isfinite(data).all():
+            raise InvalidInput("image contains NaN or infinite values")
+        return np.round(np.clip(data, 0.0, 1.0) * 255.0).astype(np.uint8)
+    raise InvalidInput(f"image must be uint8 or floating point, got {data.dtype}")
+
+
+def encode_image(image, *, format: str = "PNG", what: str = "image") -> bytes:
+    """``image`` (as :func:`save_png` takes it) encoded as ``format`` ("PNG", "JPEG",
+    "WEBP"; JPEG drops alpha, quality 95). ``what`` names it in a size error."""
+    from PIL import Image
+
+    pixels = _as_uint8(image)
+    check_limit("image_pixels", pixels.shape[0] * pixels.shape[1], what=what)
+    picture = Image.fromarray(np.ascontiguousarray(pixels))
+    if format == "JPEG" and picture.mode == "RGBA":
+        picture = picture.convert("RGB")
+    buffer = io.BytesIO()
+    picture.save(buffer, format=format, **({"quality": 95} if format in ("JPEG", "WEBP") else {}))
+    return buffer.getvalue()
+
+
+def save_image(path: str | os.PathLike, image) -> None:
+    """Write ``image`` to ``path`` atomically in the format its extension names
+    (:func:`image_format`: PNG, JPEG or WebP)."""
+    write_bytes_atomic(path, encode_image(image, format=image_format(path), what=f"image for {path}"))
+
+
 def save_png(path: str | os.PathLike, image) -> None:
     """Write ``image`` to ``path`` as an 8-bit PNG, atomically (``furfit._io``).
 
@@ -162,23 +213,4 @@ def save_png(path: str | os.PathLike, image) -> None:
     [0, 1] (clipped, rounded to 1/255). NaN or infinite values raise
     :class:`~furfit.InvalidInput`, as do other shapes and dtypes.
     """
-    from PIL import Image
-
-    data = np.asarray(image)
-    if data.ndim == 3 and data.shape[-1] == 1:
-        data = data[..., 0]
-    if not (data.ndim == 2 or (data.ndim == 3 and data.shape[-1] in (3, 4))) or 0 in data.shape:
-        raise InvalidInput(f"image must have shape (H, W), (H, W, 3) or (H, W, 4), got {data.shape}")
-    if data.dtype == np.uint8:
-        pixels = data
-    elif np.issubdtype(data.dtype, np.floating) or data.dtype == np.bool_:
-        data = data.astype(np.float32)
-        if not np.isfinite(data).all():
-            raise InvalidInput("image contains NaN or infinite values")
-        pixels = np.round(np.clip(data, 0.0, 1.0) * 255.0).astype(np.uint8)
-    else:
-        raise InvalidInput(f"image must be uint8 or floating point, got {data.dtype}")
-    check_limit("image_pixels", pixels.shape[0] * pixels.shape[1], what=f"image for {path}")
-    buffer = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(pixels)).save(buffer, format="PNG")
-    write_bytes_atomic(path, buffer.getvalue())
+    write_bytes_atomic(path, encode_image(image, what=f"image for {path}"))

@@ -222,7 +222,10 @@ def _write_failed(target: Path, error: OSError) -> WriteFailed:
     return WriteFailed(f"cannot write {target}: {error.strerror or error}; the previous file, if any, is unchanged")
 
 
-def _check_parent(path: Path) -> None:
+def check_output_file(path: str | os.PathLike) -> Path:
+    """``path`` as a ``Path`` if a file can be written there: :class:`InvalidInput` for a
+    missing, non-folder or unwritable folder, a folder at ``path`` or an over-long name."""
+    path = Path(path)
     check_path_length(path, what="output")
     parent = path.parent
     if not parent.exists():
@@ -233,6 +236,7 @@ def _check_parent(path: Path) -> None:
         raise InvalidInput(f"cannot write {path}: folder {parent} is not writable")
     if path.is_dir():
         raise InvalidInput(f"cannot write {path}: it is a folder")
+    return path
 
 
 @contextlib.contextmanager
@@ -247,7 +251,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     if mode not in ("wb", "w"):
         raise ValueError(f"mode must be 'wb' or 'w', got {mode!r}")
     target = Path(path)
-    _check_parent(target)
+    check_output_file(target)
     remove_stale_temporaries(target)
     file_mode = _new_file_mode(target)
     tmp_name = None
@@ -440,7 +444,7 @@ def write_files_atomic(files: dict) -> None:
     if len({os.path.abspath(t) for t in targets}) != len(targets):
         raise ValueError("write_files_atomic: two entries name the same file")
     for target in targets:
-        _check_parent(target)
+        check_output_file(target)
         remove_stale_temporaries(target)
     staged: list[str] = []
     backups: dict[Path, str] = {}

@@ -182,3 +182,49 @@ def test_prepare_keeps_a_textured_mesh_skin(capsys, tmp_path):
     assert result["skin_texture"] == "box_skin.png"
     model = load_fo(tmp_path / "box.fo")
     np.testing.assert_array_equal(model.skin_image, pixels)
+
+
+def _fsync_fails_on(monkeypatch, name_part):
+    """os.fsync raises ENOSPC ("disk full") while the staged file whose name holds
+    ``name_part`` is written."""
+    import errno
+    import os
+
+    from furfit import _io
+
+    real = os.fsync
+
+    def fsync(fd):
+        if name_part in os.readlink(f"/proc/self/fd/{fd}"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd)
+
+    monkeypatch.setattr(_io.os, "fsync", fsync)
+
+
+@pytest.mark.parametrize("failing", [".m.fo.", ".m_skin.png."], ids=["fo", "skin"])
+def test_prepare_skin_and_fo_are_committed_together(capsys, tmp_path, monkeypatch, failing):
+    """A full disk while either file of a textured mesh is staged: both old files stay."""
+    from PIL import Image
+
+    mesh = trimesh.creation.box()
+    mesh.visual = trimesh.visual.TextureVisuals(uv=np.random.default_rng(0).random((len(mesh.vertices), 2)), image=Image.new("RGB", (8, 8), (200, 10, 10)))
+    mesh.export(tmp_path / "m.glb")
+    (tmp_path / "m.fo").write_text("old fo")
+    (tmp_path / "m_skin.png").write_bytes(b"old skin")
+    _fsync_fails_on(monkeypatch, failing)
+    assert main(["prepare", str(tmp_path / "m.glb"), "-o", str(tmp_path / "m.fo")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert (tmp_path / "m.fo").read_text() == "old fo" and (tmp_path / "m_skin.png").read_bytes() == b"old skin"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.fo", "m.glb", "m_skin.png"]
+
+
+def test_prepare_creature_into_a_folder_or_full_disk_leaves_no_skin(capsys, tmp_path, monkeypatch):
+    (tmp_path / "x.fo").mkdir()
+    assert main(["prepare", "--creature", "-o", str(tmp_path / "x.fo")]) == 2
+    assert "it is a folder" in capsys.readouterr().err
+    _fsync_fails_on(monkeypatch, ".c.fo.")
+    assert main(["prepare", "--creature", "-o", str(tmp_path / "c.fo")]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.fo"]

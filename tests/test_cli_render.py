@@ -150,3 +150,45 @@ def test_bench_viewer_rows(monkeypatch, capsys):
     assert row["fps"] > 0 and row["floor_fps"] > 0 and row["types"] == 3 and row["lighting"] == "vertex"
     assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--per-pixel", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["rows"][0]["lighting"] == "pixel"
+
+
+@pytest.mark.parametrize("suffix, fmt", [(".png", "PNG"), (".jpg", "JPEG"), (".JPEG", "JPEG"), (".webp", "WEBP")])
+def test_render_output_format_follows_the_extension(fake_fts, tmp_path, suffix, fmt):
+    out = tmp_path / f"patch{suffix}"
+    assert cli(["render", "--patch", str(fake_fts), "--size", "16", "-o", str(out)]) == 0
+    with Image.open(out) as image:
+        assert image.format == fmt and image.size == (16, 16)
+
+
+@pytest.mark.parametrize("name", ["patch.bmp", "patch", "patch.png.txt"])
+def test_render_refuses_unknown_extensions_first(fake_fts, tmp_path, capsys, monkeypatch, name):
+    monkeypatch.setattr(_render, "_patch_view", lambda args: pytest.fail("checked before any work"))
+    assert cli(["render", "--patch", str(fake_fts), "-o", str(tmp_path / name)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the format follows the extension" in err and name in err
+    assert list(p.name for p in tmp_path.iterdir()) == ["a.fts"]
+
+
+def test_render_png_and_gif_are_committed_together(fake_model, fake_fts, tmp_path, capsys, monkeypatch):
+    """Ctrl-C while the GIF is encoded (issue 21): the old PNG and GIF both stay."""
+    out, gif = tmp_path / "m.png", tmp_path / "m.gif"
+    out.write_bytes(b"old png")
+    gif.write_bytes(b"old gif")
+    encode = _render._encode
+
+    def interrupted_gif(images, **kwargs):
+        if kwargs.get("gif"):
+            raise KeyboardInterrupt
+        return encode(images, **kwargs)
+
+    monkeypatch.setattr(_render, "_encode", interrupted_gif)
+    assert cli(["render", str(fake_model), "--types", str(fake_fts), "--size", "32x24", "--frames", "2", "--gif", str(gif), "-o", str(out)]) == 130
+    assert out.read_bytes() == b"old png" and gif.read_bytes() == b"old gif"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.fts", "m.fo", "m.gif", "m.png"]
+
+
+@pytest.mark.parametrize("camera", ["0,0,1e300", "0,0,10001", "0,0,-1"])
+def test_render_camera_distance_out_of_range_is_one_line(fake_model, fake_fts, tmp_path, capsys, camera):
+    assert cli(["render", str(fake_model), "--types", str(fake_fts), "--size", "16", "--camera", camera, "-o", str(tmp_path / "m.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--camera distance must be in (0, 10000]" in err

@@ -168,3 +168,89 @@ def test_concurrent_atomic_directory_takes_turns(tmp_path):
     assert [child.returncode for child in children] == [0, 0], errors
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
     assert sorted(p.name for p in target.iterdir()) == [_io.MARKER, "n.txt"]
+
+
+# --- companion files: all or nothing -----------------------------------------------------
+
+
+def test_write_files_atomic_writes_all(tmp_path):
+    _io.write_files_atomic({tmp_path / "a.fo": "text", tmp_path / "a_skin.png": b"\x89PNG"})
+    assert (tmp_path / "a.fo").read_text() == "text" and (tmp_path / "a_skin.png").read_bytes() == b"\x89PNG"
+    assert _leftovers(tmp_path) == []
+
+
+def test_write_files_atomic_restores_when_a_rename_fails(tmp_path, monkeypatch):
+    """The second rename fails: the first target gets its previous file back, the
+    second never had one and stays absent."""
+    (tmp_path / "a").write_text("old a")
+    real = os.replace
+    calls = []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise OSError(errno.EIO, "Input/output error")
+        return real(src, dst)
+
+    monkeypatch.setattr(_io.os, "replace", replace)
+    with pytest.raises(furfit.WriteFailed, match="Input/output error"):
+        _io.write_files_atomic({tmp_path / "a": "new a", tmp_path / "b": "new b"})
+    assert (tmp_path / "a").read_text() == "old a" and not (tmp_path / "b").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a"]
+
+
+def test_write_files_atomic_checks_every_target_first(tmp_path):
+    with pytest.raises(furfit.InvalidInput, match="does not exist"):
+        _io.write_files_atomic({tmp_path / "a": "1", tmp_path / "missing" / "b": "2"})
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- hidden temporaries: short enough, and a killed run's are cleaned --------------------
+
+
+def test_longest_legal_name_is_written(tmp_path):
+    for name in ("n" * 255, "é" * 127 + "x"):  # 255 bytes, ASCII and UTF-8
+        _io.write_bytes_atomic(tmp_path / name, b"x")
+        assert (tmp_path / name).read_bytes() == b"x"
+        with _io.atomic_directory(tmp_path / (name[:-1] + "d")) as folder:
+            (folder / "f").write_text("1")
+    assert _leftovers(tmp_path) == []
+
+
+def test_over_long_names_are_invalid_input(tmp_path):
+    with pytest.raises(furfit.InvalidInput, match="256 bytes long"):
+        _io.write_bytes_atomic(tmp_path / ("n" * 256), b"x")
+    with pytest.raises(furfit.InvalidInput, match="256 bytes long"):
+        _io.read_bytes(tmp_path / ("n" * 256))
+    with pytest.raises(furfit.InvalidInput, match="more than the 4,096"):
+        _io.read_bytes("/".join(["d" * 100] * 50))
+
+
+KILLED = textwrap.dedent(
+    """
+    import os, sys
+    from furfit import _io
+    with _io.atomic_write(sys.argv[1]) as handle:
+        handle.write(b"half")
+        os.kill(os.getpid(), 9)
+    """
+)
+
+
+def test_a_killed_runs_temporaries_are_removed_by_a_later_write(tmp_path):
+    target = tmp_path / "out.png"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    assert subprocess.run([sys.executable, "-c", KILLED, str(target)], env=env).returncode == -9
+    (stale,) = _leftovers(tmp_path)
+    old = tmp_path / ".out.png.abcd1234.part"  # an older furfit's: no pid recorded
+    old.write_bytes(b"x")
+    _io.write_bytes_atomic(target, b"new")  # too recent: kept
+    assert _leftovers(tmp_path) == sorted([stale, old.name])
+    hour_ago = time.time() - 3600
+    for name in (stale, old.name):
+        os.utime(tmp_path / name, (hour_ago, hour_ago))
+    live = tmp_path / f".out.png.abcdefgh.{os.getppid()}.part"  # a running process's: kept
+    live.write_bytes(b"busy")
+    os.utime(live, (hour_ago, hour_ago))
+    _io.write_bytes_atomic(target, b"newer")
+    assert _leftovers(tmp_path) == [live.name] and target.read_bytes() == b"newer"

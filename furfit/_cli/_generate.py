@@ -78,11 +78,11 @@ def _params(args):
 
 
 def _check_output(path: Path) -> None:
-    from .._io import _check_parent
+    from .._io import check_output_file
 
     if path.suffix.lower() != ".fts":
         raise InvalidInput(f"output {path} must end in .fts")
-    _check_parent(path)
+    check_output_file(path)
 
 
 def run(args) -> dict:

@@ -62,19 +62,22 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--no-fins", action="store_true", help="model: leave out the fins")
     parser.add_argument("--per-pixel", action="store_true", help="model: per-pixel lighting from the type sets' normal maps (default: lit per vertex, as the thesis's listing; a patch is always per pixel)")
     parser.add_argument("--exposure", type=number(0.0, 100.0), default=1.0, help="model: multiply the rendered light (default 1)")
-    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the PNG to write")
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the still to write; the format follows the extension: .png, .jpg/.jpeg or .webp")
 
 
-def _encode(images, *, fps: float = 30.0, gif: bool = False) -> bytes:
+def _encode(images, *, fps: float = 30.0, gif: bool = False, format: str = "PNG") -> bytes:
+    """The first of ``images`` as a ``format`` still ("PNG", "JPEG", "WEBP"), or with
+    ``gif`` all of them as an animated GIF at ``fps``."""
     import numpy as np
     from PIL import Image
 
+    from .._images import encode_image
+
+    if not gif:
+        return encode_image(images[0], format=format)
     frames = [Image.fromarray(np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)) for image in images]
     buffer = io.BytesIO()
-    if gif:
-        frames[0].save(buffer, format="GIF", save_all=True, append_images=frames[1:], duration=round(1000.0 / fps), loop=0)
-    else:
-        frames[0].save(buffer, format="PNG")
+    frames[0].save(buffer, format="GIF", save_all=True, append_images=frames[1:], duration=round(1000.0 / fps), loop=0)
     return buffer.getvalue()
 
 
@@ -145,6 +148,7 @@ def _soft_patch(typeset, view):
 
 
 def _run_patch(args) -> dict:
+    from .._images import image_format
     from .._io import write_bytes_atomic
 
     for name in ("model", "types", "camera", "gif", "no_fins"):
@@ -164,7 +168,7 @@ def _run_patch(args) -> dict:
         ctx = create_context()
         image, renderer = render_patch_gl(typeset, view, ctx=ctx), ctx.info["GL_RENDERER"]
     seconds = time.perf_counter() - start
-    write_bytes_atomic(args.output, _encode([image]))
+    write_bytes_atomic(args.output, _encode([image], format=image_format(args.output)))
     return {
         "output": str(args.output),
         "width": view.width,
@@ -185,7 +189,8 @@ def load_model(path: Path):
 def _run_model(args) -> dict:
     import numpy as np
 
-    from .._io import write_bytes_atomic
+    from .._images import image_format
+    from .._io import write_files_atomic
     from ..render import create_context
     from ..render._gl_model import ModelRenderer, OrbitCamera
     from ._common import progress
@@ -210,8 +215,8 @@ def _run_model(args) -> dict:
     try:
         geometry = renderer.geometry
         yaw, pitch, distance = args.camera or (30.0, 20.0, 3.0)
-        if not distance > 0.0:
-            raise InvalidInput(f"--camera distance must be > 0 model radii, got {distance:g}")
+        if not 0.0 < distance <= 1e4:  # farther, the depth range's near/far collapse to one float
+            raise InvalidInput(f"--camera distance must be in (0, 10000] model radii, got {distance:g}")
         renderer.camera = OrbitCamera.framing(geometry.center, geometry.radius, yaw=math.radians(yaw), pitch=math.radians(pitch), distance=distance)
         if args.light is not None:
             renderer.light = np.array([*(geometry.center + np.asarray(args.light) * geometry.radius), 1.0])
@@ -228,9 +233,10 @@ def _run_model(args) -> dict:
         fins = renderer.last_fin_count
     finally:
         renderer.release()
-    write_bytes_atomic(args.output, _encode(frames[-1:]))
-    if args.gif is not None:
-        write_bytes_atomic(args.gif, _encode(frames, fps=args.fps, gif=True))
+    outputs = {args.output: _encode(frames[-1:], format=image_format(args.output))}
+    if args.gif is not None:  # encoded before either is written: both new, or both as they were
+        outputs[args.gif] = _encode(frames, fps=args.fps, gif=True)
+    write_files_atomic(outputs)
     return {
         "output": str(args.output),
         "gif": None if args.gif is None else str(args.gif),
@@ -250,6 +256,15 @@ def _run_model(args) -> dict:
 
 
 def run(args) -> dict:
+    from .._images import image_format
+    from .._io import check_output_file
+
+    image_format(args.output)  # every output checked before anything slow
+    check_output_file(args.output)
+    if args.gif is not None:
+        check_output_file(args.gif)
+        if args.gif.resolve() == args.output.resolve():
+            raise InvalidInput(f"--gif and -o name the same file {args.output}")
     if args.patch is not None:
         return _run_patch(args)
     return _run_model(args)

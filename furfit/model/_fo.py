@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import __version__
 from .._errors import CorruptFile, InvalidInput, UnsupportedVersion, check_limit
-from .._io import read_text, write_text_atomic
+from .._io import read_text, write_files_atomic
 from ._mesh import FUR_TYPES, WHISKER_DTYPE, FurModel
 
 #: The newest format version this furfit reads and the one it writes.
@@ -274,10 +274,12 @@ def fo_text(model: FurModel, *, skin_texture: str | None = None) -> str:
 def save_fo(model: FurModel, path: str | os.PathLike) -> Path:
     """Write ``model`` to ``path`` (a ``.fo``) atomically; returns the path.
 
-    When the model has a ``skin_image``, it is written too, as the PNG named by
-    ``skin_texture`` (default ``<stem>_skin.png``) beside the ``.fo``.
+    When the model has a ``skin_image``, it is written too, as the image named by
+    ``skin_texture`` (default ``<stem>_skin.png``) beside the ``.fo``; the two files are
+    committed together or not at all (``furfit._io.write_files_atomic``).
     """
     target = Path(path)
+    files: dict[Path, bytes | str] = {}
     if not isinstance(model, FurModel):
         raise InvalidInput(f"save_fo needs a FurModel, got {type(model).__name__}")
     skin = model.skin_texture
@@ -288,10 +290,12 @@ def save_fo(model: FurModel, path: str | os.PathLike) -> Path:
             raise InvalidInput(f"skin_texture {skin!r} must be a file name relative to the .fo's folder")
         if not skin_path.parent.exists():
             raise InvalidInput(f"cannot write the skin image {skin_path}: folder {skin_path.parent} does not exist")
-        from .._images import save_png
+        from .._images import FORMATS, encode_image
 
-        save_png(skin_path, model.skin_image)
-    write_text_atomic(target, fo_text(model, skin_texture=skin))
+        fmt = FORMATS.get(skin_path.suffix.lower(), "PNG")  # a loaded skin's own name, e.g. .bmp, keeps PNG bytes
+        files[skin_path] = encode_image(model.skin_image, format=fmt, what=f"skin image {skin_path}")
+    files[target] = fo_text(model, skin_texture=skin)
+    write_files_atomic(files)
     return target
 
 
