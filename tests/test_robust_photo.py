@@ -96,3 +96,84 @@ def test_fit_without_gl_fails_before_fitting(tmp_path, monkeypatch):
     assert code == 2 and "OpenGL" in err and "install" in err and err.count("\n") == 1, err
     assert time.perf_counter() - start < 5.0, f"found no GL only after {time.perf_counter() - start:.1f} s"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fur.png"]
+
+
+def _noise_png(path, height, width):
+    rng = np.random.default_rng(1)
+    path.write_bytes(png_bytes(rng.integers(0, 256, (height, width, 3), dtype=np.uint8)))
+    return path
+
+
+@pytest.fixture
+def no_fitting(monkeypatch):
+    """fit_photos replaced by a recorder: what reaches the fitter, with no fitting."""
+    from furfit.fit import _photo
+
+    seen = []
+
+    def record(images, **kwargs):
+        seen.append([image.shape for image in images])
+        raise furfit.FitFailed("stopped by the test")
+
+    monkeypatch.setattr(_photo, "fit_photos", record)
+    return seen
+
+
+@pytest.mark.parametrize("height, width", [(20, 5000), (64, 4097)])
+def test_fit_refuses_photos_too_large_to_render_before_fitting(tmp_path, no_fitting, height, width):
+    """Issue 21: a 6000×4000 photo fitted for 128 s, then `width must be an integer in
+    [1, 4096] pixels`, naming no photo."""
+    photo = _noise_png(tmp_path / "wide.png", height, width)
+    code, out, err = _main(["fit", photo, "-o", tmp_path / "out"])
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"photo {photo}" in err and f"{width}×{height}" in err and "at most 4096" in err and "--crop" in err
+    assert no_fitting == [] and not (tmp_path / "out").exists()
+
+
+def test_flat_photo_is_named(tmp_path, no_fitting):
+    photo = tmp_path / "grey.png"
+    photo.write_bytes(png_bytes(np.full((32, 32, 3), 128, np.uint8)))
+    code, out, err = _main(["fit", photo, "-o", tmp_path / "out"])
+    assert code == 2 and f"photo {photo}: the image to fit is flat" in err and err.count("\n") == 1, err
+
+
+def test_one_bad_photo_of_several_is_skipped_and_the_others_written(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from furfit._cli import _fit
+    from furfit.fit import _photo
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for name in ("a", "c"):
+        _noise_png(photos / f"{name}.png", 24, 24)
+    _noise_png(photos / "b-huge.png", 16, 5000)
+    fitted = []
+
+    def fake_fit(images, **kwargs):
+        fitted.extend(image.shape for image in images)
+        return [SimpleNamespace(index=i) for i in range(len(images))]
+
+    def fake_write(folder, result, photo, *, source, **kwargs):
+        (folder / "fitted.json").write_text(str(source))
+        return {"seconds": 0.0, "photo": str(source)}
+
+    monkeypatch.setattr(_photo, "fit_photos", fake_fit)
+    monkeypatch.setattr(_fit, "write_fit", fake_write)
+    code, out, err = _main(["fit", photos, "-o", tmp_path / "out", "--json"])
+    assert code == 0, err
+    assert err.count("\n") == 1 and err.startswith(f"furfit fit: skipping {photos / 'b-huge.png'}: ") and "at most 4096" in err, err
+    assert fitted == [(24, 24, 3), (24, 24, 3)]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".furfit-output", "a", "c"]
+    assert (tmp_path / "out" / "c" / "fitted.json").read_text() == str(photos / "c.png")
+
+
+def test_all_bad_photos_is_exit_2(tmp_path, no_fitting):
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    (photos / "a.png").write_bytes(b"not a png")
+    (photos / "b.png").write_bytes(png_bytes(np.zeros((8, 8, 3), np.uint8)))
+    code, out, err = _main(["fit", photos, "-o", tmp_path / "out"])
+    lines = err.splitlines()
+    assert code == 2 and len(lines) == 3 and lines[0].startswith("furfit fit: skipping") and "none of the 2 photos" in lines[2], err
+    assert no_fitting == [] and not (tmp_path / "out").exists()

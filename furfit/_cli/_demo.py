@@ -98,10 +98,10 @@ def run(args) -> dict:
     import numpy as np
 
     from .._display import display_problem
-    from .._images import load_image
     from .._io import atomic_directory, check_output_folder, write_bytes_atomic, write_text_atomic
     from ..model import demo_creature, generate_typeset, save_fo, save_typeset
     from ..render import ModelRenderer, create_context, render_patch_gl
+    from ._fit import checked_photo
     from ._render import _encode
 
     check_output_folder(args.out, force=args.force)  # before anything slow
@@ -109,7 +109,7 @@ def run(args) -> dict:
     timings: dict[str, float] = {}
     no_window = args.no_window or display_problem() is not None
     # Fail on a bad photo or a missing GL before any slow work.
-    photo = None if args.photo is None else load_image(args.photo)
+    photo = None if args.photo is None else checked_photo(args.photo)
     ctx = create_context()
 
     _step("fitting the fur photo (density, thickness, curliness, colour, hair brightness, scale, comb) …")

@@ -6,11 +6,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
+import sys
 import time
 from pathlib import Path
 
-from .._errors import InvalidInput
-from ._common import add_command, number, progress
+from .._errors import FurfitError, InvalidInput
+from ._common import _one_line, add_command, number, progress
 
 #: Image file suffixes taken from a folder given to ``furfit fit DIR``.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".gif", ".webp")
@@ -138,6 +139,30 @@ def _photo_paths(paths: list[Path]) -> list[Path]:
     return found
 
 
+def checked_photo(path: Path, crop=None):
+    """The crop of the photo at ``path`` that ``fit`` would fit, checked as the fit will
+    check it (readable, decodable, at least 16 px, not flat, at most 4096 px a side for
+    the renders at its size); errors name the photo."""
+    from types import SimpleNamespace
+
+    from .._images import load_image
+    from .._io import check_readable
+    from ..fit import _photo
+    from ..render._patch import check_image_size
+
+    try:
+        image = _photo.crop_image(load_image(check_readable(path, what="photo"), min_size=16), crop)
+    except FurfitError as error:
+        message = str(error) if str(path) in str(error) else f"photo {path}: {error}"
+        raise type(error)(message, hint=error.hint) from None
+    height, width = image.shape[:2]
+    try:
+        check_image_size(SimpleNamespace(height=height, width=width))
+    except InvalidInput:
+        raise InvalidInput(f"photo {path}: the image to fit is {width}×{height} pixels; the fit renders it at that size, at most 4096 a side", hint="crop it with --crop X,Y,W,H or downscale it") from None
+    return image
+
+
 def _options(args) -> dict:
     options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples)
     if hasattr(args, "fit_size"):
@@ -155,19 +180,29 @@ def _folder_names(paths: list[Path]) -> list[str]:
 
 
 def run(args) -> dict:
-    from .._io import atomic_directory, check_output_folder, check_readable
+    from .._io import atomic_directory, check_output_folder
 
     check_output_folder(args.output, force=args.force)  # before anything slow
     import jax
 
-    from .._images import load_image
     from ..fit import _photo
     from ..render import create_context
 
     paths = _photo_paths(args.photos)
     enable_compilation_cache()
-    # Every input is read and checked before any fitting, and GL before any writing.
-    crops = [_photo.crop_image(load_image(check_readable(path, what="photo"), min_size=16), args.crop) for path in paths]
+    # Every input is read and checked before any fitting, and GL before any writing; of
+    # several photos a bad one is reported and skipped.
+    checked = []
+    for path in paths:
+        try:
+            checked.append((path, checked_photo(path, args.crop)))
+        except FurfitError as error:
+            if len(paths) == 1:
+                raise
+            print(f"furfit fit: skipping {path}: {_one_line(str(error))}", file=sys.stderr, flush=True)
+    if not checked:
+        raise InvalidInput(f"none of the {len(paths)} photos can be fitted (each reason is above)")
+    paths, crops = [path for path, _ in checked], [crop for _, crop in checked]
     fixed = dict(args.fix)
     ctx = create_context()
     bar = progress(total=len(crops) * (args.rounds + 2), desc="fit", enabled=not args.json)
