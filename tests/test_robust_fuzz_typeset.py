@@ -131,3 +131,54 @@ def test_fuzz_structure(folder, data):
 
 
 test_fuzz_structure_long = test_fuzz_structure.long
+
+
+def _with_settings(folder, **changes):
+    manifest = json.loads(json.dumps(MANIFEST))
+    manifest["settings"].update(changes)
+    path = folder / "settings.fts"
+    path.write_bytes(zip_bytes({**MEMBERS, "manifest.json": json.dumps(manifest).encode()}))
+    return path
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"length_range": [math.nan, 0.5]},
+        {"length_range": "long"},
+        {"length_range": [0.0, math.inf]},
+        {"length_range": [0.5, 0.1]},
+        {"length_range": [0.0]},
+        {"variance_range": [-1.0, 0.5]},
+        {"max_radius": "6"},
+        {"phase1_range": [math.nan, 1.0]},
+        {"fill": 1},
+        {"shells": True},
+    ],
+    ids=lambda c: "-".join(f"{k}={v}" for k, v in c.items()),
+)
+def test_bad_generator_settings_fail_at_load(tmp_path, capsys, changes):
+    """Issue 21: a NaN or string length_range passed `inspect` and crashed `render --patch
+    --soft` with an internal error; now the reader refuses it, so every command does."""
+    from furfit._cli import main
+
+    path = _with_settings(tmp_path, **changes)
+    with pytest.raises(furfit.CorruptFile, match=f"{path}: manifest.json has invalid settings.*{next(iter(changes))}"):
+        load_typeset(path)
+    for argv in (["inspect", str(path)], ["render", "--patch", str(path), "--soft", "-o", str(tmp_path / "p.png")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "invalid settings" in err, err
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_duplicated_member_is_refused(tmp_path):
+    import warnings
+
+    path = tmp_path / "twice.fts"
+    path.write_bytes(VALID)
+    with warnings.catch_warnings(), zipfile.ZipFile(path, "a") as archive:
+        warnings.simplefilter("ignore", UserWarning)  # zipfile's "Duplicate name"
+        archive.writestr("shells/00.png", MEMBERS["shells/00.png"])
+    with pytest.raises(furfit.CorruptFile, match="member 'shells/00.png' appears twice"):
+        load_typeset(path)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import os
 import zipfile
 import zlib
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from jaxtyping import UInt8
 
-from .._errors import CorruptFile, FurfitError, InvalidInput, UnsupportedVersion, check_limit
+from .._errors import CorruptFile, FurfitError, InvalidInput, UnsupportedVersion, _short, check_limit
 from .._io import read_bytes, write_bytes_atomic
 from ._params import FurParams, GeneratorSettings
 
@@ -117,7 +118,38 @@ def _settings_from_json(data: dict) -> GeneratorSettings:
     if unknown:
         raise InvalidInput(f"unknown generator settings {sorted(unknown)}")
     values = {name: tuple(value) if isinstance(value, list) else value for name, value in data.items()}
+    for field in dataclasses.fields(GeneratorSettings):  # a file's types are checked here, not trusted
+        if field.name in values and not _same_kind(values[field.name], field.default):
+            raise InvalidInput(f"generator setting {field.name!r} must be {_kind_name(field.default)}, got {_short(values[field.name])}")
+    for name in ("length_range", "variance_range", "dominance_range"):
+        low, high = values.get(name, getattr(GeneratorSettings, name))
+        if not 0.0 <= low <= high:
+            raise InvalidInput(f"generator setting {name!r} must be (low, high) with 0 <= low <= high, got {_short(values.get(name))}")
     return GeneratorSettings(**values)
+
+
+def _same_kind(value, default) -> bool:
+    """``value`` has the JSON type of ``default``: a bool, an int, a finite number, or a
+    pair of finite numbers."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, int):
+        return isinstance(value, int)
+    if isinstance(default, float):
+        return isinstance(value, (int, float)) and math.isfinite(value)
+    if isinstance(default, tuple):
+        return isinstance(value, tuple) and len(value) == len(default) and all(_same_kind(v, float(d)) for v, d in zip(value, default))
+    return True
+
+
+def _kind_name(default) -> str:
+    if isinstance(default, bool):
+        return "true or false"
+    if isinstance(default, int):
+        return "an integer"
+    if isinstance(default, tuple):
+        return f"a list of {len(default)} finite numbers"
+    return "a finite number"
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
@@ -196,6 +228,9 @@ def _parse(raw: bytes, path: Path) -> TypeSet:
 
     archive = zipfile.ZipFile(io.BytesIO(raw))
     infos = {info.filename: info for info in archive.infolist()}
+    if len(infos) != len(archive.infolist()):  # the dict kept only the last of a duplicated name
+        seen = [info.filename for info in archive.infolist()]
+        raise corrupt(f"member {next(name for name in seen if seen.count(name) > 1)!r} appears twice")
     if "manifest.json" not in infos:
         raise corrupt("no manifest.json (not a furfit type set, or truncated)")
     manifest = _parse_manifest(_read_member(archive, infos["manifest.json"], MAX_MANIFEST_BYTES, corrupt), path, corrupt)
