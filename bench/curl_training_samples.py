@@ -27,17 +27,14 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from furfit.fit import _photo, _stats  # noqa: E402
-from furfit.fit._identify import BENCH_VIEW, REGRESSION_SEED, TOP_VIEW  # noqa: E402
-from furfit.fit._regression import ridge_loo  # noqa: E402
-from furfit.model import FurParams, generate_typeset, place_hairs  # noqa: E402
-from furfit.render import create_context  # noqa: E402
-from furfit.render._gl import render_patch_gl  # noqa: E402
-from furfit.render._soft import render_patch_soft, soft_shell_maps  # noqa: E402
+from furfit.fit import FIT_SETTINGS, curl_design, image_statistics, reference_statistics, ridge_loo  # noqa: E402
+from furfit.model import FurParams, place_hairs  # noqa: E402
+from furfit.render import render_patch_soft, soft_shell_maps  # noqa: E402
+from furfit.validate import BENCH_VIEW, TOP_VIEW  # noqa: E402
+from furfit.validate._bench import REGRESSION_SEED  # noqa: E402
 
 VIEWS = (BENCH_VIEW, TOP_VIEW)
-SETTINGS = _photo.FIT_SETTINGS
-image_stats = jax.jit(lambda image: _stats.flatten_statistics(_stats.texture_statistics(image)))
+SETTINGS = FIT_SETTINGS
 
 
 @jax.jit
@@ -45,14 +42,11 @@ def soft_stats(key, fur, attempt):
     """Statistics of the soft render in every view; ``attempt`` the collision outcome or
     ``None`` (every hair's first attempt)."""
     maps = soft_shell_maps(key, FurParams(fur[0], fur[1], fur[2]), settings=SETTINGS, placement=attempt)
-    return jnp.concatenate([image_stats(render_patch_soft(maps, view)) for view in VIEWS])
+    return jnp.concatenate([image_statistics(render_patch_soft(maps, view)) for view in VIEWS])
 
 
-def gl_stats(design, first_seed, ctx):
-    return np.asarray([
-        np.concatenate([np.asarray(image_stats(jnp.asarray(render_patch_gl(generate_typeset(first_seed + i, FurParams(*map(float, fur)), settings=SETTINGS), view, ctx=ctx)))) for view in VIEWS])
-        for i, fur in enumerate(design)
-    ])
+def gl_stats(design, first_seed):
+    return np.asarray([reference_statistics(first_seed + i, FurParams(*map(float, fur)), VIEWS, settings=SETTINGS) for i, fur in enumerate(design)])
 
 
 def main(argv=None) -> int:
@@ -62,14 +56,13 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=96)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    ctx = create_context()
     n = args.samples
-    train = _photo.curl_design(np.random.default_rng(REGRESSION_SEED), n, args.density, args.thickness)
-    test = _photo.curl_design(np.random.default_rng(REGRESSION_SEED + 1), n, args.density, args.thickness)
+    train = curl_design(np.random.default_rng(REGRESSION_SEED), n, args.density, args.thickness)
+    test = curl_design(np.random.default_rng(REGRESSION_SEED + 1), n, args.density, args.thickness)
     seconds = {}
     clock = time.perf_counter()
-    test_stats = gl_stats(test, REGRESSION_SEED + n, ctx)
-    training = {"gl": gl_stats(train, REGRESSION_SEED, ctx)}
+    test_stats = gl_stats(test, REGRESSION_SEED + n)
+    training = {"gl": gl_stats(train, REGRESSION_SEED)}
     seconds["gl"] = (time.perf_counter() - clock) / (2 * n)
     keys = jax.random.split(jax.random.key(REGRESSION_SEED), n)
     clock = time.perf_counter()

@@ -6,7 +6,7 @@ the seconds spent in each stage, then the parts of one solver Jacobian.
 Stages are the fitter's compiled steps (``screen``, ``refine``, ``image_stats``,
 ``samples``, …) and its discrete + GL work (``gl_renders``: the generator and GL, for
 the corrections), each timed to completion (``block_until_ready``); a stage that calls
-others (``_refine``, ``regress_curliness``: its ``samples`` and the collision outcomes)
+others (``refine_rounds``, ``regress_curliness``: its ``samples`` and the collision outcomes)
 includes their time. The first repetition includes tracing and
 compilation (or loading the compilation cache). Fit options go to ``fit_photo``, e.g.
 ``curl_samples=16 starts=1``.
@@ -26,11 +26,17 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+import furfit.fit  # noqa: E402
 from furfit._cli._fit import enable_compilation_cache  # noqa: E402
-from furfit.fit import _photo  # noqa: E402
+from furfit.fit import _problem  # noqa: E402
 
-#: Module-level functions of ``furfit.fit._photo`` timed besides its compiled steps.
-TIMED_FUNCTIONS = ("_screen", "_refine", "regress_curliness", "gl_renders", "_solve_exposure")
+#: Functions of the fitter's modules timed besides its compiled steps.
+TIMED_FUNCTIONS = ("screen_starts", "refine_rounds", "regress_curliness", "gl_renders", "solve_exposure")
+
+
+def fitter_modules() -> list:
+    """The modules of ``furfit.fit`` (each may hold its own reference to a timed function)."""
+    return [module for name, module in sorted(sys.modules.items()) if name.startswith("furfit.fit._")]
 
 
 class StageTimer:
@@ -60,18 +66,24 @@ class StageTimer:
 
 def instrument(timer: StageTimer) -> None:
     """Time every compiled step of every problem and :data:`TIMED_FUNCTIONS`."""
-    compiled = _photo._compiled
+    compiled = _problem.compiled_steps
 
     def timed_compiled(problem):
         steps = compiled(problem)
         return steps._replace(**{name: timer.wrap(name, getattr(steps, name)) for name in steps._fields})
 
-    _photo._compiled = timed_compiled
-    for name in TIMED_FUNCTIONS:
-        setattr(_photo, name, timer.wrap(name, getattr(_photo, name)))
+    wrapped = {"compiled_steps": timed_compiled}
+    for module in fitter_modules():
+        for name in TIMED_FUNCTIONS:
+            if hasattr(module, name):
+                wrapped.setdefault(name, timer.wrap(name, getattr(module, name)))
+    for module in fitter_modules():
+        for name, function in wrapped.items():
+            if hasattr(module, name):
+                setattr(module, name, function)
 
 
-def jacobian_parts(result: _photo.FitResult, repeats: int = 5) -> dict:
+def jacobian_parts(result: furfit.fit.FitResult, repeats: int = 5) -> dict:
     """Milliseconds of one residual evaluation and its forward-mode Jacobian, and of the
     soft render's Jacobian split into the maps (their fur-parameter columns) and the
     drawing of fixed maps, at the fit."""
@@ -80,14 +92,14 @@ def jacobian_parts(result: _photo.FitResult, repeats: int = 5) -> dict:
     pool = problem.pool_keys(result.key)[0]
     x = jnp.asarray(result.x)
     params, views, weights = problem.scenes(problem.values(x, full), base)
-    maps = _photo._shell_maps(pool, params, problem.settings, None, varying=problem.varying_fur)
+    maps = _problem.shell_maps(pool, params, problem.settings, None, varying=problem.varying_fur)
 
     def draw_fixed_maps(x):
         _, views, weights = problem.scenes(problem.values(x, full), base)
-        return _photo.render_maps(maps, _photo._supersampled(views[0], problem.supersample), weights, problem.bend)
+        return _problem.render_maps(maps, _problem.supersampled(views[0], problem.supersample), weights, problem.bend)
 
     def maps_of(x):
-        return _photo._shell_maps(pool, problem.scenes(problem.values(x, full), base)[0], problem.settings, None, varying=problem.varying_fur)
+        return _problem.shell_maps(pool, problem.scenes(problem.values(x, full), base)[0], problem.settings, None, varying=problem.varying_fur)
 
     parts = {
         "residuals": lambda x: problem.residuals(x, args),
@@ -110,7 +122,7 @@ def jacobian_parts(result: _photo.FitResult, repeats: int = 5) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--photo", default=_photo.BUNDLED_PHOTOS[0], choices=_photo.BUNDLED_PHOTOS)
+    parser.add_argument("--photo", default=furfit.fit.BUNDLED_PHOTOS[0], choices=furfit.fit.BUNDLED_PHOTOS)
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("options", nargs="*", metavar="OPTION=VALUE", help="fit options (integers), e.g. curl_samples=16")
@@ -126,8 +138,8 @@ def main(argv=None) -> int:
     for rep in range(args.reps):
         timer.clear()
         start = time.perf_counter()
-        result = _photo.fit_photo(_photo.bundled_photo(args.photo), key=jax.random.key(0), **options)
-        reps.append({"seconds": round(time.perf_counter() - start, 2), "loss": result.loss, "fur": {name: result.values[name] for name in _photo.FUR}, "stages": timer.table()})
+        result = furfit.fit.fit_photo(furfit.fit.bundled_photo(args.photo), key=jax.random.key(0), **options)
+        reps.append({"seconds": round(time.perf_counter() - start, 2), "loss": result.loss, "fur": {name: result.values[name] for name in furfit.fit.FUR}, "stages": timer.table()})
         if not args.json:
             print(f"rep {rep}: {reps[-1]['seconds']:.1f} s, loss {result.loss:.2f}")
             for name, row in reps[-1]["stages"].items():

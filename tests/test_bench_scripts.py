@@ -229,14 +229,18 @@ def test_profile_fit_times_stages_and_passes_results_through(monkeypatch):
     assert double(3) == 6 and double(4) == 8
     assert timer.calls["double"] == 2 and timer.seconds["double"] >= 0
     assert list(timer.table()) == ["double"]
-    from furfit.fit import _photo
+    from furfit.fit import _fit, _problem
+    from furfit.render import PatchView
 
-    for name in ("_compiled", *profile.TIMED_FUNCTIONS):
-        monkeypatch.setattr(_photo, name, getattr(_photo, name))  # restored after the test
+    for module in profile.fitter_modules():
+        for name in ("compiled_steps", *profile.TIMED_FUNCTIONS):
+            if hasattr(module, name):
+                monkeypatch.setattr(module, name, getattr(module, name))  # restored after the test
     timer.clear()
     profile.instrument(timer)
-    problem = _photo.Problem(shape=(16, 16), free=("density",), views=(_photo.PatchView(height=16, width=16),))
-    steps = _photo._compiled(problem)
+    assert _fit.refine_rounds.__name__ == "timed" and _fit.compiled_steps is _problem.compiled_steps
+    problem = _problem.Problem(shape=(16, 16), free=("density",), views=(PatchView(height=16, width=16),))
+    steps = _fit.compiled_steps(problem)
     assert set(steps._fields) == {"image_stats", "screen", "placed", "refine", "residuals", "render", "samples"}
     assert steps.image_stats.__name__ == "timed"
 

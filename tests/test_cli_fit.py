@@ -78,7 +78,7 @@ def test_modes_are_converted_not_refused(tmp_path):
     """Grey, RGBA and 16-bit photos are read as RGB in [0, 1] (furfit._images) and pass
     the fitter's checks; only what cannot be fitted is refused."""
     from furfit._images import load_image
-    from furfit.fit._photo import crop_image
+    from furfit.fit import crop_image
 
     rng = np.random.default_rng(1)
     grey = tmp_path / "grey.png"
@@ -96,12 +96,12 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     """One tiny fit through the command: fitted.json (the promised keys), fitted.fts (a
     loadable type set at the fit, its variance range fitted too), render.png at the crop's size, compare.png and
     loss.png; the folder appears whole."""
-    from furfit.fit import _photo
+    import furfit.fit
     from furfit.model import load_typeset
 
     from test_fit_photo import TINY_SETTINGS, soft_target
 
-    monkeypatch.setattr(_photo, "FIT_SETTINGS", TINY_SETTINGS)
+    monkeypatch.setattr(furfit.fit, "FIT_SETTINGS", TINY_SETTINGS)
     monkeypatch.setenv("FURFIT_JAX_CACHE", "off")  # keep the persistent cache out of the test session
     path = tmp_path / "target.png"
     Image.fromarray(np.round(soft_target() * 255).astype(np.uint8)).save(path)
@@ -127,27 +127,28 @@ def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, p
     """--shells N fits with the fitter's generator settings but N shells; --correction and
     --curl-samples are passed through (the fitter itself is stopped at once: this checks
     the wiring)."""
-    from furfit.fit import _photo
+    import furfit.fit
+    from furfit import InvalidInput
 
     seen = {}
 
     def stop(images, *, settings, correction, curl_samples, **kwargs):
         seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples)
-        raise _photo.InvalidInput("stopped by the test")
+        raise InvalidInput("stopped by the test")
 
-    monkeypatch.setattr(_photo, "fit_photos", stop)
+    monkeypatch.setattr(furfit.fit, "fit_photos", stop)
     code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and "stopped by the test" in err
-    assert seen == {"shells": 12, "size": _photo.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16}
+    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16}
     assert not (tmp_path / "out").exists()
 
 
 def test_bench_fit_help_names_every_knowable_nuisance_value(capsys):
     """The CLI keeps jax out of its parser, so --known's help spells the names out: all of
-    furfit.fit._identify.NUISANCE_KNOWABLE, in its order."""
+    furfit.validate.NUISANCE_KNOWABLE, in its order."""
     import re
 
-    from furfit.fit._identify import NUISANCE_KNOWABLE
+    from furfit.validate import NUISANCE_KNOWABLE
 
     code, out, _ = _run(["bench", "fit", "--help"], capsys)
     assert code == 0

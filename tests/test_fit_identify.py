@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from furfit import InvalidInput
-from furfit.fit import _identify as I
+from furfit.validate import _bench, _identify
 from furfit.model import FurParams, GeneratorSettings
 
 TINY_SETTINGS = GeneratorSettings(size=64, max_hairs=400, shells=8, thin_hairs=True)
-TINY_VIEW = dataclasses.replace(I.BENCH_VIEW, height=32, width=32)
+TINY_VIEW = dataclasses.replace(_bench.BENCH_VIEW, height=32, width=32)
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def thin(_gl_context):
     from furfit.render._gl import make_current
 
     make_current(_gl_context)
-    return I.identifiability(FurParams(0.55, 0.2, 0.55), view=TINY_VIEW, seeds=6, settings=TINY_SETTINGS, ctx=_gl_context)
+    return _identify.identifiability(FurParams(0.55, 0.2, 0.55), view=TINY_VIEW, seeds=6, settings=TINY_SETTINGS, ctx=_gl_context)
 
 
 def test_the_bound_is_a_positive_information(thin, gl_ctx):
@@ -45,16 +45,14 @@ def test_thin_hairs_hide_their_curl(thin, gl_ctx):
 def ridge_fits(monkeypatch):
     """([(features, targets) of every ridge_loo call], the real ridge_loo): the calls
     recorded while a test runs."""
-    from furfit.fit import _regression
-
     fits = []
-    real = _regression.ridge_loo
+    real = _identify.ridge_loo
 
     def recording(features, targets, **kwargs):
         fits.append((np.array(features), np.array(targets)))
         return real(features, targets, **kwargs)
 
-    monkeypatch.setattr(_regression, "ridge_loo", recording)
+    monkeypatch.setattr(_identify, "ridge_loo", recording)
     return fits, real
 
 
@@ -64,8 +62,8 @@ def test_curliness_regression_error_is_a_leave_one_out_error(gl_ctx, ridge_fits)
     on fur of thickness 0.6 seen straight down (the bench's generator) it beats always
     answering the mean."""
     fits, real = ridge_fits
-    view = dataclasses.replace(I.TOP_VIEW, height=96, width=96, pixels_per_texel=0.75)
-    measured = I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=40, ctx=gl_ctx)
+    view = dataclasses.replace(_bench.TOP_VIEW, height=96, width=96, pixels_per_texel=0.75)
+    measured = _identify.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=40, ctx=gl_ctx)
     features, curl = fits[0]
     assert features.shape[0] == 40 and np.all((curl > 0.02) & (curl < 0.98))
     np.testing.assert_array_equal(np.floor((curl - 0.02) / 0.96 * 40), np.arange(40))
@@ -78,10 +76,10 @@ def test_curliness_regression_curve_fits_prefixes_of_a_shuffled_design(gl_ctx, r
     """curve=(n, …): the regression on the first n samples alone, whose curliness strata
     come in random order (a prefix covers the whole range); the full count is ``mae``."""
     fits, real = ridge_fits
-    view = dataclasses.replace(I.TOP_VIEW, height=64, width=64, pixels_per_texel=0.75)
+    view = dataclasses.replace(_bench.TOP_VIEW, height=64, width=64, pixels_per_texel=0.75)
     with pytest.raises(InvalidInput, match="curve"):
-        I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=12, curve=(20,), ctx=gl_ctx)
-    measured = I.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=12, curve=(6, 12), ctx=gl_ctx)
+        _identify.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=12, curve=(20,), ctx=gl_ctx)
+    measured = _identify.curliness_regression_error(FurParams(0.55, 0.6, 0.5), view=view, samples=12, curve=(6, 12), ctx=gl_ctx)
     (full, curl), (first, first_curl), (again, _) = fits
     np.testing.assert_array_equal(first, full[:6])
     np.testing.assert_array_equal(again, full)
@@ -93,19 +91,19 @@ def test_curliness_regression_curve_fits_prefixes_of_a_shuffled_design(gl_ctx, r
 
 def test_bench_known_nuisance_values_are_checked_before_any_work(monkeypatch):
     """validate(known=...) names what it cannot give, and wants the nuisance fitted;
-    both before a target is drawn (create_context would be the first work)."""
-    monkeypatch.setattr("furfit.render.create_context", lambda *a, **k: pytest.fail("work started"))
+    both before a target is drawn (reference_images would be the first work)."""
+    monkeypatch.setattr(_bench, "reference_images", lambda *a, **k: pytest.fail("work started"))
     with pytest.raises(InvalidInput, match="scale not among the nuisance values"):
-        I.validate(count=1, nuisance=True, known=("scale",))
+        _bench.validate(count=1, nuisance=True, known=("scale",))
     with pytest.raises(InvalidInput, match="needs nuisance=True"):
-        I.validate(count=1, known=("pixels_per_texel",))
-    assert set(I.NUISANCE_CHECKED) <= set(I.NUISANCE_KNOWABLE)
+        _bench.validate(count=1, known=("pixels_per_texel",))
+    assert set(_bench.NUISANCE_CHECKED) <= set(_bench.NUISANCE_KNOWABLE)
 
 
 def test_bench_nuisance_errors_wrap_the_comb_azimuth():
     rows = [{"nuisance": {"comb_tilt": [1.1, 1.0], "comb_azimuth": [3.1, -3.1], "fur_length": [30.0, 40.0], "pixels_per_texel": [0.4, 0.5], "variance_low": [0.1, 0.0]}},
             {"nuisance": {"comb_tilt": [0.8, 1.0], "comb_azimuth": [0.5, 0.0], "fur_length": [45.0, 40.0], "pixels_per_texel": [0.5, 0.5], "variance_low": [0.0, 0.0]}}]
-    errors = I._nuisance_errors(rows)
+    errors = _bench._nuisance_errors(rows)
     assert errors["comb_azimuth"] == pytest.approx((2 * np.pi - 6.2 + 0.5) / 2)
     assert errors["comb_tilt"] == pytest.approx(0.15) and errors["fur_length"] == pytest.approx(7.5) and errors["pixels_per_texel"] == pytest.approx(0.05)
     assert errors["variance_low"] == pytest.approx(0.05)

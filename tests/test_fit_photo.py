@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from furfit import FitFailed, InvalidInput
-from furfit.fit import _photo as P
+from furfit.fit import _curliness, _fit, _input, _noise, _problem, _reference, _refine, _renders, _space, _stats, _strokes
+from furfit.render import LightingWeights, PatchView
 from furfit.model import FurParams, GeneratorSettings
 
 #: The tiny generator and options every fast fit test shares (one compilation).
@@ -27,7 +28,7 @@ TRUTH = FurParams(density=0.7, thickness=0.6, curliness=0.3)
 def soft_target(params=TRUTH, seed=123, size=32):
     """A target drawn by the soft renderer with its own key (a solver test: the no-inverse-
     crime validation with discrete + GL targets is furfit bench fit)."""
-    view = P.PatchView(height=size, width=size, pixels_per_texel=0.5)
+    view = PatchView(height=size, width=size, pixels_per_texel=0.5)
     key = jax.random.key(seed)
     from furfit.model import place_hairs
     from furfit.render import soft_render_patch
@@ -39,11 +40,11 @@ def soft_target(params=TRUTH, seed=123, size=32):
 @pytest.fixture(scope="module")
 def fits():
     images = [soft_target(), soft_target(FurParams(0.4, 0.8, 0.7), seed=7)]
-    return images, P.fit_photos(images, key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+    return images, _fit.fit_photos(images, key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
 
 
 def test_bounds_round_trip():
-    for name, bound in P.BOUNDS.items():
+    for name, bound in _space.BOUNDS.items():
         low, high = bound.screen_range()
         values = np.linspace(low, high, 7)[1:-1]
         back = np.asarray(bound.to_value(jnp.asarray(bound.to_free(values), jnp.float32)))
@@ -55,14 +56,14 @@ def test_bounds_round_trip():
 
 
 def test_free_parameters_follow_what_and_fixed():
-    assert P.free_parameters("fur")[:3] == P.FUR
-    fur = P.free_parameters("fur", {"fur_colour": (0.5, 0.4, 0.3), "pixels_per_texel": 0.5})
+    assert _space.free_parameters("fur")[:3] == _space.FUR
+    fur = _space.free_parameters("fur", {"fur_colour": (0.5, 0.4, 0.3), "pixels_per_texel": 0.5})
     assert "fur_tint_red" not in fur and "pixels_per_texel" not in fur and "skin_gain" in fur
-    assert P.free_parameters("lighting", {"light_direction": (0, 0, 1)}) == ("ambient", "diffuse", "lambert", "specular", "exponent")
-    assert "view_elevation" in P.free_parameters("fur", fit_view=True)
-    assert "variance_low" in P.free_parameters("fur") and "variance_low" not in P.free_parameters("fur", {"variance_low": 0.2})
+    assert _space.free_parameters("lighting", {"light_direction": (0, 0, 1)}) == ("ambient", "diffuse", "lambert", "specular", "exponent")
+    assert "view_elevation" in _space.free_parameters("fur", fit_view=True)
+    assert "variance_low" in _space.free_parameters("fur") and "variance_low" not in _space.free_parameters("fur", {"variance_low": 0.2})
     with pytest.raises(InvalidInput, match="what must be"):
-        P.free_parameters("hair")
+        _space.free_parameters("hair")
 
 
 @pytest.mark.parametrize(
@@ -71,45 +72,45 @@ def test_free_parameters_follow_what_and_fixed():
 )
 def test_bad_fixed_values(fixed, message):
     with pytest.raises(InvalidInput, match=message):
-        P._check_fixed(fixed)
+        _space.check_fixed(fixed)
 
 
 def test_crop_checks():
     image = np.random.default_rng(0).random((40, 50, 3)).astype(np.float32)
-    assert P.crop_image(image, (10, 5, 20, 30)).shape == (30, 20, 3)
+    assert _input.crop_image(image, (10, 5, 20, 30)).shape == (30, 20, 3)
     with pytest.raises(InvalidInput, match="outside"):
-        P.crop_image(image, (40, 0, 20, 20))
+        _input.crop_image(image, (40, 0, 20, 20))
     with pytest.raises(InvalidInput, match="at least 16"):
-        P.crop_image(image, (0, 0, 10, 30))
+        _input.crop_image(image, (0, 0, 10, 30))
     with pytest.raises(InvalidInput, match="flat"):
-        P.crop_image(np.full((32, 32, 3), 0.5, np.float32), None)
+        _input.crop_image(np.full((32, 32, 3), 0.5, np.float32), None)
     with pytest.raises(InvalidInput, match=r"\[0, 1\]"):
-        P._as_image(np.full((32, 32, 3), 2.0))
+        _input.as_image(np.full((32, 32, 3), 2.0))
     with pytest.raises(InvalidInput, match="shape"):
-        P._as_image(np.zeros((32, 32)))
+        _input.as_image(np.zeros((32, 32)))
 
 
 def test_options_are_checked():
     with pytest.raises(InvalidInput, match="starts"):
-        P.FitOptions(starts=0)
+        _fit.FitOptions(starts=0)
     with pytest.raises(InvalidInput, match="must not exceed"):
-        P.FitOptions(starts=5, screen=2)
+        _fit.FitOptions(starts=5, screen=2)
     with pytest.raises(InvalidInput, match="supersample"):
-        P.FitOptions(supersample=True)
+        _fit.FitOptions(supersample=True)
     with pytest.raises(InvalidInput, match="correction"):
-        P.FitOptions(correction="soft")
+        _fit.FitOptions(correction="soft")
 
 
 def test_fit_returns_complete_results(fits):
     images, results = fits
     assert len(results) == 2
     for result in results:
-        assert set(P.FUR) <= set(result.values) and all(0 <= result.values[n] <= 1 for n in P.FUR)
+        assert set(_space.FUR) <= set(result.values) and all(0 <= result.values[n] <= 1 for n in _space.FUR)
         assert math.isfinite(result.loss) and result.loss >= 0
         assert result.result in ("successful", "nonlinear_max_steps_reached")
         assert result.steps >= 1 and len(result.starts) == TINY["starts"]
         assert result.starts[0]["loss"] == pytest.approx(min(s["loss"] for s in result.starts))
-        assert len(result.residuals) == len(P.statistic_names(result.problem))
+        assert len(result.residuals) == len(_problem.statistic_names(result.problem))
         d = result.as_dict()
         for key in ("density", "thickness", "curliness", "loss", "seconds", "result"):
             assert key in d
@@ -129,8 +130,8 @@ def test_refinement_improves_on_the_screen(fits):
 def test_exposure_is_solved_not_fitted(fits):
     """The statistics ignore exposure; the fit matches the mean luminance afterwards."""
     images, results = fits
-    render = P.soft_render(results[0], 32, 32)
-    luma = np.asarray(P._stats.LUMA)
+    render = _renders.soft_render(results[0], 32, 32)
+    luma = np.asarray(_stats.LUMA)
     assert float(np.mean(render @ luma)) == pytest.approx(float(np.mean(images[0] @ luma)), rel=0.15)
 
 
@@ -140,9 +141,9 @@ def test_a_failed_start_does_not_poison_the_batch(fits):
     _, results = fits
     result = results[0]
     problem = result.problem
-    compiled = P._compiled(problem)
+    compiled = _problem.compiled_steps(problem)
     x0 = np.stack([result.x, np.full_like(result.x, np.nan)])[None]
-    fit = P._refine(problem, compiled, P.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], False, lambda r: None)
+    fit = _refine.refine_rounds(problem, compiled, _fit.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], False, lambda r: None)
     assert np.isfinite(fit["losses"][0, 0]) and not np.isfinite(fit["losses"][0, 1])
 
 
@@ -150,22 +151,22 @@ def test_every_start_failing_raises(fits, monkeypatch):
     """When no start has a finite loss the fit raises FitFailed naming the results,
     never returns a NaN."""
     images, _ = fits
-    real = P._refine
+    real = _refine.refine_rounds
 
     def all_failed(*args):
         fit = real(*args)
         fit["losses"][:] = np.inf
         return fit
 
-    monkeypatch.setattr(P, "_refine", all_failed)
+    monkeypatch.setattr(_fit, "refine_rounds", all_failed)
     with pytest.raises(FitFailed, match="every one of the 2 starts failed"):
-        P.fit_photos(images[:1], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+        _fit.fit_photos(images[:1], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
 
 
 def test_loss_slices_have_their_minimum_near_the_fit(fits):
     _, results = fits
-    slices = P.loss_slices(results[0], points=5, half_width=0.2)
-    # Curliness is regressed on discrete + GL samples, not fitted by the solver: no slice.
+    slices = _renders.loss_slices(results[0], points=5, half_width=0.2)
+    # Curliness is regressed on samples, not fitted by the solver: no slice.
     assert set(slices) == {"density", "thickness"}
     regressions = results[0].curl_regression
     assert len(regressions) == TINY["rounds"] and regressions[-1]["samples"] == TINY["rounds"] * TINY["curl_samples"]
@@ -178,11 +179,11 @@ def test_loss_slices_have_their_minimum_near_the_fit(fits):
 def test_bundled_photos_load():
     from furfit._images import load_image
 
-    for name in P.BUNDLED_PHOTOS:
-        image = load_image(P.bundled_photo(name))
+    for name in _input.BUNDLED_PHOTOS:
+        image = load_image(_input.bundled_photo(name))
         assert image.ndim == 3 and image.shape[-1] == 3 and min(image.shape[:2]) >= 64
     with pytest.raises(InvalidInput, match="unknown bundled photo"):
-        P.bundled_photo("dog")
+        _input.bundled_photo("dog")
 
 
 def test_whitening_against_a_reference():
@@ -192,11 +193,11 @@ def test_whitening_against_a_reference():
     mixing = rng.normal(size=(5, 5))
     deviations = rng.normal(size=(400, 5)) @ mixing
     deviations -= deviations.mean(axis=0)
-    W = P.whitening(deviations, dof=399, shrink=0.25)
+    W = _noise.whitening(deviations, dof=399, shrink=0.25)
     C = 0.75 * np.corrcoef(deviations.T) + 0.25 * np.eye(5)
     np.testing.assert_allclose(W @ C @ W, np.eye(5), atol=1e-4)
     np.testing.assert_allclose(W, W.T, atol=1e-6)
-    independent = P.whitening(rng.normal(size=(4000, 5)), dof=4000)
+    independent = _noise.whitening(rng.normal(size=(4000, 5)), dof=4000)
     np.testing.assert_allclose(independent, np.eye(5), atol=0.05)
 
 
@@ -206,8 +207,8 @@ def test_gl_correction_is_the_discrete_gl_render_of_the_fitters_hairs(fits):
     so the reported loss is that of the discrete GL pipeline."""
     _, results = fits
     result = results[0]
-    problem, compiled = result.problem, P._compiled(result.problem)
-    renders = P.gl_pool_renders(problem, result.key, result.full, result.base.vector())
+    problem, compiled = result.problem, _problem.compiled_steps(result.problem)
+    renders = _reference.gl_pool_renders(problem, result.key, result.full, result.base.vector())
     assert renders.shape == (problem.pools, 1, *result.fit_shape, 3)
     gl = np.asarray(compiled.image_stats(jnp.asarray(renders))).mean(axis=0)
     smooth = np.asarray(compiled.screen(result.key, jnp.asarray(result.x[None]), jnp.asarray(result.full), jnp.asarray(result.base.vector())))[0]
@@ -225,11 +226,11 @@ def test_gl_renders_draw_every_job_in_order(fits):
     _, results = fits
     result = results[0]
     problem, base = result.problem, result.base.vector()
-    curl, low = P.NAMES.index("curliness"), P.NAMES.index("variance_low")
+    curl, low = _space.NAMES.index("curliness"), _space.NAMES.index("variance_low")
     jobs = [(jax.random.key(seed), result.full.copy()) for seed in (5, 6, 7)]
     for (_, full), c, v in zip(jobs, (0.1, 0.5, 0.9), (0.0, 0.3, 0.6)):
         full[curl], full[low] = c, v
-    images = P.gl_renders(problem, jobs, base)
+    images = _reference.gl_renders(problem, jobs, base)
     assert images.shape == (3, 1, *result.fit_shape, 3)
     params, views, weights = problem.scenes(jnp.asarray(result.full), jnp.asarray(base))
     for (key, full), image in zip(jobs, images):
@@ -237,7 +238,7 @@ def test_gl_renders_draw_every_job_in_order(fits):
         assert settings.variance_range == (pytest.approx(full[low]), problem.settings.variance_range[1])
         typeset = generate_typeset(key, FurParams(params.density, params.thickness, full[curl]), settings=settings)
         s = problem.supersample
-        reference = P._box_downsample(jnp.asarray(render_patch_gl(typeset, P._supersampled(views[0], s), weights=weights, bend=problem.bend)), s)
+        reference = _problem.box_downsample(jnp.asarray(render_patch_gl(typeset, _problem.supersampled(views[0], s), weights=weights, bend=problem.bend)), s)
         np.testing.assert_allclose(image[0], reference, atol=1e-6)
     assert np.abs(images[0] - images[2]).max() > 0.05
 
@@ -249,7 +250,7 @@ def test_without_gl_the_gl_correction_says_what_to_do(monkeypatch):
     monkeypatch.setenv("FURFIT_NO_GL", "1")
     monkeypatch.setattr(_gl, "_DEFAULT_CONTEXT", None)
     with pytest.raises(NoGLContext, match="correction='collisions'"):
-        P.fit_photos([soft_target()], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+        _fit.fit_photos([soft_target()], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
 
 
 def test_curliness_regression_draws_stratified_samples_around_the_fit(fits):
@@ -263,30 +264,30 @@ def test_curliness_regression_draws_stratified_samples_around_the_fit(fits):
 
     _, results = fits
     result = results[0]
-    problem, real = result.problem, P._compiled(result.problem)
+    problem, real = result.problem, _problem.compiled_steps(result.problem)
     drawn = []
 
     def recording(keys, fulls, base, placements):
         drawn.extend(np.asarray(fulls))
         for k, full, placement in zip(keys, np.asarray(fulls), np.asarray(placements)):
-            np.testing.assert_array_equal(placement, place_hairs(k, P.fur_at(full), settings=problem.settings).attempt)
+            np.testing.assert_array_equal(placement, place_hairs(k, _space.fur_at(full), settings=problem.settings).attempt)
         assert len({tuple(np.asarray(jax.random.key_data(k)).ravel()) for k in keys}) == len(keys)
         return real.samples(keys, fulls, base, placements)
 
     compiled = real._replace(samples=recording)
-    first, training = P.regress_curliness(problem, compiled, jax.random.key(3), result.x, result.full, result.base.vector(), result.target, samples=8)
+    first, training = _curliness.regress_curliness(problem, compiled, jax.random.key(3), result.x, result.full, result.base.vector(), result.target, samples=8)
     drawn, first_draws = [], np.asarray(drawn)
     point = np.asarray(problem.values(jnp.asarray(result.x), jnp.asarray(result.full)))
-    c = first_draws[:, P.NAMES.index("curliness")]
+    c = first_draws[:, _space.NAMES.index("curliness")]
     np.testing.assert_array_equal(np.sort(np.floor((c - 0.02) / 0.96 * 8)), np.arange(8))
     for name in ("density", "thickness"):
-        i = P.NAMES.index(name)
-        assert np.all(np.abs(first_draws[:, i] - point[i]) <= P.CURL_JITTER + 1e-6) and np.ptp(first_draws[:, i]) > 0
-    others = [i for i, name in enumerate(P.NAMES) if name not in P.FUR]
+        i = _space.NAMES.index(name)
+        assert np.all(np.abs(first_draws[:, i] - point[i]) <= _curliness.CURL_JITTER + 1e-6) and np.ptp(first_draws[:, i]) > 0
+    others = [i for i, name in enumerate(_space.NAMES) if name not in _space.FUR]
     np.testing.assert_allclose(first_draws[:, others], np.broadcast_to(point[others], (8, len(others))), rtol=1e-6)
     expected = float(np.clip(ridge_loo(*training).predict(result.target), 0, 1))
     assert first["curliness"] == pytest.approx(expected) and first["samples"] == 8 and first["sd"] > 0
-    second, pooled = P.regress_curliness(problem, compiled, jax.random.key(4), result.x, result.full, result.base.vector(), result.target, samples=8, previous=training)
+    second, pooled = _curliness.regress_curliness(problem, compiled, jax.random.key(4), result.x, result.full, result.base.vector(), result.target, samples=8, previous=training)
     assert second["samples"] == 16 and pooled[0].shape[0] == 16
     np.testing.assert_array_equal(pooled[0][:8], training[0])
 
@@ -295,21 +296,21 @@ def test_curliness_regression_tells_curly_from_straight_fur():
     """On the discrete + GL pipeline (never the soft renderer), fur of thickness 0.55 drawn at
     curliness 0.15 and 0.85 by seeds the regression never saw is told apart: the
     regression's answers are ordered and each within 0.3 of the truth."""
-    view = P.PatchView(height=128, width=128, pixels_per_texel=0.5, view_elevation=0.0)
-    problem = P.Problem(shape=(128, 128), free=("density", "thickness"), views=(view,), settings=P.FIT_SETTINGS)
-    compiled = P._compiled(problem)
-    full = P._defaults(view, P.LightingWeights(), P.FIT_SETTINGS)
+    view = PatchView(height=128, width=128, pixels_per_texel=0.5, view_elevation=0.0)
+    problem = _problem.Problem(shape=(128, 128), free=("density", "thickness"), views=(view,), settings=_space.FIT_SETTINGS)
+    compiled = _problem.compiled_steps(problem)
+    full = _space.default_vector(view, LightingWeights(), _space.FIT_SETTINGS)
     full[:3] = (0.55, 0.55, 0.5)
-    base = P._Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), 1.0)
-    x = np.asarray([P.BOUNDS[name].to_free(full[P.NAMES.index(name)]) for name in problem.free], np.float32)
+    base = _space.Base(tuple(np.asarray(view.fur_colour, float)), tuple(np.asarray(view.skin_colour, float)), 1.0)
+    x = np.asarray([_space.BOUNDS[name].to_free(full[_space.NAMES.index(name)]) for name in problem.free], np.float32)
     answers = []
     for truth, seed in ((0.15, 11), (0.85, 12)):
         point = full.copy()
-        point[P.NAMES.index("curliness")] = truth
-        target = np.asarray(compiled.image_stats(jnp.asarray(P.gl_pool_renders(problem, jax.random.key(seed), point, base.vector(), pools=1))))[0]
+        point[_space.NAMES.index("curliness")] = truth
+        target = np.asarray(compiled.image_stats(jnp.asarray(_reference.gl_pool_renders(problem, jax.random.key(seed), point, base.vector(), pools=1))))[0]
         # As the fitter's two rounds: the whole range, then a window around the first answer.
-        first, training = P.regress_curliness(problem, compiled, jax.random.key(0), x, full, base.vector(), target, samples=32)
-        second, _ = P.regress_curliness(problem, compiled, jax.random.key(1), x, full, base.vector(), target, samples=32, previous=training, around=first["curliness"])
+        first, training = _curliness.regress_curliness(problem, compiled, jax.random.key(0), x, full, base.vector(), target, samples=32)
+        second, _ = _curliness.regress_curliness(problem, compiled, jax.random.key(1), x, full, base.vector(), target, samples=32, previous=training, around=first["curliness"])
         answers.append(second["curliness"])
     print(answers, first, second["sd"])
     assert answers[0] < answers[1]
@@ -325,7 +326,7 @@ def test_variance_low_maps_soft_maps_onto_those_of_its_range():
 
     key = jax.random.key(3)
     maps = soft_shell_maps(key, TRUTH, settings=TINY_SETTINGS)
-    remap = jax.jit(lambda m, low: P.with_variance_low(m, low, TINY_SETTINGS))
+    remap = jax.jit(lambda m, low: _problem.with_variance_low(m, low, TINY_SETTINGS))
     hair = np.asarray(maps.alpha) > 0
     lows = (0.0, 0.3, 0.6)
     for low in lows:
@@ -335,14 +336,14 @@ def test_variance_low_maps_soft_maps_onto_those_of_its_range():
         # Both store (int)(v·255)/255, one before the map and one after: a byte apart at most.
         np.testing.assert_allclose(np.asarray(remapped.variance)[hair], np.asarray(reference.variance)[hair], atol=1.01 / 255)
     np.testing.assert_array_equal(remap(maps, jnp.float32(0.0)).variance, maps.variance)
-    batched = jax.vmap(lambda low: P.with_variance_low(maps, low, TINY_SETTINGS).variance)(jnp.asarray(lows))
+    batched = jax.vmap(lambda low: _problem.with_variance_low(maps, low, TINY_SETTINGS).variance)(jnp.asarray(lows))
     np.testing.assert_allclose(batched[1], remap(maps, jnp.float32(0.3)).variance, rtol=1e-6)
-    shade = lambda low: jnp.sum(maps.alpha * P.with_variance_low(maps, low, TINY_SETTINGS).variance)  # noqa: E731
+    shade = lambda low: jnp.sum(maps.alpha * _problem.with_variance_low(maps, low, TINY_SETTINGS).variance)  # noqa: E731
     h = 1e-2
     numeric = (shade(0.3 + h) - shade(0.3 - h)) / (2 * h)
     assert float(jax.grad(shade)(0.3)) == pytest.approx(float(numeric), rel=1e-3)
     with pytest.raises(InvalidInput, match="variance_range"):
-        P.with_variance_low(maps, 0.3, dataclasses.replace(TINY_SETTINGS, variance_range=(0.5, 0.5)))
+        _problem.with_variance_low(maps, 0.3, dataclasses.replace(TINY_SETTINGS, variance_range=(0.5, 0.5)))
 
 
 @pytest.mark.parametrize("placed", [False, True])
@@ -364,7 +365,7 @@ def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
             return jnp.stack([jnp.sum(maps.alpha * maps.variance), jnp.sum(maps.normals[..., 0] ** 2), jnp.sum(maps.dominance)])
         return scalar
 
-    ruled = through(lambda p: P._shell_maps(key, p, TINY_SETTINGS, placement))
+    ruled = through(lambda p: _problem.shell_maps(key, p, TINY_SETTINGS, placement))
     plain = through(lambda p: soft_shell_maps(key, p, settings=TINY_SETTINGS, placement=placement))
     v = jnp.asarray([0.6, 0.7, 0.4])
     np.testing.assert_allclose(jax.jit(ruled)(v), plain(v), rtol=1e-6)
@@ -376,7 +377,7 @@ def test_the_maps_forward_rule_gives_the_plain_derivatives(placed):
     pushed = jax.vmap(lambda t: jax.jvp(ruled, (v,), (t,))[1])(tangents)
     np.testing.assert_allclose(pushed, tangents @ expected.T, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
     # Only the solver's fur parameters varying: their columns, and none for the others.
-    varying = through(lambda p: P._shell_maps(key, p, TINY_SETTINGS, placement, varying=("density", "thickness")))
+    varying = through(lambda p: _problem.shell_maps(key, p, TINY_SETTINGS, placement, varying=("density", "thickness")))
     restricted = jax.jit(jax.jacfwd(varying))(v)
     np.testing.assert_allclose(restricted[:, :2], expected[:, :2], rtol=1e-4, atol=1e-4 * np.abs(expected).max())
     assert np.all(restricted[:, 2] == 0.0) and np.any(expected[:, 2] != 0.0)
@@ -389,11 +390,11 @@ def test_regression_samples_are_soft_renders_with_their_own_pools(fits):
 
     _, results = fits
     result = results[0]
-    problem, compiled = result.problem, P._compiled(result.problem)
+    problem, compiled = result.problem, _problem.compiled_steps(result.problem)
     fulls = np.repeat(np.asarray(result.full, np.float32)[None], 2, axis=0)
-    fulls[1, P.NAMES.index("curliness")] = 0.9
+    fulls[1, _space.NAMES.index("curliness")] = 0.9
     keys = jax.random.split(jax.random.key(5), 2)
-    placements = np.stack([place_hairs(k, P.fur_at(f), settings=problem.settings).attempt for k, f in zip(keys, fulls)])
+    placements = np.stack([place_hairs(k, _space.fur_at(f), settings=problem.settings).attempt for k, f in zip(keys, fulls)])
     base = jnp.asarray(result.base.vector())
     batched = np.asarray(compiled.samples(keys, jnp.asarray(fulls), base, jnp.asarray(placements)))
     one = jax.jit(lambda k, f, p: problem.statistics(problem.render(k, f, base, p)))
@@ -408,16 +409,16 @@ def test_a_curliness_regression_without_finite_samples_fails_clearly(fits):
     _, results = fits
     result = results[0]
     problem = result.problem
-    broken = P._compiled(problem)._replace(samples=lambda keys, *_: np.full((len(keys), len(result.target)), np.nan))
+    broken = _problem.compiled_steps(problem)._replace(samples=lambda keys, *_: np.full((len(keys), len(result.target)), np.nan))
     with pytest.raises(FitFailed, match="only 0 of 8 samples"):
-        P.regress_curliness(problem, broken, jax.random.key(0), result.x, result.full, result.base.vector(), result.target, samples=8)
+        _curliness.regress_curliness(problem, broken, jax.random.key(0), result.x, result.full, result.base.vector(), result.target, samples=8)
 
 
 def check_strokes(image, result):
     """The result reports the stroke angle and coherence of ``image`` and whether they
     placed the screen's comb azimuths (the comb is free)."""
-    angle, coherence = P.stroke_orientation(image)
-    assert result.strokes == {"angle": pytest.approx(angle), "coherence": pytest.approx(coherence), "placed_comb_azimuth": coherence >= P.STROKE_COHERENCE}
+    angle, coherence = _strokes.stroke_orientation(image)
+    assert result.strokes == {"angle": pytest.approx(angle), "coherence": pytest.approx(coherence), "placed_comb_azimuth": coherence >= _strokes.STROKE_COHERENCE}
     assert 0 <= result.strokes["angle"] < math.pi and "comb_azimuth" in result.free
     assert result.as_dict()["strokes"] == result.strokes
 
@@ -434,7 +435,7 @@ def test_strokes_are_read_from_the_crop_at_full_size():
     """A crop bigger than the fit size gives its strokes at its own size: downsampling
     blurs them (the bundled grass: coherence 0.17 at 96 pixels, 0.10 at the fit's 64)."""
     image = np.kron(soft_target(), np.ones((2, 2, 1)))  # 64 × 64, fitted at 32 × 32 (the shared compilation)
-    result = P.fit_photos([image], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)[0]
+    result = _fit.fit_photos([image], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)[0]
     assert result.fit_shape == (32, 32)
     check_strokes(image, result)
-    assert result.strokes["coherence"] != pytest.approx(P.stroke_orientation(P.downsample(image, (32, 32)))[1], rel=0.05)
+    assert result.strokes["coherence"] != pytest.approx(_strokes.stroke_orientation(_input.downsample(image, (32, 32)))[1], rel=0.05)

@@ -15,13 +15,14 @@ import pytest
 
 from furfit import InvalidInput
 from furfit.fit import _sphere as S
+from furfit.validate import _sphere as V
 from furfit.model import FurParams, GeneratorSettings
 from furfit.render import LightingWeights, SphereView
 
 SMALL_SETTINGS = GeneratorSettings(shells=8, size=128, max_hairs=375, thin_hairs=True)
 FUR = FurParams(density=0.75, thickness=0.45, curliness=0.4)
 BASE = SphereView(height=64, width=64, radius=24.0, pixels_per_texel=0.25, fur_length=8.0, exposure=2.5, skin_colour=jnp.array([0.12, 0.08, 0.06]))
-VIEWS = tuple(S._lit(BASE, light) for light in ((0.577, 0.577, 0.577), (0.9, 0.0, 0.44), (0.577, -0.577, 0.577)))
+VIEWS = tuple(V._lit(BASE, light) for light in ((0.577, 0.577, 0.577), (0.9, 0.0, 0.44), (0.577, -0.577, 0.577)))
 TRUTH = LightingWeights(ambient=0.15, diffuse=0.4, lambert=0.1, specular=0.3, exponent=40.0)
 
 
@@ -38,7 +39,7 @@ def targets(_gl_context, typeset):
     from furfit.render._gl import make_current
 
     make_current(_gl_context)
-    return np.stack([S.gl_sphere_target(typeset, view, weights=TRUTH, ctx=_gl_context) for view in VIEWS])
+    return np.stack([V.gl_sphere_target(typeset, view, weights=TRUTH, ctx=_gl_context) for view in VIEWS])
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +74,7 @@ def test_region_weights_cover_rings_and_sectors_inside_the_mask():
 
 
 def test_sphere_model_matches_the_view():
-    model = S.sphere_model(BASE, SMALL_SETTINGS.size)
+    model = V.sphere_model(BASE, SMALL_SETTINGS.size)
     texels_per_unit = 24.0 / 0.25
     np.testing.assert_allclose(model.length, 8.0 / texels_per_unit, rtol=1e-5)
     normals = np.asarray(model.normals, np.float64)
@@ -93,7 +94,7 @@ def test_sphere_model_matches_the_view():
 
 
 def test_gl_sphere_target_is_a_lit_sphere(gl_ctx, typeset):
-    image = S.gl_sphere_target(typeset, VIEWS[1], weights=TRUTH, ctx=gl_ctx)  # light from +x
+    image = V.gl_sphere_target(typeset, VIEWS[1], weights=TRUTH, ctx=gl_ctx)  # light from +x
     assert image.shape == (64, 64, 3) and image.dtype == np.float32
     assert np.isfinite(image).all() and image.min() >= 0.0 and image.max() <= 1.0
     X, Y, r = _radius_of_pixels(64, 64)
@@ -152,9 +153,9 @@ def test_bad_input_raises_naming_the_argument(targets, typeset):
     with pytest.raises(InvalidInput, match="radius"):
         SphereView(radius=-3.0)
     with pytest.raises(InvalidInput, match="view.fur_length"):
-        S.gl_sphere_target(typeset, S._lit(BASE.__class__(fur_length=-1.0), (0, 0, 1)))
+        V.gl_sphere_target(typeset, V._lit(BASE.__class__(fur_length=-1.0), (0, 0, 1)))
     with pytest.raises(InvalidInput, match="view must be a SphereView"):
-        S.gl_sphere_target(typeset, "front")
+        V.gl_sphere_target(typeset, "front")
     with pytest.raises(InvalidInput, match="pools"):
         fit(pools=0)
     with pytest.raises(InvalidInput, match="fit_light"):
@@ -162,15 +163,15 @@ def test_bad_input_raises_naming_the_argument(targets, typeset):
     with pytest.raises(InvalidInput, match="exponent_starts"):
         fit(exponent_starts=(1000.0,))
     with pytest.raises(InvalidInput, match="share height, width and radius"):
-        fit(views=(VIEWS[0], S._lit(SphereView(height=64, width=64, radius=20.0), (0, 0, 1)), VIEWS[2]))
+        fit(views=(VIEWS[0], V._lit(SphereView(height=64, width=64, radius=20.0), (0, 0, 1)), VIEWS[2]))
     with pytest.raises(InvalidInput, match="fur must be"):
         S.fit_sphere_lighting(targets, "rabbit", VIEWS, key=jax.random.key(0))
 
 
 @pytest.mark.slow
 def test_sphere_validation_every_weight_within_005():
-    table = S.validate_sphere_lighting(cases=6)
-    assert table["all_within_0.05"] == 1.0, S.format_sphere_lighting(table)
+    table = V.validate_sphere_lighting(cases=6)
+    assert table["all_within_0.05"] == 1.0, V.format_sphere_lighting(table)
     assert table["results"] == ["successful"]
     # One light does not identify the weights; three do (Cramér–Rao, same noise model).
     assert table["single_light"]["cramer_rao_sd"]["specular"] > 2 * table["cramer_rao_sd"]["specular"]

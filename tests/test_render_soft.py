@@ -171,7 +171,7 @@ def test_window_is_bounded_and_options_are_checked():
 def test_bias_against_generator_and_gl_stays_under_the_targets():
     """Issue 5's acceptance on a small grid: |z| of the fitter's statistics, soft render
     (default mode, with the generator's placement) against generator + GL over 8 seeds."""
-    from furfit.render._soft_bias import bias_report, measure_bias
+    from furfit.validate import bias_report, measure_bias
 
     settings = GeneratorSettings(shells=16, size=64, max_hairs=400)
     view = PatchView(height=48, width=48, fur_length=24.0)

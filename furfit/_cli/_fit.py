@@ -49,7 +49,7 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--curl-samples", type=number(0, 1024, int), default=32, metavar="N",
-        help="discrete + GL samples per round for the curliness regression (default 32; more: steadier curliness, slower; 0: the solver fits curliness)",
+        help="soft samples (with the generator's collisions) per round for the curliness regression (default 32; more: steadier curliness, slower; 0: the solver fits curliness)",
     )  # fmt: skip
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
@@ -156,19 +156,19 @@ def _folder_names(paths: list[Path]) -> list[str]:
 def run(args) -> dict:
     import jax
 
+    from .. import fit
     from .._images import load_image
     from .._io import atomic_directory, check_readable
-    from ..fit import _photo
-    from ..render import create_context
+    from ..render import default_context
 
     paths = _photo_paths(args.photos)
     enable_compilation_cache()
     if args.output.exists() and not args.output.is_dir():
         raise InvalidInput(f"cannot write folder {args.output}: a file of that name exists")
     # Every input is read and checked before any fitting, and GL before any writing.
-    crops = [_photo.crop_image(load_image(check_readable(path, what="photo"), min_size=16), args.crop) for path in paths]
+    crops = [fit.crop_image(load_image(check_readable(path, what="photo"), min_size=16), args.crop) for path in paths]
     fixed = dict(args.fix)
-    ctx = create_context()
+    ctx = default_context()  # the one context of the process: the fit's GL correction draws with it too
     bar = progress(total=len(crops) * (args.rounds + 2), desc="fit", enabled=not args.json)
 
     def report(stage, done, total):
@@ -176,8 +176,8 @@ def run(args) -> dict:
         bar.update(1 if stage != "prepare" else 0)
 
     try:
-        settings = _photo.FIT_SETTINGS if args.shells is None else dataclasses.replace(_photo.FIT_SETTINGS, shells=args.shells)
-        results = _photo.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
+        settings = fit.FIT_SETTINGS if args.shells is None else dataclasses.replace(fit.FIT_SETTINGS, shells=args.shells)
+        results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
         bar.set_postfix_str("writing")
         with atomic_directory(args.output) as folder:
             names = _folder_names(paths)
@@ -203,18 +203,16 @@ def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, 
     import numpy as np
 
     from .._images import save_png
-    from .._io import write_text_atomic
-    from ..fit import _photo
+    from .._io import write_bytes_atomic, write_text_atomic
+    from ..fit import gl_render, soft_render
     from ..model import generate_typeset, save_typeset
 
     typeset = generate_typeset(seed, result.params, settings=result.settings)
     save_typeset(typeset, folder / "fitted.fts")
-    gl = _photo.gl_render(typeset, result, ctx=ctx)
-    soft = _photo.soft_render(result)
+    gl = gl_render(typeset, result, ctx=ctx)
+    soft = soft_render(result)
     save_png(folder / "render.png", gl)
     save_png(folder / "compare.png", side_by_side([photo, soft, gl]))
-    from .._io import write_bytes_atomic
-
     write_bytes_atomic(folder / "loss.png", loss_figure(result))
     summary = result.as_dict()
     summary.update(photo=None if source is None else str(source), crop=None if crop_box is None else list(crop_box), typeset_seed=seed)
@@ -238,16 +236,16 @@ def side_by_side(images, gap: int = 4):
 def loss_figure(result) -> bytes:
     """PNG bytes: the loss along each fur parameter the solver fitted (1-D slices through
     the fit, the fit's hair pools and correction held), the curliness regression's
-    leave-one-out predictions of its discrete + GL samples when curliness was regressed,
+    leave-one-out predictions of its samples when curliness was regressed,
     and the residual RMS per group."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..fit import _photo
+    from ..fit import loss_slices
 
-    slices = _photo.loss_slices(result)
+    slices = loss_slices(result)
     regression = (result.curl_regression or [None])[-1]
     groups = result.as_dict()["residual_rms_by_group"]
     panels = len(slices) + (regression is not None) + 1
@@ -263,7 +261,7 @@ def loss_figure(result) -> bytes:
         ax.plot(regression["values"], regression["loo"], "o", ms=3, label="samples (leave-one-out)")
         ax.plot([0, 1], [0, 1], color="0.6", lw=0.8)
         ax.axhline(result.values["curliness"], color="k", lw=0.8, ls="--", label="photo")
-        ax.set_xlabel("sample curliness (discrete + GL)")
+        ax.set_xlabel("sample curliness")
         ax.set_ylabel("regressed curliness")
         ax.set_title(f"curliness {result.values['curliness']:.2f} ± {regression['sd']:.2f}", fontsize=8)
         ax.legend(fontsize=7)
@@ -282,32 +280,32 @@ def loss_figure(result) -> bytes:
 
 
 def run_bench(args) -> dict:
-    from ..fit import _identify, _sphere
+    from .. import validate
 
     enable_compilation_cache()
     t0 = time.perf_counter()
     bar = progress(total=None, desc="bench fit", enabled=not args.json)
     try:
         if args.identify:
-            table = _identify.identifiability_table(progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"))
+            table = validate.identifiability_table(progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"))
         else:
-            views = (_identify.BENCH_VIEW, _identify.TOP_VIEW)[: args.views]
-            table = _identify.validate(
+            views = (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
+            table = validate.validate(
                 count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):
-            table["lighting"] = _identify.validate_lighting(progress=lambda stage, done, total: bar.set_postfix_str(f"lighting {stage} {done}/{total}"))
+            table["lighting"] = validate.validate_lighting(progress=lambda stage, done, total: bar.set_postfix_str(f"lighting {stage} {done}/{total}"))
         if args.lighting in ("sphere", "both"):
-            table["lighting_sphere"] = _sphere.validate_sphere_lighting(seed=args.seed, progress=lambda stage, done, total: bar.set_postfix_str(f"sphere lighting {stage} {done}/{total}"))
+            table["lighting_sphere"] = validate.validate_sphere_lighting(seed=args.seed, progress=lambda stage, done, total: bar.set_postfix_str(f"sphere lighting {stage} {done}/{total}"))
     finally:
         bar.close()
     table["bench_seconds"] = time.perf_counter() - t0
     if args.json:
         return table
-    print(_identify.format_identifiability(table) if args.identify else _identify.format_table(table))
+    print(validate.format_identifiability(table) if args.identify else validate.format_table(table))
     if "lighting" in table:
-        print(_identify.format_lighting(table["lighting"]))
+        print(validate.format_lighting(table["lighting"]))
     if "lighting_sphere" in table:
-        print(_sphere.format_sphere_lighting(table["lighting_sphere"]))
+        print(validate.format_sphere_lighting(table["lighting_sphere"]))
     return None

@@ -56,12 +56,9 @@ def _speed(args, settings, view, sigma) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from ..fit import _stats
-    from ..model._bend import THESIS_BEND
-    from ..model._generator import place_hairs
-    from ..model._params import FurParams
-    from ..render._shading import LightingWeights
-    from ..render._soft import soft_render_patch
+    from ..fit import image_statistics
+    from ..model import THESIS_BEND, FurParams, place_hairs
+    from ..render import LightingWeights, soft_render_patch
 
     key = jax.random.key(0)
     params = FurParams(0.8, 0.5, 0.5)
@@ -76,7 +73,7 @@ def _speed(args, settings, view, sigma) -> dict:
         return jnp.mean(image(*a) ** 2)
 
     def statistics_loss(*a):
-        return jnp.sum(_stats.flatten_statistics(_stats.texture_statistics(image(*a))) ** 2)
+        return jnp.sum(image_statistics(image(*a)) ** 2)
 
     result = {}
     for name, loss in (("", render_loss), ("_with_statistics", statistics_loss)):
@@ -108,7 +105,7 @@ def _speed(args, settings, view, sigma) -> dict:
 def run_bench(args: argparse.Namespace) -> dict:
     import jax
 
-    from ..render._soft_bias import FULL_GRID, SMALL_GRID, bias_report, measure_bias
+    from ..validate import FULL_GRID, SMALL_GRID, bias_report, measure_bias
     from ._common import progress
 
     settings, view, sigma = _setup(args)

@@ -1,10 +1,17 @@
 """Fitting with optimistix: fur parameters, colour and lighting weights to photos, and
-the bend-curve coefficients to the summation curves."""
+the bend-curve coefficients to the summation curves (validation: :mod:`furfit.validate`)."""
 
 # --- bend-curve refit (issue 4) ---
-from ._bend_fit import BendErrors, BendFit, ThesisMatch, bend_curves, bend_error_report, fit_bend_coefficients, match_thesis
+from ._bend_fit import BendErrors, BendFit, ThesisMatch, bend_curves, bend_error_report, default_forces, fit_bend_coefficients, match_thesis
 # --- photo fitting (issue 6) ---
-from ._identify import identifiability, validate, validate_lighting
-from ._photo import BUNDLED_PHOTOS, FIT_SETTINGS, FitOptions, FitResult, bundled_photo, fit_default_photo, fit_photo, fit_photos, free_parameters
-from ._sphere import SphereLightingFit, fit_sphere_lighting, format_sphere_lighting, gl_sphere_target, sphere_views, validate_sphere_lighting
-from ._stats import flatten_statistics, shading_statistics, statistic_names, statistic_scales, texture_statistics
+from ._curliness import curl_design
+from ._fit import FitOptions, FitResult, fit_default_photo, fit_photo, fit_photos
+from ._input import BUNDLED_PHOTOS, bundled_photo, crop_image
+from ._noise import whitening
+from ._reference import reference_draw, reference_images, reference_statistics
+from ._regression import ridge_loo
+from ._renders import gl_render, loss_slices, soft_render
+from ._solver import RESULT_NAMES, least_squares_starts, rank_starts, result_name
+from ._space import FIT_SETTINGS, FUR, NAMES, free_parameters
+from ._sphere import SphereLightingFit, fit_sphere_lighting
+from ._stats import flatten_statistics, image_statistics, shading_statistics, statistic_names, statistic_scales, texture_statistics

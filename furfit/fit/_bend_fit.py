@@ -18,13 +18,10 @@ from jaxtyping import Array, ArrayLike, Float
 from .._errors import InvalidInput
 from ..model._bend import THESIS_BEND, BendCoefficients, BendFamily, ControlPointBend, PolynomialBend
 from ..model._dynamics import summation_curve
+from ._solver import RESULT_NAMES, least_squares_starts, result_item
 
 FAMILIES = ("quadratic", "poly")
 OBJECTIVES = ("endpoint", "curve")
-_RESULT_NAMES = tuple(name for name in (
-    "successful", "max_steps_reached", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite",
-    "singular", "breakdown", "stagnation", "conlim", "nonfinite_input",
-) if hasattr(optx.RESULTS, name))
 
 
 def default_forces(count: int = 101) -> np.ndarray:
@@ -45,7 +42,7 @@ class BendFit:
 
     @property
     def result_name(self) -> str:
-        return next((name for name in _RESULT_NAMES if bool(self.result == getattr(optx.RESULTS, name))), "unknown")
+        return next((name for name in RESULT_NAMES if bool(self.result == getattr(optx.RESULTS, name))), "unknown")
 
     @property
     def succeeded(self) -> bool:
@@ -85,11 +82,9 @@ def _residuals(bend, args):
 
 @eqx.filter_jit
 def _solve(initial, args, max_steps: int, rtol: float, atol: float):
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    solution = optx.least_squares(_residuals, solver, initial, args=args, max_steps=max_steps, throw=False)
-    wind, hair = _residuals(solution.value, args)
-    loss = 0.5 * (jnp.sum(wind**2) + jnp.sum(hair**2))
-    return solution.value, solution.result, solution.stats["num_steps"], loss
+    """The shared solver from the one start ``initial``: (value, result index, steps, ½·Σ residual²)."""
+    values, (wind, hair), steps, codes = least_squares_starts(_residuals, jax.tree.map(lambda a: a[None], initial), args, max_steps=max_steps, rtol=rtol, atol=atol)
+    return jax.tree.map(lambda a: a[0], values), codes[0], steps[0], 0.5 * (jnp.sum(wind**2) + jnp.sum(hair**2))
 
 
 def fit_bend_coefficients(
@@ -148,8 +143,8 @@ def fit_bend_coefficients(
     else:
         u = jnp.arange(shells + 1, dtype=jnp.float32) / shells
     initial = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), initial)
-    value, result, steps, loss = _solve(initial, (jnp.asarray(forces), u, wind, hair), max_steps, rtol, atol)
-    return BendFit(bend=value, result=result, steps=int(steps), loss=float(loss))
+    value, code, steps, loss = _solve(initial, (jnp.asarray(forces), u, wind, hair), max_steps, rtol, atol)
+    return BendFit(bend=value, result=result_item(code), steps=int(steps), loss=float(loss))
 
 
 @dataclasses.dataclass(frozen=True)

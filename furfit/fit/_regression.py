@@ -1,7 +1,7 @@
 """Ridge regression with its penalty chosen by leave-one-out error (numpy).
 
-The fitter estimates curliness by regressing it on the statistics of discrete + GL samples
-drawn around the fit (``_photo.regress_curliness``): few samples (tens), many statistics
+The fitter estimates curliness by regressing it on the statistics of soft samples (with the
+discrete generator's collisions) drawn around the fit (``regress_curliness``): few samples (tens), many statistics
 (hundreds), so the regression is done in its kernel (dual) form, where leave-one-out
 residuals have a closed form (Allen's PRESS: ``r_i / (1 − H_ii)``, H the hat matrix; the
 features' standardisation is not redone without the left-out sample).

@@ -60,45 +60,18 @@ import math
 import numpy as np
 
 from .._errors import InvalidInput
+from ._solver import least_squares_starts, rank_starts, result_name
+from ._space import BOUNDS, FIT_SETTINGS, Bound, polar_azimuth
 
 #: Statistics see the disc inside this fraction of the sphere's radius (the rim is left out).
 MASK_RADIUS = 0.85
 #: Ring edges (fractions of the radius) and sectors per ring of :func:`sphere_statistics`.
 RING_EDGES = (0.0, 0.3, 0.5, 0.65, 0.75, MASK_RADIUS)
 SECTORS = 8
-#: Icosphere subdivisions of the GL target's mesh (2562 vertices, 5120 faces).
-SUBDIVISIONS = 4
 
 
-def _comb_directions(normals: np.ndarray, tilt: float, azimuth: float) -> np.ndarray:
-    """The soft sphere's combed hair direction at unit ``normals`` (V, 3) (see
-    ``render_sphere_soft``); at the poles (east undefined) the hair stays on the normal."""
-    east = np.stack([normals[:, 2], np.zeros(len(normals)), -normals[:, 0]], axis=1)  # y × n
-    size = np.linalg.norm(east, axis=1, keepdims=True)
-    east = np.where(size > 1e-9, east / np.maximum(size, 1e-300), 0.0)
-    north = np.cross(normals, east)
-    tangent = math.cos(azimuth) * east + math.sin(azimuth) * north
-    tilt_ = np.where(size[:, 0] > 1e-9, tilt, 0.0)[:, None]
-    return np.cos(tilt_) * normals + np.sin(tilt_) * tangent
-
-
-def sphere_model(view, size: int):
-    """The unit furry sphere matching ``view`` for fur maps of ``size`` texels (see the
-    module docstring): a ``FurModel`` from ``prepare_mesh`` with the view's comb."""
-    import trimesh
-
-    from ..model._mesh import CubeFrame, prepare_mesh, with_fur
-
-    mesh = trimesh.creation.icosphere(subdivisions=SUBDIVISIONS, radius=1.0)
-    texels_per_unit = float(view.radius) / float(view.pixels_per_texel)
-    side = CubeFrame.around(np.asarray(mesh.vertices)).side
-    model, _ = prepare_mesh(mesh, sfact=texels_per_unit * side / size, length=float(view.fur_length) / texels_per_unit)
-    direction = _comb_directions(np.asarray(model.normals, np.float64), float(view.comb_tilt), float(view.comb_azimuth))
-    return with_fur(model, direction=direction)
-
-
-def _check_view(view) -> None:
-    from ..render._soft_sphere import SphereView
+def check_sphere_view(view) -> None:
+    from ..render import SphereView
 
     if not isinstance(view, SphereView):
         raise InvalidInput(f"view must be a SphereView, got {type(view).__name__}")
@@ -112,40 +85,6 @@ def _check_view(view) -> None:
     light = np.asarray(view.light_direction, np.float64)
     if light.shape != (3,) or not np.isfinite(light).all() or np.linalg.norm(light) < 1e-9:
         raise InvalidInput(f"view.light_direction must be a non-zero 3-vector, got {light!r}")
-
-
-def gl_sphere_target(typeset, view, *, weights=None, fins: bool = True, ctx=None) -> np.ndarray:
-    """The furry sphere of ``view`` (a :class:`~furfit.render.SphereView`) with the type
-    set ``typeset`` drawn by GL (``ModelRenderer``, per-pixel lighting, fins on): the
-    target the sphere fit is validated on. ``weights``: the
-    :class:`~furfit.render.LightingWeights` (default the listing's); ``fins``: draw the
-    silhouette fins (eq. 3.1; off only to measure what they change). Returns (H, W, 3)
-    float32 in [0, 1], row 0 at the top."""
-    from ..render import create_context
-    from ..render._gl_model import ModelRenderer, OrbitCamera
-    from ..render._shading import LightingWeights
-
-    _check_view(view)
-    weights = LightingWeights() if weights is None else weights
-    ctx = create_context() if ctx is None else ctx
-    size = int(np.asarray(typeset.shells).shape[1])
-    model = sphere_model(view, size)
-    light = np.asarray(view.light_direction, np.float64)
-    distance = 4.0  # world units: the eye beyond the fur; only near/far depend on it
-    half = view.height / (2.0 * float(view.radius))
-    camera = OrbitCamera(distance=distance, yaw=0.0, pitch=0.0, orthographic=True, fov_y=2.0 * math.atan(half / distance), near=0.5, far=8.0)
-    renderer = ModelRenderer(
-        ctx, model, [typeset], camera=camera, light=(*(light / np.linalg.norm(light)), 0.0), weights=weights,
-        fur_colours=[tuple(float(c) for c in np.asarray(view.fur_colour))], skin_colour=tuple(float(c) for c in np.asarray(view.skin_colour)),
-        dynamics=False, per_pixel_lighting=True, background=tuple(float(c) for c in np.asarray(view.background)),
-    )  # fmt: skip
-    try:
-        renderer.exposure = float(view.exposure)
-        renderer.show_fins = bool(fins)
-        renderer.step()
-        return renderer.render_image((view.width, view.height))
-    finally:
-        renderer.release()
 
 
 def region_weights(height: int, width: int, radius: float) -> np.ndarray:
@@ -190,19 +129,17 @@ NOISE_FLOOR, NOISE_RELATIVE = 0.004, 0.04
 #: Exponent starts (the four weights start at 0.25): several, because the loss is flat in
 #: the exponent and need not be convex in it.
 EXPONENT_STARTS = (12.0, 30.0, 80.0, 160.0)
-#: The exponent's bound: ``_photo``'s floor of 8 (below it the highlight is as broad as the
+#: The exponent's bound: the photo fit's floor of 8 (below it the highlight is as broad as the
 #: diffuse term) and a ceiling of 200 — on the sphere the statistics barely see the lobe's
 #: width beyond ~100 (Cramér–Rao sd of the exponent > 30 at n = 50 even under three lights),
 #: and an unbounded exponent drifts to the ceiling, dragging the specular weight with it.
 EXPONENT_BOUND = (8.0, 200.0)
 
 
-def _bound(name: str):
-    from . import _photo
-
+def _bound(name: str) -> Bound:
     if name == "exponent":
-        return _photo.Bound(*EXPONENT_BOUND, "log")
-    return _photo.BOUNDS[name]
+        return Bound(*EXPONENT_BOUND, "log")
+    return BOUNDS[name]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -235,13 +172,13 @@ class SphereLightingFit:
 
 
 def _as_views(views) -> tuple:
-    from ..render._soft_sphere import SphereView
+    from ..render import SphereView
 
     views = (views,) if isinstance(views, SphereView) else tuple(views)
     if not views:
         raise InvalidInput("views must be one SphereView or a non-empty sequence of them")
     for view in views:
-        _check_view(view)
+        check_sphere_view(view)
     first = views[0]
     for view in views[1:]:
         if (view.height, view.width, float(view.radius)) != (first.height, first.width, float(first.radius)):
@@ -255,9 +192,8 @@ def _pooled_maps(key, fur, settings, pools: int):
     import jax
     import jax.numpy as jnp
 
-    from ..model._generator import place_hairs
-    from ..model._params import FurParams
-    from ..render._soft import SoftMaps, soft_shell_maps
+    from ..model import FurParams, place_hairs
+    from ..render import SoftMaps, soft_shell_maps
 
     if isinstance(fur, FurParams):
         maps = []
@@ -307,10 +243,8 @@ def _solver(free: tuple[str, ...], max_steps: int, gains: bool):
     import equinox as eqx
     import jax
     import jax.numpy as jnp
-    import optimistix as optx
 
-    from ..render._soft_sphere import render_sphere_soft
-    from . import _photo
+    from ..render import render_sphere_soft
 
     bounds = [_bound(name) for name in free]
 
@@ -339,14 +273,11 @@ def _solver(free: tuple[str, ...], max_steps: int, gains: bool):
             model = (m * (g / jnp.mean(g))[None, :, None]).reshape(model.shape)
         return ((model - target) / scales).reshape(-1)
 
-    solver = optx.LevenbergMarquardt(rtol=1e-5, atol=1e-5)
+    def solve(x0s, args):
+        x, r, steps, codes = least_squares_starts(lambda x, a: residuals_at(values_of(x), a), x0s, args, max_steps=max_steps, rtol=1e-5, atol=1e-5)
+        return jax.vmap(values_of)(x), jnp.mean(r**2, axis=-1), steps, codes
 
-    def solve_one(x0, args):
-        solution = optx.least_squares(lambda x, a: residuals_at(values_of(x), a), solver, x0, args=args, max_steps=max_steps, throw=False)
-        r = residuals_at(values_of(solution.value), args)
-        return values_of(solution.value), jnp.mean(r**2), solution.stats["num_steps"], solution.result._value
-
-    solve = eqx.filter_jit(jax.vmap(solve_one, in_axes=(0, None)))
+    solve = eqx.filter_jit(solve)
     return solve, eqx.filter_jit(jax.jacfwd(residuals_at)), eqx.filter_jit(residuals_at)
 
 
@@ -396,8 +327,7 @@ def fit_sphere_lighting(
     import jax.numpy as jnp
 
     from .._errors import FitFailed
-    from ..render._shading import LightingWeights
-    from . import _photo
+    from ..render import LightingWeights
 
     started = time.perf_counter()
     views = _as_views(views)
@@ -412,14 +342,14 @@ def fit_sphere_lighting(
         raise InvalidInput(f"exponent_starts must be non-empty values in [{low:g}, {high:g}], got {exponent_starts}")
     if fit_light and len(views) > 1:
         raise InvalidInput("fit_light needs a single view (several views keep their own lights)")
-    settings = _photo.FIT_SETTINGS if settings is None else settings
+    settings = FIT_SETTINGS if settings is None else settings
     base = LightingWeights() if base_weights is None else base_weights
     base = jax.tree.map(jnp.asarray, base)
     free = WEIGHT_NAMES + (LIGHT_NAMES if fit_light else ())
 
     args = _residual_args(data, _pooled_maps(key, fur, settings, pools), views, base)
 
-    light0 = _photo._polar_azimuth(np.asarray(views[0].light_direction))
+    light0 = polar_azimuth(np.asarray(views[0].light_direction))
     starts = []
     for exponent in exponent_starts:
         start = {"ambient": 0.25, "diffuse": 0.25, "lambert": 0.25, "specular": 0.25, "exponent": exponent, "light_polar": min(light0[0], 1.45), "light_azimuth": light0[1]}
@@ -429,10 +359,8 @@ def fit_sphere_lighting(
 
     finite = np.isfinite(losses) & np.isfinite(values).all(axis=1)
     if not finite.any():
-        raise FitFailed(f"every one of {len(starts)} starts ended with a non-finite loss ({[_photo.result_name(c) for c in codes]})")
-    ok = codes == 0
-    # Rank: finite before non-finite, successful before stopped, then by loss.
-    order = sorted(range(len(starts)), key=lambda i: (not finite[i], not ok[i], float(losses[i]) if finite[i] else math.inf))
+        raise FitFailed(f"every one of {len(starts)} starts ended with a non-finite loss ({[result_name(c) for c in codes]})")
+    order = rank_starts(np.where(finite, losses, np.inf))
     best = order[0]
     fitted = {name: float(values[best, i]) for i, name in enumerate(free)}
     J = np.asarray(jacobian(jnp.asarray(values[best]), args), np.float64)
@@ -445,123 +373,10 @@ def fit_sphere_lighting(
         weights=weights,
         values=fitted,
         loss=float(losses[best]),
-        result=_photo.result_name(int(codes[best])),
+        result=result_name(codes[best]),
         steps=int(steps[best]),
-        starts=[{"loss": float(losses[i]), "result": _photo.result_name(int(codes[i])), "values": dict(zip(free, map(float, values[i])))} for i in order],
+        starts=[{"loss": float(losses[i]), "result": result_name(codes[i]), "values": dict(zip(free, map(float, values[i])))} for i in order],
         condition=float(np.linalg.cond(J)) if np.isfinite(J).all() else math.inf,
         sd={name: float(s) for name, s in zip(free, sd)},
         seconds=time.perf_counter() - started,
     )
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def _lit(view, light) -> object:
-    light = np.asarray(light, np.float64)
-    return dataclasses.replace(view, light_direction=np.asarray(light / np.linalg.norm(light), np.float32))
-
-
-def sphere_views():
-    """The validation's views: a 128 × 128 sphere of radius 48 pixels at 0.25 pixels per
-    texel (192 texels: the disc holds about two tiles of the type set), fur 16 texels long,
-    combed down 1 rad, dark skin under lighter fur, exposure 2.5 (the brightest pixels
-    just below 1); under three lights (camera space): the listing's (1, 1, 1), from the
-    side (0.9, 0, 0.44) and from lower right (1, −1, 1) — one light does not tell the
-    diffuse, Lambert and specular weights apart (Cramér–Rao sd ≈ 0.1 each, see
-    :func:`validate_sphere_lighting`'s ``single_light``), three bring them to ≈ 0.03."""
-    import jax.numpy as jnp
-
-    from ..render._soft_sphere import SphereView
-
-    view = SphereView(pixels_per_texel=0.25, fur_length=16.0, exposure=2.5, skin_colour=jnp.array([0.12, 0.08, 0.06]))
-    return tuple(_lit(view, light) for light in ((0.577, 0.577, 0.577), (0.9, 0.0, 0.44), (0.577, -0.577, 0.577)))
-
-
-def validate_sphere_lighting(*, cases: int = 6, seed: int = 0, pools: int = 2, progress=None) -> dict:
-    """Fit the lighting weights to GL furry-sphere targets without inverse crime:
-    ``cases`` random true weight sets (as ``validate_lighting`` draws them), each on a
-    discrete type set of ``LIGHTING_FUR`` with an unseen seed drawn by
-    :func:`gl_sphere_target` in the three :func:`sphere_views`, fitted jointly by
-    :func:`fit_sphere_lighting` with the fitter's own key ``jax.random.key(seed)``.
-
-    Returns a JSON-able dict: per weight ``mae`` and ``max_error``, ``all_within_0.05``
-    (share of cases with all four weights within 0.05), the exponent's median relative
-    error, ``seconds_per_fit`` (after one compiling fit, ``compile_seconds``), the median
-    Cramér–Rao sd per weight under the three lights and under the first light alone
-    (``single_light``, with its Jacobian condition number), and ``rows``."""
-    import time
-
-    import jax
-
-    from ..model._generator import generate_typeset
-    from ..render import create_context
-    from ..render._shading import LightingWeights
-    from . import _identify, _photo
-
-    if not isinstance(cases, int) or not 1 <= cases <= 1000:
-        raise InvalidInput(f"cases must be an integer in [1, 1000], got {cases!r}")
-    report = progress or (lambda stage, done, total: None)
-    ctx = create_context()
-    views = sphere_views()
-    fur = _identify.LIGHTING_FUR
-    truths = _identify.random_weights(cases)
-    key = jax.random.key(seed)
-
-    def target(weights, typeset_seed):
-        typeset = generate_typeset(typeset_seed, fur, settings=_photo.FIT_SETTINGS)
-        return np.stack([gl_sphere_target(typeset, view, weights=weights, ctx=ctx) for view in views])
-
-    report("compile", 0, 1)
-    warm = fit_sphere_lighting(target(LightingWeights(), _identify.WARMUP_SEED + 1), fur, views, key=key, pools=pools)
-    single = fit_sphere_lighting(target(LightingWeights(), _identify.WARMUP_SEED + 1)[:1], fur, views[:1], key=key, pools=pools)
-    rows, seconds = [], 0.0
-    for i, truth in enumerate(truths):
-        report("fits", i, cases)
-        images = target(truth, _identify.LIGHT_SEED + 1000 + i)
-        t0 = time.perf_counter()
-        fit = fit_sphere_lighting(images, fur, views, key=key, pools=pools)
-        seconds += time.perf_counter() - t0
-        rows.append(
-            {
-                "truth": {n: float(getattr(truth, n)) for n in WEIGHT_NAMES},
-                "fitted": {n: fit.values[n] for n in WEIGHT_NAMES},
-                "loss": fit.loss,
-                "result": fit.result,
-                "steps": fit.steps,
-                "sd": fit.sd,
-            }
-        )
-    names = WEIGHT_NAMES[:4]
-    errors = np.array([[abs(row["fitted"][n] - row["truth"][n]) for n in names] for row in rows])
-    return {
-        "cases": cases,
-        "fur": fur.as_dict(),
-        "view": {"height": views[0].height, "width": views[0].width, "radius": float(views[0].radius), "pixels_per_texel": float(views[0].pixels_per_texel), "fur_length": float(views[0].fur_length), "mask_radius": MASK_RADIUS},
-        "lights": [np.asarray(v.light_direction).round(3).tolist() for v in views],
-        "pools": pools,
-        "mae": {n: float(errors[:, i].mean()) for i, n in enumerate(names)},
-        "max_error": {n: float(errors[:, i].max()) for i, n in enumerate(names)},
-        "all_within_0.05": float((errors.max(axis=1) <= 0.05).mean()),
-        "exponent_relative_error": float(np.median([abs(r["fitted"]["exponent"] / r["truth"]["exponent"] - 1.0) for r in rows])),
-        "cramer_rao_sd": {n: float(np.median([r["sd"][n] for r in rows])) for n in WEIGHT_NAMES},
-        "single_light": {"condition": single.condition, "cramer_rao_sd": single.sd},
-        "seconds_per_fit": seconds / cases,
-        "compile_seconds": max(0.0, warm.seconds - seconds / cases),
-        "results": sorted({row["result"] for row in rows}),
-        "rows": rows,
-    }
-
-
-def format_sphere_lighting(table: dict) -> str:
-    """The sphere lighting bench as a human-readable table."""
-    lines = ["furry-sphere targets (GL model renderer), lights " + ", ".join(str(light) for light in table["lights"])]
-    lines.append(f"{'':8}" + "".join(f"{n:>18}" for n in WEIGHT_NAMES) + "  result")
-    for row in table["rows"]:
-        lines.append(f"{'case':8}" + "".join(f"{row['truth'][n]:>8.3f} → {row['fitted'][n]:<7.3f}" for n in WEIGHT_NAMES) + f"  {row['result']}")
-    lines.append("MAE     " + "".join(f"{table['mae'][n]:>18.3f}" for n in WEIGHT_NAMES[:4]))
-    lines.append("max     " + "".join(f"{table['max_error'][n]:>18.3f}" for n in WEIGHT_NAMES[:4]))
-    lines.append("CR sd   " + "".join(f"{table['cramer_rao_sd'][n]:>18.3f}" for n in WEIGHT_NAMES))
-    lines.append(f"one light: CR sd " + ", ".join(f"{n} {v:.3f}" for n, v in table["single_light"]["cramer_rao_sd"].items()) + f"; condition {table['single_light']['condition']:.3g}")
-    lines.append(f"cases with every weight within 0.05: {table['all_within_0.05']:.2f}; exponent median relative error {table['exponent_relative_error']:.2f}; {table['seconds_per_fit']:.1f} s per fit (compile {table['compile_seconds']:.1f} s)")
-    return "\n".join(lines)

@@ -295,6 +295,20 @@ def flatten_statistics(stats: dict[str, Float[Array, "_"]]) -> Float[Array, "n"]
     return jnp.concatenate([stats[group] for group in GROUPS], axis=-1)
 
 
+def image_statistics(image: Float[Array, "h w 3"], *, shading: bool = False) -> Float[Array, "n"]:
+    """The fitter's statistic vector of one image: :func:`texture_statistics` flattened
+    (:func:`flatten_statistics`), then with ``shading`` the block-mean colours of
+    :func:`shading_statistics` (names: :func:`statistic_names`, then :func:`shading_names`)."""
+    parts = [flatten_statistics(texture_statistics(image))]
+    if shading:
+        parts.append(shading_statistics(image))
+    return jnp.concatenate(parts)
+
+
+#: :func:`image_statistics` jitted (one compilation per image size and ``shading``).
+image_statistics_jit = jax.jit(image_statistics, static_argnames="shading")
+
+
 def statistic_names(
     *, radial_bins: int = 6, angular_bins: int = 4, scales: int = 3, orientations: int = 4
 ) -> tuple[tuple[str, str], ...]:

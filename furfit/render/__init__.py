@@ -26,6 +26,6 @@ from ._shading import (
 from ._soft import SoftMaps, render_patch_soft, sample_wrapped, soft_render_patch, soft_shell_maps
 from ._soft_sphere import SphereView, render_sphere_soft
 # --- GL renderer and viewer (issue 7) ---
-from ._gl import TypeSetTextures, render_patch_gl
+from ._gl import TypeSetTextures, default_context, render_patch_gl
 from ._gl_model import ModelGeometry, ModelRenderer, OrbitCamera, Whiskers, select_fins
 from ._viewer import ViewerApp, ViewerControls, pick_ray, pick_vertex, ray_sphere_discriminant, run_viewer

@@ -24,11 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model._bend import THESIS_BEND, BendCoefficients
-from ..model._params import FurParams, GeneratorSettings
-from ._patch import PatchView
-from ._shading import LightingWeights
-from ._soft import DEFAULT_SIGMA, soft_render_patch
+from ..fit import image_statistics, reference_draw, statistic_names
+from ..model import THESIS_BEND, BendCoefficients, FurParams, GeneratorSettings, place_hairs
+from ..render import LightingWeights, PatchView, soft_render_patch
+from ..render._soft import DEFAULT_SIGMA
 
 #: The default grid: (d, t, c) at the corners of [0.3, 0.8]³.
 SMALL_GRID = tuple(itertools.product((0.3, 0.8), (0.3, 0.8), (0.3, 0.8)))
@@ -68,11 +67,9 @@ class BiasRow:
 
 
 def default_statistics() -> tuple[Callable, tuple[str, ...]]:
-    """The fitter's statistics (``furfit.fit._stats``) as (image → vector, names)."""
-    from ..fit import _stats
-
-    names = tuple(f"{group}.{name}" for group, name in _stats.statistic_names())
-    return (lambda image: _stats.flatten_statistics(_stats.texture_statistics(image))), names
+    """The fitter's statistics (:func:`~furfit.fit.image_statistics`) as (image → vector, names)."""
+    names = tuple(f"{group}.{name}" for group, name in statistic_names())
+    return image_statistics, names
 
 
 def measure_bias(
@@ -98,9 +95,6 @@ def measure_bias(
     what seed noise alone does to z. ``progress`` wraps the iterable of grid points.
     Returns (rows, statistic names)."""
     independent = independent or null
-    from ..model._generator import generate_typeset, place_hairs
-    from ._gl import render_patch_gl
-
     stat_fn, names = statistics or default_statistics()
     stat_jit = jax.jit(stat_fn)
 
@@ -114,13 +108,13 @@ def measure_bias(
         gl, soft, differences, hair_texels = [], [], [], 0
         for seed in range(seeds):
             key = jax.random.key(seed)
-            typeset = generate_typeset(key, params, settings=settings)
+            typeset, gl_images = reference_draw(key, params, (view,), settings=settings, weights=weights, bend=bend)
             hair_texels += int(np.count_nonzero(typeset.shells[..., 2]))  # texels, not hairs: a placed hair may have no disc
-            gl_image = jnp.asarray(render_patch_gl(typeset, view, weights=weights, bend=bend))
+            gl_image = jnp.asarray(gl_images[0])
             gl.append(np.asarray(stat_jit(gl_image)))
             soft_key = jax.random.key(10_000 + seed) if independent else key
             if null:
-                image = jnp.asarray(render_patch_gl(generate_typeset(soft_key, params, settings=settings), view, weights=weights, bend=bend))
+                image = jnp.asarray(reference_draw(soft_key, params, (view,), settings=settings, weights=weights, bend=bend)[1][0])
             else:
                 placement = jnp.asarray(place_hairs(soft_key, params, settings=settings).attempt) if collisions else None
                 image = soft_image(soft_key, params, placement)

@@ -1,0 +1,395 @@
+"""Fitting photos: :func:`fit_photo` / :func:`fit_photos` with :class:`FitOptions`, returning
+:class:`FitResult` (docs/fitting.md describes the pipeline and its measurements)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._errors import FitFailed, InvalidInput
+from ..model._params import FurParams, GeneratorSettings
+from ..render._patch import PatchView
+from ..render._shading import LightingWeights
+from . import _stats
+from ._input import as_image, bundled_photo, crop_image, downsample, fit_shape, starting_point, view_stack
+from ._problem import Problem, compiled_steps, statistic_names
+from ._refine import CORRECTIONS, refine_rounds, solve_exposure
+from ._screen import screen_starts
+from ._solver import rank_starts, result_name
+from ._space import BOUNDS, FIT_SETTINGS, FUR, NAMES, Base, check_fixed, colours, free_parameters
+from ._strokes import STROKE_COHERENCE, stroke_orientation
+
+
+@dataclasses.dataclass(frozen=True)
+class FitOptions:
+    """How hard a fit works (see :func:`fit_photo` for each field)."""
+
+    starts: int = 2
+    screen: int = 32
+    fit_size: int = 64
+    steps: int = 6
+    rounds: int = 2
+    pools: int = 1
+    supersample: int = 2
+    correction: str = "gl"
+    curl_samples: int = 32
+
+    def __post_init__(self):
+        def need(name, low, high):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+                raise InvalidInput(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+
+        need("starts", 1, 64)
+        need("screen", 0, 4096)
+        need("fit_size", _stats.MIN_SIZE, 512)
+        need("steps", 1, 1000)
+        need("rounds", 1, 20)
+        need("pools", 1, 16)
+        need("supersample", 1, 4)
+        if self.curl_samples != 0:
+            need("curl_samples", 8, 1024)
+        if self.starts > self.screen + 1:
+            raise InvalidInput(f"starts ({self.starts}) must not exceed screen + 1 ({self.screen + 1})")
+        if self.correction not in CORRECTIONS:
+            raise InvalidInput(f"correction must be one of {', '.join(CORRECTIONS)}, got {self.correction!r}")
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, object]) -> "FitOptions":
+        """The options of ``fit_photo(**options)``; an unknown name is an :class:`InvalidInput` naming it."""
+        known = [field.name for field in dataclasses.fields(cls)]
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise InvalidInput(f"unknown fit option{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}; known: {', '.join(known)}")
+        return cls(**options)
+
+
+@dataclasses.dataclass
+class FitResult:
+    """One photo's fit. ``values`` holds every parameter (fitted or fixed) by name plus
+    ``fur_colour``, ``skin_colour``, ``light_direction`` (lists) and ``exposure``;
+    ``pixels_per_texel`` there is in *crop* pixels (the photo's scale).
+
+    ``loss`` is the mean squared normalised residual at the fit (≈ 1–2 when the render
+    matches to within seed-to-seed noise); ``residuals`` the normalised residual of each
+    statistic (``group/name``); ``starts`` one dict per refined start (``loss``,
+    ``steps``, ``result``, ``values`` of the free parameters); ``result`` and ``steps``
+    are those of the best start; ``seconds`` the wall time of this photo's fit (a batch's
+    time shared out evenly), compilation included.
+    """
+
+    values: dict
+    free: tuple[str, ...]
+    loss: float
+    residuals: dict[str, float]
+    steps: int
+    result: str
+    starts: list[dict]
+    seconds: float
+    screen_loss: float
+    crop_shape: tuple[int, int]
+    fit_shape: tuple[int, int]
+    problem: Problem = dataclasses.field(repr=False)
+    base: Base = dataclasses.field(repr=False)
+    full: np.ndarray = dataclasses.field(repr=False)
+    x: np.ndarray = dataclasses.field(repr=False)  # the solver's variables at the fit (problem.free: without curliness when it was regressed)
+    key: object = dataclasses.field(repr=False)  # the fitter's key (its hair pools)
+    target: np.ndarray = dataclasses.field(repr=False)  # the photo's statistics
+    scales: np.ndarray = dataclasses.field(repr=False)  # the residual scales
+    whiten: np.ndarray = dataclasses.field(repr=False)  # (n, n) noise decorrelation of the scaled residuals
+    offset: np.ndarray = dataclasses.field(repr=False)  # the correction (gl or collisions) at the fit
+    placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
+    curl_regression: list[dict] | None = None  # each round's regress_curliness summary, when curliness was regressed
+    strokes: dict | None = None  # the photo's stroke_orientation and whether it placed the screen's comb azimuths
+
+    @property
+    def params(self) -> FurParams:
+        return FurParams(**{name: float(np.clip(self.values[name], 0.0, 1.0)) for name in FUR})
+
+    @property
+    def settings(self) -> GeneratorSettings:
+        """The generator settings at the fit (the fitted variance range): with
+        :attr:`params`, what ``generate_typeset`` needs to draw the fitted type set."""
+        return self.problem.settings_at(self.full)
+
+    @property
+    def weights(self) -> LightingWeights:
+        return self.problem.scenes(jnp.asarray(self.full), jnp.asarray(self.base.vector()))[2]
+
+    def fit_view(self):
+        """The fitted scene (first view) at the fit image's size and scale (what the soft
+        renderer drew)."""
+        return self.problem.scenes(jnp.asarray(self.full), jnp.asarray(self.base.vector()))[1][0]
+
+    def view(self, height: int | None = None, width: int | None = None):
+        """The fitted scene (first view) at the photo crop's scale, ``height`` × ``width``
+        pixels (default: the crop's size) — for the GL render of the fit."""
+        fitted = self.fit_view()
+        return dataclasses.replace(
+            jax.tree_util.tree_map(np.asarray, fitted),
+            height=self.crop_shape[0] if height is None else height,
+            width=self.crop_shape[1] if width is None else width,
+            pixels_per_texel=float(self.values["pixels_per_texel"]),
+        )
+
+    def statistics(self, images) -> np.ndarray:
+        """(N, n): the statistic vector of each of ``images`` (N, views, H, W, 3) at the fit
+        image's size, as this fit's problem computes it (what :attr:`target` is of the photo)."""
+        return np.asarray(compiled_steps(self.problem).image_stats(jnp.asarray(images)))
+
+    def as_dict(self) -> dict:
+        """JSON-able summary: ``density``, ``thickness``, ``curliness`` at the top level,
+        then everything else."""
+        out = {name: float(self.values[name]) for name in FUR}
+        out.update(
+            loss=self.loss,
+            seconds=self.seconds,
+            result=self.result,
+            steps=self.steps,
+            screen_loss=self.screen_loss,
+            free=list(self.free),
+            values={k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v)) for k, v in self.values.items()},
+            residuals=self.residuals,
+            residual_rms_by_group=_group_rms(self.residuals),
+            starts=self.starts,
+            crop_shape=list(self.crop_shape),
+            fit_shape=list(self.fit_shape),
+            curl_regression=self.curl_regression,
+            curliness_sd=self.curl_regression[-1]["sd"] if self.curl_regression else None,
+            strokes=self.strokes,
+        )
+        return out
+
+
+def _group_rms(residuals: Mapping[str, float]) -> dict[str, float]:
+    groups: dict[str, list[float]] = {}
+    for name, value in residuals.items():
+        groups.setdefault(name.split("/")[0], []).append(value)
+    return {group: float(np.sqrt(np.mean(np.square(values)))) for group, values in groups.items()}
+
+
+
+def fit_photos(
+    images: Sequence,
+    *,
+    key,
+    what: str = "fur",
+    fixed: Mapping[str, object] | None = None,
+    view=None,
+    views: Sequence | None = None,
+    weights: LightingWeights | None = None,
+    crop: Sequence[int] | None = None,
+    fit_view: bool = False,
+    settings: GeneratorSettings | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    **options,
+) -> list[FitResult]:
+    """Fit every image of ``images`` (paths or (H, W, 3) arrays in [0, 1]); arguments as
+    for :func:`fit_photo` (``crop`` applies to every image). Images of one fit shape share
+    one compilation; their refinements are dispatched round-robin over the JAX devices.
+
+    ``views``: several scenes of the same fur (for instance two view elevations): then
+    each entry of ``images`` is a sequence of one array per view, each of that view's
+    size (no crop, no resizing), and the statistics of all views are fitted jointly —
+    the way to pin parameters one view leaves loose (docs/fitting.md)."""
+    t0 = time.perf_counter()
+    opts = FitOptions.from_options(options)
+    fixed = check_fixed(dict(fixed or {}))
+    free = free_parameters(what, fixed, fit_view=fit_view)
+    if views is not None and len(views) > 1:  # each view keeps its own elevation and light
+        free = tuple(name for name in free if name not in ("view_elevation", "light_polar", "light_azimuth"))
+    weights = LightingWeights() if weights is None else weights
+    settings = FIT_SETTINGS if settings is None else settings
+    report = progress or (lambda stage, done, total: None)
+    views, crops = _crops(images, view, views, crop)
+    by_shape: dict[tuple[int, int], list[int]] = {}
+    for i, stack in enumerate(crops):
+        shape = fit_shape(stack.shape[1:3], opts.fit_size) if len(views) == 1 else tuple(stack.shape[1:3])
+        by_shape.setdefault(shape, []).append(i)
+    keys = jax.random.split(key, 3)  # the fit's hair pools, the noise pools, the screen's Sobol seed
+    results: list[FitResult | None] = [None] * len(crops)
+    done = 0
+    for shape, members in by_shape.items():
+        report("prepare", done, len(crops))
+        group = _fit_group(shape, [crops[i] for i in members], views, free, fixed, weights, settings, what != "fur", opts, keys, lambda stage, j: report(stage, done + j, len(crops)))
+        for i, result in zip(members, group):
+            results[i] = result
+        done += len(members)
+        report("done", done, len(crops))
+    seconds = (time.perf_counter() - t0) / len(crops)
+    for result in results:
+        result.seconds = seconds
+    return results
+
+
+def _crops(images, view, views, crop) -> tuple[tuple, list[np.ndarray]]:
+    """(views, one (V, H, W, 3) stack per image): the checked (and, for one view, cropped) images."""
+    if views is not None:
+        if view is not None or crop is not None:
+            raise InvalidInput("give either views (several scenes, images as given) or view/crop, not both")
+        views = tuple(views)
+        crops = [view_stack(image, views) for image in images]
+    else:
+        views = (PatchView() if view is None else view,)
+        crops = [crop_image(as_image(image), crop)[None] for image in images]
+    if not crops:
+        raise InvalidInput("no images to fit")
+    return views, crops
+
+
+def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, opts, keys, report) -> list[FitResult]:
+    """Fit the images ``crops`` (stacks of one fit ``shape``) together: one problem, one
+    compilation, their screens and refinements batched."""
+    fit_key, noise_key, sobol_key = keys
+    sobol_seed = int(jax.random.randint(sobol_key, (), 0, 2**31 - 1))
+    # Curliness is left to a regression on soft samples with the discrete generator's
+    # collisions, not to the solver (see regress_curliness), where GL can draw the views.
+    regressing = bool(opts.curl_samples) and "curliness" in free and opts.correction == "gl" and all(isinstance(v, PatchView) for v in views)
+    solver_free = tuple(name for name in free if name != "curliness") if regressing else free
+    problem = Problem(
+        shape=shape, free=solver_free, views=tuple(dataclasses.replace(v, height=shape[0], width=shape[1]) for v in views), settings=settings,
+        pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.correction != "none", shading=lighting, weights=weights,
+    )
+    compiled = compiled_steps(problem)
+    fit_images = np.stack([np.stack([downsample(image, shape) for image in stack]) for stack in crops])  # (B, V, H, W, 3)
+    # pixels_per_texel is fitted in fit-image pixels; the view's and fixed are in crop pixels.
+    zoom = np.array([shape[1] / stack.shape[2] for stack in crops])
+    starting = [starting_point(stack[0], problem.view, weights, settings, fixed, lighting) for stack in fit_images]
+    for (full, _), z in zip(starting, zoom):
+        full[NAMES.index("pixels_per_texel")] *= z
+    fulls = np.stack([full for full, _ in starting])
+    bases = [base for _, base in starting]
+    base_vectors = np.stack([b.vector() for b in bases])
+    targets = np.asarray(compiled.image_stats(jnp.asarray(fit_images)))
+
+    # The first view's strokes place the screen's comb azimuths (see screen_points),
+    # read at the crop's own size: downsampling to the fit size blurs them.
+    strokes = [stroke_orientation(stack[0]) for stack in crops]
+    placing = ["comb_azimuth" in solver_free and coherence >= STROKE_COHERENCE for _, coherence in strokes]
+    x0s, scales, whitens, screen_losses = screen_starts(
+        problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors,
+        [angle if use else None for (angle, _), use in zip(strokes, placing)], lambda j: report("screen", j),
+    )
+    fit = refine_rounds(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, regressing, lambda r: report(f"refine {r}/{opts.rounds}", 0))
+    results = []
+    for j, stack in enumerate(crops):
+        noise = {"target": targets[j], "scales": scales[j], "whiten": whitens[j]}
+        stroke = {"angle": strokes[j][0], "coherence": strokes[j][1], "placed_comb_azimuth": placing[j]}
+        results.append(_result(problem, compiled, fit, j, free, fixed, fulls[j], bases[j], fit_images[j], zoom[j], noise, stroke, screen_losses[j], stack.shape[1:3], fit_key, regressing, opts.starts))
+    return results
+
+
+def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, noise, strokes, screen_loss, crop_shape, key, regressing, starts) -> FitResult:
+    """The :class:`FitResult` of image ``j`` of a group from the refinement's arrays ``fit``:
+    its best start, the exposure solved there, its residuals by name."""
+    losses = fit["losses"][j]
+    if not np.isfinite(losses).any():
+        codes = ", ".join(result_name(c) for c in fit["codes"][j])
+        raise FitFailed(f"image {j}: every one of the {starts} starts failed ({codes})")
+    order = rank_starts(losses)
+    best = order[0]
+    x = fit["x"][j, best]
+    full = np.asarray(problem.values(jnp.asarray(x), jnp.asarray(full0)))
+    if not problem.shading and "exposure" not in fixed:  # lighting needs the exposure known
+        base = dataclasses.replace(base, exposure=solve_exposure(problem, compiled, key, full, base, fit["placements"][j, best], images))
+    args = (key, jnp.asarray(noise["target"]), jnp.asarray(noise["scales"]), jnp.asarray(full0), jnp.asarray(base.vector()), jnp.asarray(fit["offsets"][j, best]), jnp.asarray(noise["whiten"]))
+    whitened = np.asarray(compiled.residuals(jnp.asarray(x), args))
+    # Per statistic, the residual before whitening (whitened entries have no names).
+    residual = np.asarray(compiled.residuals(jnp.asarray(x), args[:-1] + (jnp.eye(len(whitened)),)))
+    fitted = {name: float(v) for name, v in zip(NAMES, full)}
+    fitted["pixels_per_texel"] = float(full[NAMES.index("pixels_per_texel")] / zoom)
+    fur, skin = (np.asarray(c) for c in colours(jnp.asarray(full), jnp.asarray(base.vector())))
+    light = np.asarray(problem.scenes(jnp.asarray(full), jnp.asarray(base.vector()))[1][0].light_direction)
+    fitted.update(fur_colour=fur.tolist(), skin_colour=skin.tolist(), exposure=base.exposure, light_direction=light.tolist())
+    return FitResult(
+        values=fitted,
+        free=free,
+        loss=float(np.mean(whitened**2)),
+        residuals={f"{g}/{n}": float(r) for (g, n), r in zip(statistic_names(problem), residual)},
+        steps=int(fit["steps"][j, best]),
+        result=result_name(fit["codes"][j, best]),
+        starts=[
+            {
+                "loss": float(losses[k]) if np.isfinite(losses[k]) else None,
+                "steps": int(fit["steps"][j, k]),
+                "result": result_name(fit["codes"][j, k]),
+                "values": {
+                    **{name: float(BOUNDS[name].to_value(jnp.asarray(fit["x"][j, k, n]))) for n, name in enumerate(problem.free)},
+                    **({"curliness": fitted["curliness"]} if regressing else {}),
+                },
+            }
+            for k in order
+        ],
+        seconds=0.0,
+        screen_loss=screen_loss,
+        crop_shape=tuple(crop_shape),
+        fit_shape=tuple(problem.shape),
+        problem=problem,
+        base=base,
+        full=full,
+        x=np.asarray(x),
+        key=key,
+        target=noise["target"],
+        scales=noise["scales"],
+        whiten=noise["whiten"],
+        offset=np.asarray(fit["offsets"][j, best]),
+        placement=np.asarray(fit["placements"][j, best]),
+        curl_regression=fit["regressions"][j] or None,
+        strokes=strokes,
+    )
+
+
+def fit_photo(
+    image,
+    *,
+    key,
+    what: str = "fur",
+    fixed: Mapping[str, object] | None = None,
+    view: PatchView | None = None,
+    weights: LightingWeights | None = None,
+    crop: Sequence[int] | None = None,
+    fit_view: bool = False,
+    settings: GeneratorSettings | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+    **options,
+) -> FitResult:
+    """Fit density, thickness, curliness and the nuisance parameters (``what="fur"``),
+    the lighting weights (``"lighting"``) or both (``"all"``) to one photo of fur.
+
+    ``image``: a path or an (H, W, 3) float array in [0, 1]; ``crop`` (x, y, w, h) pixels;
+    ``key``: the fitter's own randomness (its hair pools and screen), never the photo's;
+    ``fixed``: values to hold (any of :data:`NAMES` or ``fur_colour``, ``skin_colour``,
+    ``light_direction``, ``exposure``; ``pixels_per_texel`` in photo pixels);
+    ``view``/``weights``: the scene's other numbers (camera azimuth, wind, …) and the
+    defaults of unfitted values; ``fit_view``: also fit the view elevation; ``settings``:
+    the generator's (default :data:`FIT_SETTINGS`); ``progress(stage, done, total)``:
+    called as the fit goes.
+
+    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
+    ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
+    statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
+    collision correction refreshed before each), ``pools`` hair pools per render,
+    ``supersample`` samples per pixel side, ``correction`` what the smooth soft model is
+    corrected by each round: ``"gl"`` (default; the fitter's own hair pools through the
+    discrete generator and the GL renderer), ``"collisions"`` (the generator's collision
+    outcome only, no GL) or ``"none"`` (see :func:`refine_rounds`); ``curl_samples`` the
+    soft samples (each with the discrete generator's collisions) drawn after each round for the curliness regression, which then
+    sets curliness instead of the solver (:func:`regress_curliness`; 0: the solver fits
+    it; only with the ``"gl"`` correction on flat patches).
+
+    Raises :class:`~furfit.FitFailed` when every start fails.
+    """
+    return fit_photos(
+        [image], key=key, what=what, fixed=fixed, view=view, weights=weights, crop=crop, fit_view=fit_view,
+        settings=settings, progress=progress, **options,
+    )[0]
+
+
+def fit_default_photo(*, key=None, progress: Callable[[str, int, int], None] | None = None, **kwargs) -> FitResult:
+    """Fit the default bundled crop (``data/chelsea-crown.png``) — what ``furfit demo`` shows."""
+    return fit_photo(bundled_photo(), key=jax.random.key(0) if key is None else key, progress=progress, **kwargs)

@@ -1,0 +1,65 @@
+"""Renders of a fit: the soft and GL renders at the photo crop's scale, and the loss along
+each fitted fur parameter."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..render._patch import PatchView
+from ._fit import FitResult
+from ._problem import box_downsample, compiled_steps, render_maps, with_variance_low
+from ._space import BOUNDS, FUR
+
+
+def _render_at(result: FitResult, view: PatchView, render: Callable) -> np.ndarray:
+    """``render(view)`` at ``result.problem.supersample`` samples per pixel side, box-filtered to ``view``'s size."""
+    s = result.problem.supersample
+    big = dataclasses.replace(view, height=view.height * s, width=view.width * s, pixels_per_texel=float(view.pixels_per_texel) * s)
+    return np.asarray(box_downsample(jnp.asarray(render(big)), s), np.float32)
+
+
+def soft_render(result: FitResult, height: int | None = None, width: int | None = None) -> np.ndarray:
+    """The soft render of the fit at the photo crop's scale (default size: the crop's),
+    with the fit's first hair pool and its collision outcome."""
+    from ..render._soft import soft_shell_maps
+
+    problem = result.problem
+    key = problem.pool_keys(result.key)[0]
+    placement = jnp.asarray(result.placement[0]) if problem.collisions else None
+    maps = with_variance_low(soft_shell_maps(key, result.params, settings=problem.settings, placement=placement), result.values["variance_low"], problem.settings)
+    weights = result.weights
+    return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
+
+
+def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None) -> np.ndarray:
+    """The GL render (``render_patch_gl``) of ``typeset`` — the discrete type set at the
+    fit — in the fitted scene at the photo crop's scale (default size: the crop's)."""
+    from ..render._gl import render_patch_gl
+
+    weights = result.weights
+    return _render_at(result, result.view(height, width), lambda view: render_patch_gl(typeset, view, weights=weights, bend=result.problem.bend, ctx=ctx))
+
+
+def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """For each fitted fur parameter, (values, losses): the loss (mean squared residual)
+    along that parameter through the fit, everything else held (hair pools and collision
+    correction included) — a picture of how well the statistics pin it."""
+    compiled = compiled_steps(result.problem)
+    args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), jnp.asarray(result.full), jnp.asarray(result.base.vector()), jnp.asarray(result.offset), jnp.asarray(result.whiten))
+    slices = {}
+    for n, name in enumerate(result.problem.free):
+        if name not in FUR:
+            continue
+        centre = result.values[name]
+        values = np.linspace(max(0.01, centre - half_width), min(0.99, centre + half_width), points)
+        losses = []
+        for value in values:
+            x = np.array(result.x, np.float32)
+            x[n] = BOUNDS[name].to_free(value)
+            losses.append(float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x), args)) ** 2)))
+        slices[name] = (values, np.asarray(losses))
+    return slices
