@@ -29,6 +29,7 @@ COMMANDS = (
     ("bend", "furfit._cli._bend"),
     ("render", "furfit._cli._render"),
     ("fit", "furfit._cli._fit"),
+    ("batch", "furfit._cli._batch"),
     ("view", "furfit._cli._view"),
     ("demo", "furfit._cli._demo"),
     ("bench", "furfit._cli._bench"),

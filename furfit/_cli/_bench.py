@@ -12,6 +12,7 @@ BENCHES = (
     ("prepare", "furfit._cli._prepare"),
     ("soft", "furfit._cli._soft"),
     ("fit", "furfit._cli._fit"),
+    ("batch", "furfit._cli._batch"),
     ("viewer", "furfit._cli._view"),
 )
 
