@@ -346,6 +346,7 @@ class ViewerControls:
         self.wind_level = 1
         self.edits = 0
         self.unsaved = False
+        self.unsaved_edits = 0  # since the last save: what quitting would lose
         self.saved_to: list[str] = []
         self.quit = False
         self.message = ""
@@ -365,6 +366,7 @@ class ViewerControls:
         if model is not self.model:
             self.model = model
             self.edits += 1
+            self.unsaved_edits += 1
             self.unsaved = True
             self._dirty = True
 
@@ -398,11 +400,16 @@ class ViewerControls:
             self.say(f"save failed: {error}")
             print(f"furfit view: save failed: {error}", file=sys.stderr)
             return None
-        self.unsaved = False
+        self.unsaved, self.unsaved_edits = False, 0
         self.saved_to.append(str(path))
         self.say(f"saved {path}")
         print(f"furfit view: saved {path}", file=sys.stderr)
         return path
+
+    def unsaved_message(self) -> str:
+        """What quitting now loses: the edits since the last save (not all edits)."""
+        count = self.unsaved_edits
+        return f"{count} edit{'' if count == 1 else 's'} {'was' if count == 1 else 'were'} not saved (Ctrl+S saves)"
 
     # --- keys -----------------------------------------------------------------------
     def key(self, name: str, *, ctrl: bool = False, shift: bool = False) -> bool:
@@ -788,13 +795,14 @@ def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | N
 
             save_png(screenshot, image)
         if controls.unsaved:
-            print(f"furfit view: {controls.edits} edits were not saved (Ctrl+S saves)", file=sys.stderr)
+            print(f"furfit view: {controls.unsaved_message()}", file=sys.stderr)
         return {
             "renderer": renderer_name,
             "frames": app.frames,
             "seconds": seconds,
             "mean_fps": app.frames / seconds if seconds > 0 else None,
             "edits": controls.edits,
+            "unsaved_edits": controls.unsaved_edits,
             "saved": controls.saved_to,
             "screenshot": None if screenshot is None or image is None else str(screenshot),
         }
