@@ -102,7 +102,7 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     from test_fit_photo import TINY_SETTINGS, soft_target
 
     monkeypatch.setattr(_photo, "FIT_SETTINGS", TINY_SETTINGS)
-    monkeypatch.setenv("FURFIT_JAX_CACHE", "off")  # keep the persistent cache out of the test session
+    monkeypatch.setenv("FURFIT_NO_CACHE", "1")  # keep the persistent cache out of the test session
     path = tmp_path / "target.png"
     Image.fromarray(np.round(soft_target() * 255).astype(np.uint8)).save(path)
     out_dir = tmp_path / "fit"
@@ -111,7 +111,7 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     summary = json.loads(out)
     for key in ("density", "thickness", "curliness", "loss", "seconds", "result"):
         assert key in summary
-    assert sorted(p.name for p in out_dir.iterdir()) == ["compare.png", "fitted.fts", "fitted.json", "loss.png", "render.png"]
+    assert sorted(p.name for p in out_dir.iterdir()) == [".furfit-output", "compare.png", "fitted.fts", "fitted.json", "loss.png", "render.png"]
     saved = json.loads((out_dir / "fitted.json").read_text())
     assert saved["density"] == pytest.approx(summary["density"])
     typeset = load_typeset(out_dir / "fitted.fts")

@@ -12,6 +12,7 @@ input or environment (one line on stderr), 130 Ctrl-C, 143 SIGTERM (128 + the si
 from __future__ import annotations
 
 import contextlib
+import errno
 import importlib
 import logging
 import os
@@ -76,15 +77,46 @@ def _library_logging(debug: bool):
         logging.getLogger().removeHandler(quiet)
 
 
+#: Set once :func:`compile_cache_folder` found the cache unusable (and said so): the
+#: process then runs without it throughout.
+_CACHE_UNUSABLE = False
+
+
+def compile_cache_folder() -> Path | None:
+    """The folder of JAX's persistent compile cache, which keeps compiled functions
+    between runs (a command's first call otherwise spends most of its time compiling):
+    ``JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/furfit/jax`` (default
+    ``~/.cache/furfit/jax``), made if missing. ``None`` with ``FURFIT_NO_CACHE=1`` (the
+    one switch; docs/errors.md) or when the folder cannot be used (a read-only home, a
+    file in the way): then, once per process, one line on stderr says so — JAX's own
+    warnings would come at every compile."""
+    global _CACHE_UNUSABLE
+    if _CACHE_UNUSABLE or os.environ.get("FURFIT_NO_CACHE", "") not in ("", "0"):
+        return None
+    explicit = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    folder = explicit or "its folder"
+    try:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        folder = Path(explicit) if explicit else base / "furfit" / "jax"
+        folder.mkdir(parents=True, exist_ok=True)
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise PermissionError(errno.EACCES, "not writable")
+    except (OSError, RuntimeError) as error:  # RuntimeError: no home folder
+        if explicit:
+            del os.environ["JAX_COMPILATION_CACHE_DIR"]  # else JAX warns at every compile
+        _CACHE_UNUSABLE = True
+        reason = getattr(error, "strerror", None) or str(error)
+        print(f"furfit: running without the compile cache: {folder} cannot be used ({reason}); set FURFIT_NO_CACHE=1 to skip it quietly", file=sys.stderr)
+        return None
+    return folder
+
+
 def _enable_compile_cache() -> None:
-    """Keep JAX's compiled functions between runs (``~/.cache/furfit/jax``): a command's
-    first call otherwise spends most of its time compiling. ``FURFIT_NO_CACHE=1`` or an
-    explicit ``JAX_COMPILATION_CACHE_DIR`` overrides it."""
-    if os.environ.get("FURFIT_NO_CACHE", "") not in ("", "0") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
-        return
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(base / "furfit" / "jax")
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+    """Point JAX, before it is imported, at :func:`compile_cache_folder`."""
+    folder = compile_cache_folder()
+    if folder is not None:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = str(folder)
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 
 def _import_heavy() -> None:
@@ -96,10 +128,12 @@ def _import_heavy() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the process exit code (also for argparse errors and
     ``--help``, which do not raise ``SystemExit`` here, so that tests can call it)."""
-    _enable_compile_cache()
+    held = contextlib.ExitStack()  # first of all: a signal from now on is held back and
+    held.enter_context(_signals_held())  # delivered on release, inside the try below
     with terminate_raises():
         try:
-            with _signals_held():  # a held signal is delivered on release, inside the try
+            with held:
+                _enable_compile_cache()
                 parser = build_parser()
                 try:
                     args = parser.parse_args(sys.argv[1:] if argv is None else argv)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
@@ -10,7 +11,8 @@ import sys
 import traceback
 from typing import Any, Callable
 
-from .._errors import FurfitError, Terminated
+from .._errors import FurfitError, Terminated, WriteFailed
+from .._io import _MEDIUM_ERRORS
 
 EXIT_OK, EXIT_BUG, EXIT_USER, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -87,27 +89,64 @@ def interrupted(prog: str, error: KeyboardInterrupt) -> int:
     return EXIT_INTERRUPTED if signum is None else 128 + signum
 
 
+def _discard_stdout() -> None:
+    """Point file descriptor 1 at /dev/null, so that the interpreter's last flush of a
+    failed stdout succeeds quietly instead of printing "Exception ignored …"."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+
+
+def _stdout_failed() -> bool:
+    """Whether stdout is closed or cannot take what is buffered for it."""
+    if sys.stdout is None:
+        return True
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        return True
+    return False
+
+
+def _print_result(result: dict, as_json: bool) -> None:
+    """The result on stdout; a closed stdout or one that fails (``/dev/full``) is
+    :class:`WriteFailed`, a reader that left (``| head``) ``BrokenPipeError``."""
+    if sys.stdout is None:
+        raise WriteFailed("cannot print the result: stdout is closed")
+    try:
+        if as_json:
+            print(json.dumps(result, default=_to_jsonable))
+        else:
+            print_summary(result)
+        sys.stdout.flush()  # a closed pipe or a full device shows up here, inside the try
+    except BrokenPipeError:
+        raise
+    except (OSError, ValueError) as error:  # ValueError: "I/O operation on closed file"
+        _discard_stdout()
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
+        raise WriteFailed(f"cannot print the result on stdout: {reason}") from None
+
+
 def run_command(args: argparse.Namespace) -> int:
     """Run ``args.run`` and print its result; map FurfitError to exit 2, an interruption
     (Ctrl-C, SIGTERM, SIGHUP) to 128 + the signal, anything else (a bug) to exit 1."""
     try:
         result = args.run(args)
         if result is not None:
-            if getattr(args, "json", False):
-                print(json.dumps(result, default=_to_jsonable))
-            else:
-                print_summary(result)
-            sys.stdout.flush()  # a closed pipe shows up here, inside the try
+            _print_result(result, getattr(args, "json", False))
     except FurfitError as error:
         hint = f" ({error.hint})" if error.hint else ""
         print(f"furfit {args.command}: error: {_one_line(str(error) + hint, 1000)}", file=sys.stderr)
         return EXIT_USER
     except BrokenPipeError:  # e.g. `furfit inspect x.fts | head -1`: the reader left
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _discard_stdout()
         return EXIT_OK
     except KeyboardInterrupt as error:  # Terminated too; atomic writes have cleaned up
         return interrupted(f"furfit {args.command}", error)
     except Exception as error:  # a bug: say so briefly, traceback only with --debug
+        # A command's own print to a failing stdout (/dev/full): an OSError with no file name.
+        if isinstance(error, OSError) and error.filename is None and error.errno in _MEDIUM_ERRORS | {errno.EBADF} or _stdout_failed():
+            _discard_stdout()
+            print(f"furfit {args.command}: error: cannot write on stdout: {_one_line(getattr(error, 'strerror', None) or error)}", file=sys.stderr)
+            return EXIT_USER
         if getattr(args, "debug", False):
             traceback.print_exc()
         print(

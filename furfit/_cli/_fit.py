@@ -104,26 +104,19 @@ def add_bench(bench_subparsers) -> None:
 
 
 def enable_compilation_cache() -> Path | None:
-    """Keep compiled fits between runs in JAX's persistent cache: the first fit of a size
-    compiles for about a minute, later runs skip it. ``FURFIT_JAX_CACHE=off`` disables it;
-    a path chooses the folder (default ``$XDG_CACHE_HOME/furfit/jax``). Returns the folder
-    or ``None``. (The cache is JAX's own, not one of the command's outputs.)"""
-    import os
-
+    """JAX's persistent compile cache (``furfit._cli.compile_cache_folder``; the one
+    switch is ``FURFIT_NO_CACHE=1``), also where JAX is already imported (bench scripts):
+    the first fit of a size compiles for about a minute, later runs skip it. Returns the
+    folder or ``None``."""
     import jax
 
-    where = os.environ.get("FURFIT_JAX_CACHE", "")
-    if where.lower() in ("off", "0", "no", "false"):
-        return None
-    folder = Path(where) if where else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "furfit" / "jax"
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return None  # an unwritable cache only costs time
-    jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
-    return folder
+    from . import compile_cache_folder
 
+    folder = compile_cache_folder()
+    if folder is not None:
+        jax.config.update("jax_compilation_cache_dir", str(folder))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    return folder
 
 
 def _photo_paths(paths: list[Path]) -> list[Path]:
