@@ -62,6 +62,11 @@ class NoGLContext(FurfitError):
 
     hint = "install Mesa's EGL (Debian: apt-get install libegl1 libgl1-mesa-dri) or run on a machine with a GPU driver"
 
+    def __init__(self, message: str, *, hint: str | None = None):
+        super().__init__(message, hint=hint)
+        if hint is None and os.environ.get("FURFIT_NO_GL", "") not in ("", "0"):
+            self.hint = "unset FURFIT_NO_GL to use OpenGL"  # the cause here; installing Mesa would not help
+
 
 class FitFailed(FurfitError):
     """The optimiser found no usable solution (every start failed or produced NaN)."""

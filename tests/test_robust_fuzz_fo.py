@@ -68,7 +68,7 @@ def _check_model(model) -> None:
 
 def _load(path):
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # float32 overflow of 1e300 is expected here
+        warnings.simplefilter("error", RuntimeWarning)  # issue 21: no numpy overflow warning before the error
         try:
             model = load_fo(path)
         except furfit.FurfitError as error:
@@ -188,3 +188,54 @@ def test_huge_normal_is_normalised_or_refused(tmp_path):
     outcome = _load(path)  # a model passing _check_model (unit normals), or a FurfitError
     if not isinstance(outcome, Exception):
         np.testing.assert_allclose(outcome.normals[0], np.full(3, 3**-0.5), atol=1e-6)
+
+
+def _vertex_line_edited(tmp_path, edit) -> tuple:
+    lines = list(LINES)
+    index = next(i for i, line in enumerate(lines) if line.startswith("v "))
+    lines[index] = edit(lines[index])
+    path = tmp_path / "edited.fo"
+    path.write_text("\n".join(lines) + "\n")
+    return path, index + 1
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda line: "v", r"line {n}: 'v' needs 8 numbers .*, got 0"),
+        (lambda line: line.replace(line.split()[1], "\u0661\u0662", 1), r"line {n}: 'v': '\u0661\u0662' is not a number"),
+        (lambda line: line.replace(line.split()[1], "\u06f3", 1), r"line {n}: 'v': '\u06f3' is not a number"),
+        (lambda line: " ".join(line.split()[:7] + ["1e300", line.split()[8]]), r"line {n}: 'v' has a NaN, infinite or beyond-float32 .*1e\+300"),
+        (lambda line: line.replace(line.split()[1], "9" * 300, 1), r"line {n}: 'v' has a NaN, infinite or beyond-float32"),
+    ],
+    ids=["bare-v", "arabic-indic", "extended-arabic-indic", "length-1e300", "300-digits"],
+)
+def test_bad_vertex_lines_name_their_line_in_one_short_message(tmp_path, capsys, edit, match):
+    """Issue 21: a bare `v` was reported against a later line, Arabic digits with no
+    line, a 1e300 length after a numpy overflow warning."""
+    from furfit._cli import main
+
+    path, number = _vertex_line_edited(tmp_path, edit)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(furfit.CorruptFile, match=match.format(n=number)):
+            load_fo(path)
+        assert main(["inspect", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and len(err) < 300 and "9" * 30 not in err, err
+
+
+def test_skin_errors_name_the_fo(tmp_path):
+    import os
+
+    lines = [line for line in LINES if not line.startswith("#furfit skin")]
+    lines.insert(1, "#furfit skin pipe.png")
+    path = tmp_path / "m.fo"
+    path.write_text("\n".join(lines) + "\n")
+    os.mkfifo(tmp_path / "pipe.png")
+    with pytest.raises(furfit.InvalidInput, match=rf"^{path}: its skin image 'pipe.png': .* is a FIFO"):
+        load_fo(path)
+    (tmp_path / "pipe.png").unlink()
+    (tmp_path / "pipe.png").write_bytes(b"not a png")
+    with pytest.raises(furfit.CorruptFile, match=rf"^{path}: its skin image 'pipe.png': .*not an image"):
+        load_fo(path)

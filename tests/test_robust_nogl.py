@@ -1,5 +1,5 @@
 """No OpenGL (issue 9): with ``FURFIT_NO_GL=1`` every command that needs a GL context
-prints one line naming what to install and exits 2, writing nothing; the commands that
+prints one line naming the cause (the variable, not a missing Mesa: issue 21) and exits 2, writing nothing; the commands that
 need no GL keep working. Commands are run in-process through ``furfit._cli.main``."""
 
 from __future__ import annotations
@@ -70,8 +70,18 @@ def test_gl_commands_say_what_to_install(no_gl, model, case):
     if case == "view":  # no display either: it must say what to use instead
         assert "render" in err or "install" in err, err
     else:
-        assert "install" in err and "OpenGL" in err, err
+        assert "unset FURFIT_NO_GL" in err and "OpenGL" in err and "Mesa" not in err, err
     assert out == "" and list(no_gl.iterdir()) == []
+
+
+def test_no_gl_hint_names_the_cause(monkeypatch):
+    import furfit
+
+    monkeypatch.delenv("FURFIT_NO_GL", raising=False)
+    assert "Mesa" in furfit.NoGLContext("no EGL").hint
+    monkeypatch.setenv("FURFIT_NO_GL", "1")
+    assert furfit.NoGLContext("disabled").hint == "unset FURFIT_NO_GL to use OpenGL"
+    assert furfit.NoGLContext("no window", hint="use render").hint == "use render"
 
 
 @pytest.mark.parametrize("case", ["render-patch", "demo"])

@@ -93,7 +93,7 @@ def test_fit_without_gl_fails_before_fitting(tmp_path, monkeypatch):
     photo = _textured(tmp_path)
     start = time.perf_counter()
     code, out, err = _main(["fit", photo, "-o", tmp_path / "out"])
-    assert code == 2 and "OpenGL" in err and "install" in err and err.count("\n") == 1, err
+    assert code == 2 and "OpenGL" in err and "unset FURFIT_NO_GL" in err and err.count("\n") == 1, err
     assert time.perf_counter() - start < 5.0, f"found no GL only after {time.perf_counter() - start:.1f} s"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fur.png"]
 

@@ -7,6 +7,7 @@ import errno
 import json
 import math
 import os
+import re
 import sys
 import traceback
 from typing import Any, Callable
@@ -21,7 +22,7 @@ class FurfitArgumentParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are one line on stderr and exit code 2."""
 
     def error(self, message: str):  # noqa: D401 - argparse API
-        self.exit(EXIT_USER, f"{self.prog}: error: {message}\n")
+        self.exit(EXIT_USER, f"{self.prog}: error: {_one_line(message, 1000)}\n")
 
 
 def add_command(subparsers, name: str, run: Callable[[argparse.Namespace], dict | None], **kwargs) -> argparse.ArgumentParser:
@@ -74,9 +75,15 @@ def _to_jsonable(value: Any):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+#: A run of digits this long is not echoed whole (a 300-digit "number" in a file or option).
+_LONG_DIGITS = re.compile(r"\d{25,}")
+
+
 def _one_line(text: str, limit: int = 400) -> str:
-    """Messages go on one stderr line: newlines joined, very long ones cut."""
+    """Messages go on one stderr line: newlines joined, runs of 25 or more digits cut to
+    their first 12 and the count, very long lines cut."""
     line = "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+    line = _LONG_DIGITS.sub(lambda match: f"{match.group()[:12]}…({len(match.group())} digits)", line)
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 

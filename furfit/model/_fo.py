@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from .._errors import CorruptFile, InvalidInput, UnsupportedVersion, check_limit
+from .._errors import CorruptFile, FurfitError, InvalidInput, UnsupportedVersion, _short, check_limit
 from .._io import read_text, write_files_atomic
 from ._mesh import FUR_TYPES, WHISKER_DTYPE, FurModel
 
@@ -46,6 +46,9 @@ _KINDS = {
 }
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _fail(path, line: int, message: str) -> CorruptFile:
     return CorruptFile(f"{path}: line {line}: {message}")
 
@@ -57,6 +60,8 @@ def _numbers(path, lines: list[str], numbers: list[int], keyword: str) -> np.nda
     if not lines:
         return np.zeros((0, count))
     rest = [line.split(None, 1)[1] if " " in line or "\t" in line else "" for line in lines]
+    if not all(rest):  # loadtxt skips blank lines: a bare 'v' would shift every line number after it
+        raise _fail(path, numbers[rest.index("")], f"'{keyword}' needs {count} numbers ({layout}), got 0")
     try:
         data = np.loadtxt(rest, dtype=np.float64, ndmin=2, comments=None)
         if data.shape[1] != count:
@@ -69,12 +74,16 @@ def _numbers(path, lines: list[str], numbers: list[int], keyword: str) -> np.nda
             for field in fields:
                 try:
                     float(field)
+                    if not field.isascii():  # float() takes Arabic-Indic and other Unicode digits
+                        raise ValueError
                 except ValueError:
-                    raise _fail(path, number, f"'{keyword}': {field!r} is not a number") from None
+                    raise _fail(path, number, f"'{keyword}': {_short(field)} is not a number (ASCII digits, as in 1.5e-3)") from None
         raise CorruptFile(f"{path}: unreadable '{keyword}' lines") from None
-    bad = ~np.isfinite(data).all(axis=1)
+    # float32 is what the model keeps: larger values would overflow (with numpy's warning) later
+    bad = ~(np.abs(data) <= _FLOAT32_MAX).all(axis=1)  # also NaN
     if bad.any():
-        raise _fail(path, numbers[int(np.argmax(bad))], f"'{keyword}' has a NaN or infinite value")
+        row = int(np.argmax(bad))
+        raise _fail(path, numbers[row], f"'{keyword}' has a NaN, infinite or beyond-float32 (> 3.4e38) value: {_short(float(data[row][~(np.abs(data[row]) <= _FLOAT32_MAX)][0]))}")
     return data
 
 
@@ -204,7 +213,10 @@ def read_fo(path: str | os.PathLike, *, load_skin: bool = True) -> tuple[FurMode
         whiskers["vertex"], whiskers["length"] = index - 1, whisker_rows[:, 1]
 
     skin_name = header.get("skin")
-    skin_image = _read_skin(Path(path).parent / skin_name) if (skin_name and load_skin) else None
+    try:
+        skin_image = _read_skin(Path(path).parent / skin_name) if (skin_name and load_skin) else None
+    except FurfitError as error:  # named from the .fo: the user opened that, not the image
+        raise type(error)(f"{path}: its skin image {skin_name!r}: {error}", hint=error.hint) from None
     try:
         model = FurModel(
             positions=vertices[:, :3],
