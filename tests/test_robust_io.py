@@ -24,6 +24,7 @@ from furfit._cli import _common, main
 from furfit._errors import LIMITS, Terminated, check_limit, limit
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CORPUS_TYPESET = os.path.join(REPO, "tests", "fuzz_corpus", "typeset-valid.fts")
 
 
 def _leftovers(folder):
@@ -422,3 +423,78 @@ def test_interrupted_command_exits_cleanly(tmp_path, signum):
     assert child.returncode == (130 if signum == signal.SIGINT else 128 + signum), err
     assert err.count("\n") == 1 and "no partial output was left" in err and "Traceback" not in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+# --- what is not a regular file is refused before it is opened (issue 21) ---------------
+
+
+@pytest.fixture
+def fifo(tmp_path):
+    def make(name):
+        path = tmp_path / name
+        os.mkfifo(path)
+        return path
+
+    return make
+
+
+def test_check_readable_refuses_fifos_devices_and_big_files(tmp_path, fifo, monkeypatch):
+    with pytest.raises(furfit.InvalidInput, match="is a FIFO"):
+        _io.read_bytes(fifo("pipe.fts"))
+    with pytest.raises(furfit.InvalidInput, match="/dev/zero is a device"):
+        _io.read_bytes("/dev/zero")  # issue 21: was read up to 2 GiB before the limit
+    (tmp_path / "big").write_bytes(b"x" * 100)
+    monkeypatch.setenv("FURFIT_MAX_FILE_BYTES", "99")
+    with pytest.raises(furfit.ResourceLimit, match="100 bytes"):
+        _io.check_readable(tmp_path / "big")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["inspect", "{pipe}.fts"],
+        ["fit", "{pipe}.png", "-o", "{tmp}/out"],
+        ["fit", "/dev/zero", "-o", "{tmp}/out"],
+        ["prepare", "{ball}", "-o", "{tmp}/b.fo", "--type-rule", "image({pipe}.png)=3"],
+        ["prepare", "{pipe}.obj", "-o", "{tmp}/b.fo"],
+        ["render", "--patch", "{pipe}.fts", "-o", "{tmp}/p.png"],
+    ],
+    ids=["inspect", "fit", "fit-dev-zero", "type-rule-image", "prepare-mesh", "render-patch"],
+)
+def test_commands_refuse_fifos_at_once(tmp_path, fifo, capsys, argv):
+    import trimesh
+
+    ball = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=0).export(ball)
+    for suffix in (".fts", ".png", ".obj"):
+        fifo("pipe" + suffix)
+    argv = [a.format(pipe=tmp_path / "pipe", tmp=tmp_path, ball=ball) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("is a FIFO" in err or "is a device" in err), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ball.obj", "pipe.fts", "pipe.obj", "pipe.png"]
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["inspect", "{long}.fts"], "260 bytes long"),
+        (["render", "--patch", str(CORPUS_TYPESET), "-o", "{tmp}/{long}.png"], "260 bytes long"),
+        (["inspect", "{deep}.fts"], "more than the 4,096"),
+        (["fit", "{tmp}/x.png", "-o", "{tmp}/{long}"], "256 bytes long"),
+    ],
+    ids=["input-name", "output-name", "input-path", "fit-output-folder"],
+)
+def test_over_long_names_are_one_line(tmp_path, capsys, argv, match):
+    """Issue 21: these were `internal error: OSError: File name too long`."""
+    argv = [a.format(long="n" * 256, deep="/".join(["d" * 200] * 21), tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and match in err and "internal error" not in err, err
+
+
+def test_a_250_character_output_name_is_written(tmp_path, capsys):
+    """Issue 21: refused because the temporary `.NAME.XXXXXXXX.part` was too long."""
+    out = tmp_path / ("n" * 246 + ".png")
+    assert main(["render", "--patch", str(CORPUS_TYPESET), "--size", "16", "-o", str(out)]) == 0
+    assert out.stat().st_size > 0 and sorted(p.name for p in tmp_path.iterdir()) == [out.name]
