@@ -120,3 +120,24 @@ def test_generate_without_gl(no_gl):
     argv = ["generate", "--density", "0.5", "--thickness", "0.5", "--curliness", "0.5", "--shells", "2", "--size", "32", "--fin-height", "2", "--max-hairs", "20"]
     code, out, err = _main([*argv, "-o", no_gl / "fur.fts", "--json"])
     assert code == 0 and (no_gl / "fur.fts").exists(), err
+
+
+@pytest.mark.parametrize("cwd_writable", [True, False])
+def test_view_hint_writes_here_not_beside_the_model(no_gl, model, monkeypatch, tmp_path_factory, cwd_writable):
+    """Issue 21: `view ../shared/…/bunny.obj` suggested writing into the (read-only) data
+    folder; the hint now names the current folder, or the temp folder if that is not
+    writable."""
+    import os
+    import tempfile
+
+    from furfit._cli import _view
+
+    here = tmp_path_factory.mktemp("here")
+    monkeypatch.chdir(here)
+    if not cwd_writable:  # root ignores permission bits: os.access answers as on a read-only mount
+        monkeypatch.setattr(_view.os, "access", lambda path, mode: path != ".")
+    code, out, err = _main(["view", model, "--types", TYPESET])
+    assert code == 2 and err.count("\n") == 1, err
+    where = "" if cwd_writable else os.path.join(tempfile.gettempdir(), "")
+    assert f"--gif {where}ball.gif -o {where}ball.png" in err, err
+    assert str(model.parent / "ball.png") not in err

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -58,7 +59,8 @@ def run(args) -> dict:
     for path in (args.model, *types):
         if not path.is_file():
             raise InvalidInput(f"{path}: no such file")
-    stem = args.model.with_suffix("")
+    # Written here (or to the temp folder), never beside the model: its folder may be read-only.
+    stem = Path(args.model.stem) if os.access(".", os.W_OK) else Path(tempfile.gettempdir()) / args.model.stem
     hint = f"render headless instead: furfit render {args.model} --types {' '.join(map(str, types))} --frames 60 --gif {stem}.gif -o {stem}.png"
     problem = display_problem()  # before JAX and the model load: fail in a moment
     if problem is not None:
