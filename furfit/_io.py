@@ -24,6 +24,7 @@ import errno
 import functools
 import io
 import os
+import re
 import secrets
 import shutil
 import stat
@@ -172,21 +173,21 @@ def remove_stale_temporaries(target: Path) -> list[Path]:
     that a killed run left: older than :data:`STALE_SECONDS` and made by a process that no
     longer runs (or by an older furfit that did not record it). Returns what was removed;
     errors are ignored (another run may be removing them too)."""
-    prefix = _temp_prefix(target)
+    # exactly what mkstemp/mkdtemp (8 of [a-z0-9_]) and this module name: never a user's file
+    pattern = re.compile(re.escape(_temp_prefix(target)) + r"[a-z0-9_]{8}(?:\.(\d+))?\.(?:part|old)")
     removed = []
     now = time.time()
     with contextlib.suppress(OSError):
         for entry in os.scandir(target.parent):
-            name = entry.name
-            if not name.startswith(prefix) or not name.endswith((".part", ".old")):
+            match = pattern.fullmatch(entry.name)
+            if match is None:
                 continue
-            fields = name[len(prefix):].split(".")
-            pid = int(fields[-2]) if len(fields) >= 3 and fields[-2].isdigit() else None
+            pid = None if match.group(1) is None else int(match.group(1))
             try:
                 old = now - entry.stat(follow_symlinks=False).st_mtime > STALE_SECONDS
             except OSError:
                 continue
-            if not old or (pid is not None and pid != os.getpid() and _alive(pid)) or pid == os.getpid():
+            if not old or (pid is not None and (pid == os.getpid() or _alive(pid))):
                 continue
             path = Path(entry.path)
             with contextlib.suppress(OSError):

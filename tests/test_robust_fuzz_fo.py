@@ -205,8 +205,8 @@ def _vertex_line_edited(tmp_path, edit) -> tuple:
         (lambda line: "v", r"line {n}: 'v' needs 8 numbers .*, got 0"),
         (lambda line: line.replace(line.split()[1], "\u0661\u0662", 1), r"line {n}: 'v': '\u0661\u0662' is not a number"),
         (lambda line: line.replace(line.split()[1], "\u06f3", 1), r"line {n}: 'v': '\u06f3' is not a number"),
-        (lambda line: " ".join(line.split()[:7] + ["1e300", line.split()[8]]), r"line {n}: 'v' has a NaN, infinite or beyond-float32 .*1e\+300"),
-        (lambda line: line.replace(line.split()[1], "9" * 300, 1), r"line {n}: 'v' has a NaN, infinite or beyond-float32"),
+        (lambda line: " ".join(line.split()[:7] + ["1e300", line.split()[8]]), r"line {n}: 'v' has a NaN or infinite value, or one beyond float32 .*1e\+300"),
+        (lambda line: line.replace(line.split()[1], "9" * 300, 1), r"line {n}: 'v' has a NaN or infinite value, or one beyond float32"),
     ],
     ids=["bare-v", "arabic-indic", "extended-arabic-indic", "length-1e300", "300-digits"],
 )

@@ -482,8 +482,9 @@ def test_commands_refuse_fifos_at_once(tmp_path, fifo, capsys, argv):
         (["render", "--patch", str(CORPUS_TYPESET), "-o", "{tmp}/{long}.png"], "260 bytes long"),
         (["inspect", "{deep}.fts"], "more than the 4,096"),
         (["fit", "{tmp}/x.png", "-o", "{tmp}/{long}"], "256 bytes long"),
+        (["fit", "{tmp}/{long}.png", "-o", "{tmp}/out"], "260 bytes"),
     ],
-    ids=["input-name", "output-name", "input-path", "fit-output-folder"],
+    ids=["input-name", "output-name", "input-path", "fit-output-folder", "fit-photo"],
 )
 def test_over_long_names_are_one_line(tmp_path, capsys, argv, match):
     """Issue 21: these were `internal error: OSError: File name too long`."""

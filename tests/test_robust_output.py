@@ -250,7 +250,9 @@ def test_a_killed_runs_temporaries_are_removed_by_a_later_write(tmp_path):
     for name in (stale, old.name):
         os.utime(tmp_path / name, (hour_ago, hour_ago))
     live = tmp_path / f".out.png.abcdefgh.{os.getppid()}.part"  # a running process's: kept
-    live.write_bytes(b"busy")
-    os.utime(live, (hour_ago, hour_ago))
+    users = tmp_path / ".out.png.my-notes.part"  # not a name furfit makes: kept
+    for path in (live, users):
+        path.write_bytes(b"keep")
+        os.utime(path, (hour_ago, hour_ago))
     _io.write_bytes_atomic(target, b"newer")
-    assert _leftovers(tmp_path) == [live.name] and target.read_bytes() == b"newer"
+    assert _leftovers(tmp_path) == sorted([live.name, users.name]) and target.read_bytes() == b"newer"

@@ -149,6 +149,10 @@ def run_command(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as error:  # Terminated too; atomic writes have cleaned up
         return interrupted(f"furfit {args.command}", error)
     except Exception as error:  # a bug: say so briefly, traceback only with --debug
+        if isinstance(error, OSError) and error.errno == errno.ENAMETOOLONG:  # any path a check missed
+            name = os.fsdecode(error.filename or "")
+            print(f"furfit {args.command}: error: file name too long ({len(os.fsencode(name)):,} bytes; at most 255 a name, 4,096 a path): {name[:60]}...", file=sys.stderr)
+            return EXIT_USER
         # A command's own print to a failing stdout (/dev/full): an OSError with no file name.
         if isinstance(error, OSError) and error.filename is None and error.errno in _MEDIUM_ERRORS | {errno.EBADF} or _stdout_failed():
             _discard_stdout()

@@ -120,8 +120,11 @@ def enable_compilation_cache() -> Path | None:
 
 
 def _photo_paths(paths: list[Path]) -> list[Path]:
+    from .._io import check_path_length
+
     found: list[Path] = []
     for path in paths:
+        check_path_length(path, what="photo")
         if path.is_dir():
             images = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
             if not images:

@@ -83,7 +83,7 @@ def _numbers(path, lines: list[str], numbers: list[int], keyword: str) -> np.nda
     bad = ~(np.abs(data) <= _FLOAT32_MAX).all(axis=1)  # also NaN
     if bad.any():
         row = int(np.argmax(bad))
-        raise _fail(path, numbers[row], f"'{keyword}' has a NaN, infinite or beyond-float32 (> 3.4e38) value: {_short(float(data[row][~(np.abs(data[row]) <= _FLOAT32_MAX)][0]))}")
+        raise _fail(path, numbers[row], f"'{keyword}' has a NaN or infinite value, or one beyond float32 (> 3.4e38): {_short(float(data[row][~(np.abs(data[row]) <= _FLOAT32_MAX)][0]))}")
     return data
 
 
