@@ -292,3 +292,10 @@ def test_undecodable_mesh_message_names_the_problem(tmp_path):
     code, out, err = _main(["prepare", str(path), "-o", str(tmp_path / "x.fo")])
     assert code == 2 and "junk.obj" in err
     assert "No module named" not in err, err
+
+
+def test_version(capsys):
+    import furfit
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out == f"furfit {furfit.__version__}\n"
