@@ -299,3 +299,10 @@ def test_version(capsys):
 
     assert main(["--version"]) == 0
     assert capsys.readouterr().out == f"furfit {furfit.__version__}\n"
+
+
+def test_long_numbers_are_not_echoed_whole(tmp_path, capsys):
+    """Issue 21: a 300-digit value came back whole in the one-line error."""
+    assert main(["generate", "--density", "0." + "9" * 300 + "x", "-o", str(tmp_path / "a.fts")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "9" * 30 not in err and "(300 digits)" in err, err
