@@ -1,5 +1,5 @@
 """No OpenGL (issue 9): with ``FURFIT_NO_GL=1`` every command that needs a GL context
-prints one line naming what to install and exits 2, writing nothing; the commands that
+prints one line naming the cause (the variable, not a missing Mesa: issue 21) and exits 2, writing nothing; the commands that
 need no GL keep working. Commands are run in-process through ``furfit._cli.main``."""
 
 from __future__ import annotations
@@ -70,8 +70,18 @@ def test_gl_commands_say_what_to_install(no_gl, model, case):
     if case == "view":  # no display either: it must say what to use instead
         assert "render" in err or "install" in err, err
     else:
-        assert "install" in err and "OpenGL" in err, err
+        assert "unset FURFIT_NO_GL" in err and "OpenGL" in err and "Mesa" not in err, err
     assert out == "" and list(no_gl.iterdir()) == []
+
+
+def test_no_gl_hint_names_the_cause(monkeypatch):
+    import furfit
+
+    monkeypatch.delenv("FURFIT_NO_GL", raising=False)
+    assert "Mesa" in furfit.NoGLContext("no EGL").hint
+    monkeypatch.setenv("FURFIT_NO_GL", "1")
+    assert furfit.NoGLContext("disabled").hint == "unset FURFIT_NO_GL to use OpenGL"
+    assert furfit.NoGLContext("no window", hint="use render").hint == "use render"
 
 
 @pytest.mark.parametrize("case", ["render-patch", "demo"])
@@ -110,3 +120,24 @@ def test_generate_without_gl(no_gl):
     argv = ["generate", "--density", "0.5", "--thickness", "0.5", "--curliness", "0.5", "--shells", "2", "--size", "32", "--fin-height", "2", "--max-hairs", "20"]
     code, out, err = _main([*argv, "-o", no_gl / "fur.fts", "--json"])
     assert code == 0 and (no_gl / "fur.fts").exists(), err
+
+
+@pytest.mark.parametrize("cwd_writable", [True, False])
+def test_view_hint_writes_here_not_beside_the_model(no_gl, model, monkeypatch, tmp_path_factory, cwd_writable):
+    """Issue 21: `view ../shared/…/bunny.obj` suggested writing into the (read-only) data
+    folder; the hint now names the current folder, or the temp folder if that is not
+    writable."""
+    import os
+    import tempfile
+
+    from furfit._cli import _view
+
+    here = tmp_path_factory.mktemp("here")
+    monkeypatch.chdir(here)
+    if not cwd_writable:  # root ignores permission bits: os.access answers as on a read-only mount
+        monkeypatch.setattr(_view.os, "access", lambda path, mode: path != ".")
+    code, out, err = _main(["view", model, "--types", TYPESET])
+    assert code == 2 and err.count("\n") == 1, err
+    where = "" if cwd_writable else os.path.join(tempfile.gettempdir(), "")
+    assert f"--gif {where}ball.gif -o {where}ball.png" in err, err
+    assert str(model.parent / "ball.png") not in err

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
+import re
 import sys
 import traceback
 from typing import Any, Callable
 
-from .._errors import FurfitError, Terminated
+from .._errors import FurfitError, Terminated, WriteFailed
+from .._io import _MEDIUM_ERRORS
 
 EXIT_OK, EXIT_BUG, EXIT_USER, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -19,7 +22,7 @@ class FurfitArgumentParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are one line on stderr and exit code 2."""
 
     def error(self, message: str):  # noqa: D401 - argparse API
-        self.exit(EXIT_USER, f"{self.prog}: error: {message}\n")
+        self.exit(EXIT_USER, f"{self.prog}: error: {_one_line(message, 1000)}\n")
 
 
 def add_command(subparsers, name: str, run: Callable[[argparse.Namespace], dict | None], **kwargs) -> argparse.ArgumentParser:
@@ -72,9 +75,15 @@ def _to_jsonable(value: Any):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+#: A run of digits this long is not echoed whole (a 300-digit "number" in a file or option).
+_LONG_DIGITS = re.compile(r"\d{25,}")
+
+
 def _one_line(text: str, limit: int = 400) -> str:
-    """Messages go on one stderr line: newlines joined, very long ones cut."""
+    """Messages go on one stderr line: newlines joined, runs of 25 or more digits cut to
+    their first 12 and the count, very long lines cut."""
     line = "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+    line = _LONG_DIGITS.sub(lambda match: f"{match.group()[:12]}…({len(match.group())} digits)", line)
     return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
@@ -87,27 +96,68 @@ def interrupted(prog: str, error: KeyboardInterrupt) -> int:
     return EXIT_INTERRUPTED if signum is None else 128 + signum
 
 
+def _discard_stdout() -> None:
+    """Point file descriptor 1 at /dev/null, so that the interpreter's last flush of a
+    failed stdout succeeds quietly instead of printing "Exception ignored …"."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+
+
+def _stdout_failed() -> bool:
+    """Whether stdout is closed or cannot take what is buffered for it."""
+    if sys.stdout is None:
+        return True
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        return True
+    return False
+
+
+def _print_result(result: dict, as_json: bool) -> None:
+    """The result on stdout; a closed stdout or one that fails (``/dev/full``) is
+    :class:`WriteFailed`, a reader that left (``| head``) ``BrokenPipeError``."""
+    if sys.stdout is None:
+        raise WriteFailed("cannot print the result: stdout is closed")
+    try:
+        if as_json:
+            print(json.dumps(result, default=_to_jsonable))
+        else:
+            print_summary(result)
+        sys.stdout.flush()  # a closed pipe or a full device shows up here, inside the try
+    except BrokenPipeError:
+        raise
+    except (OSError, ValueError) as error:  # ValueError: "I/O operation on closed file"
+        _discard_stdout()
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
+        raise WriteFailed(f"cannot print the result on stdout: {reason}") from None
+
+
 def run_command(args: argparse.Namespace) -> int:
     """Run ``args.run`` and print its result; map FurfitError to exit 2, an interruption
     (Ctrl-C, SIGTERM, SIGHUP) to 128 + the signal, anything else (a bug) to exit 1."""
     try:
         result = args.run(args)
         if result is not None:
-            if getattr(args, "json", False):
-                print(json.dumps(result, default=_to_jsonable))
-            else:
-                print_summary(result)
-            sys.stdout.flush()  # a closed pipe shows up here, inside the try
+            _print_result(result, getattr(args, "json", False))
     except FurfitError as error:
         hint = f" ({error.hint})" if error.hint else ""
         print(f"furfit {args.command}: error: {_one_line(str(error) + hint, 1000)}", file=sys.stderr)
         return EXIT_USER
     except BrokenPipeError:  # e.g. `furfit inspect x.fts | head -1`: the reader left
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _discard_stdout()
         return EXIT_OK
     except KeyboardInterrupt as error:  # Terminated too; atomic writes have cleaned up
         return interrupted(f"furfit {args.command}", error)
     except Exception as error:  # a bug: say so briefly, traceback only with --debug
+        if isinstance(error, OSError) and error.errno == errno.ENAMETOOLONG:  # any path a check missed
+            name = os.fsdecode(error.filename or "")
+            print(f"furfit {args.command}: error: file name too long ({len(os.fsencode(name)):,} bytes; at most 255 a name, 4,096 a path): {name[:60]}...", file=sys.stderr)
+            return EXIT_USER
+        # A command's own print to a failing stdout (/dev/full): an OSError with no file name.
+        if isinstance(error, OSError) and error.filename is None and error.errno in _MEDIUM_ERRORS | {errno.EBADF} or _stdout_failed():
+            _discard_stdout()
+            print(f"furfit {args.command}: error: cannot write on stdout: {_one_line(getattr(error, 'strerror', None) or error)}", file=sys.stderr)
+            return EXIT_USER
         if getattr(args, "debug", False):
             traceback.print_exc()
         print(
