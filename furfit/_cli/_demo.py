@@ -2,8 +2,9 @@
 
 Fits the bundled fur photo crop, generates the fitted type set (plus a tail and an
 inner-ear variant of it, like the thesis's three-type rabbit, ch. 4.1), puts them on the
-bundled demo creature and opens the viewer; with no display it writes a turntable GIF and
-a still PNG instead and says where.
+bundled demo creature and opens the viewer; where no window can be opened (checked before
+the fit) it writes a turntable GIF and a still PNG instead and says why and where.
+``--preset`` shows a thesis preset instead of fitting (seconds rather than minutes).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..model._params import PRESETS
 from ._common import add_command, number, progress
 
 
@@ -27,17 +29,24 @@ def add_parser(subparsers) -> None:
         "demo creature and open the viewer; without a display write a turntable GIF and a still PNG.",
     )
     parser.add_argument("--out", type=Path, default=Path("furfit-demo"), metavar="DIR", help="folder for the results (default ./furfit-demo; replaced as a whole)")
-    parser.add_argument("--photo", type=Path, help="fit this photo instead of the bundled crop")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--photo", type=Path, help="fit this photo instead of the bundled crop")
+    source.add_argument("--preset", choices=PRESETS, help="no fit: show this thesis preset as the body fur (seconds instead of minutes)")
     parser.add_argument("--seed", type=number(0, 2**31 - 1, int), default=0, help="seed of the fitter and of the type sets (default 0)")
     parser.add_argument("--frames", type=number(2, 720, int), default=48, help="turntable frames without a display (default 48)")
     parser.add_argument("--size", type=_size, default=(480, 360), metavar="WxH", help="turntable size in pixels (default 480x360)")
     parser.add_argument("--no-window", action="store_true", help="write the GIF and PNG even where a display exists")
+    parser.add_argument("--view-frames", type=number(1, 10_000_000, int), metavar="N", help="close the viewer after N frames (scripted runs; default: when closed)")
 
 
 def _size(text: str) -> tuple[int, int]:
     from ._render import _size as parse
 
     return parse(text)
+
+
+#: The demo's steady world wind (force units, eq. 3.12), in the turntable and the viewer.
+DEMO_WIND = (0.4, 0.0, 0.2)
 
 
 def _step(message: str) -> None:
@@ -93,29 +102,54 @@ def _turntable(renderer, geometry, frames: int, size: tuple[int, int]):
     return images
 
 
+def _write_turntable(ctx, model, typesets, exposure: float, folder: Path, args) -> dict:
+    """Write ``still.png`` and ``turntable.gif`` of the creature into ``folder``; their paths."""
+    from .._io import write_bytes_atomic
+    from ..render import ModelRenderer
+    from ._render import _encode
+
+    renderer = ModelRenderer(ctx, model, typesets, wind=DEMO_WIND)
+    renderer.exposure = exposure
+    try:
+        frames = _turntable(renderer, renderer.geometry, args.frames, args.size)
+    finally:
+        renderer.release()
+    write_bytes_atomic(folder / "still.png", _encode(frames[:1]))
+    write_bytes_atomic(folder / "turntable.gif", _encode(frames, fps=24.0, gif=True))
+    return {"gif": str(args.out / "turntable.gif"), "png": str(args.out / "still.png")}
+
+
 def run(args) -> dict:
     import numpy as np
 
-    from .._display import display_problem
+    from .._display import window_problem
+    from .._errors import NoGLContext
     from .._images import load_image
     from .._io import atomic_directory, write_bytes_atomic, write_text_atomic
-    from ..model import demo_creature, generate_typeset, save_fo, save_typeset
-    from ..render import ModelRenderer, create_context, render_patch_gl
+    from ..model import demo_creature, generate_typeset, preset, save_fo, save_typeset
+    from ..render import create_context, render_patch_gl
     from ._render import _encode
 
     start = time.perf_counter()
     timings: dict[str, float] = {}
-    no_window = args.no_window or display_problem() is not None
-    # Fail on a bad photo or a missing GL before any slow work.
+    # The photo, GL and whether a window can be opened: all before any slow work.
     photo = None if args.photo is None else load_image(args.photo)
     ctx = create_context()
+    no_window = "--no-window" if args.no_window else window_problem()
+    if no_window:
+        _step(f"no window ({no_window}): will write a turntable GIF and a still PNG")
 
-    _step("fitting the fur photo (density, thickness, curliness, colour, hair brightness, scale, comb) …")
-    clock = time.perf_counter()
-    result = _fit(args.photo, args.seed)
-    timings["fit"] = time.perf_counter() - clock
-    body = result.params
-    _step(f"fitted density {float(body.density):.3f}, thickness {float(body.thickness):.3f}, curliness {float(body.curliness):.3f} (loss {result.loss:.3g}, {result.result})")
+    result = None
+    if args.preset is not None:
+        body = preset(args.preset)
+        _step(f"no fit: the thesis's {args.preset} preset, density {body.density:.3f}, thickness {body.thickness:.3f}, curliness {body.curliness:.3f}")
+    else:
+        _step("fitting the fur photo (density, thickness, curliness, colour, hair brightness, scale, comb) …")
+        clock = time.perf_counter()
+        result = _fit(args.photo, args.seed)
+        timings["fit"] = time.perf_counter() - clock
+        body = result.params
+        _step(f"fitted density {float(body.density):.3f}, thickness {float(body.thickness):.3f}, curliness {float(body.curliness):.3f} (loss {result.loss:.3g}, {result.result})")
 
     clock = time.perf_counter()
     type_params = (body, *variant_params(body))
@@ -123,52 +157,48 @@ def run(args) -> dict:
     timings["type_sets"] = time.perf_counter() - clock
 
     model = demo_creature()
-    fur_colour = np.clip(np.asarray(result.values["fur_colour"], dtype=np.float64), 0.0, 1.0)
-    renderer = ModelRenderer(ctx, model, typesets, wind=(0.4, 0.0, 0.2))
-    renderer.exposure = float(result.values.get("exposure", 1.0))
+    exposure = 1.0 if result is None else float(result.values.get("exposure", 1.0))
     written = {}
     with atomic_directory(args.out) as folder:
-        write_text_atomic(folder / "fitted.json", json.dumps(result.as_dict(), indent=2, default=float))
+        if result is not None:
+            write_text_atomic(folder / "fitted.json", json.dumps(result.as_dict(), indent=2, default=float))
         for name, typeset in zip(("fitted.fts", "tail.fts", "ears.fts"), typesets):
             save_typeset(typeset, folder / name)
         save_fo(model, folder / "creature.fo")
-        target = photo if photo is not None else _bundled_image()
-        gl_patch = render_patch_gl(typesets[0], result.view(*target.shape[:2]))
-        write_bytes_atomic(folder / "compare.png", _encode([np.concatenate([target, gl_patch], axis=1)]))
+        if result is not None:
+            target = photo if photo is not None else _bundled_image()
+            gl_patch = render_patch_gl(typesets[0], result.view(*target.shape[:2]))
+            write_bytes_atomic(folder / "compare.png", _encode([np.concatenate([target, gl_patch], axis=1)]))
         if no_window:
             clock = time.perf_counter()
-            try:
-                frames = _turntable(renderer, renderer.geometry, args.frames, args.size)
-            finally:
-                renderer.release()
-            write_bytes_atomic(folder / "still.png", _encode(frames[:1]))
-            write_bytes_atomic(folder / "turntable.gif", _encode(frames, fps=24.0, gif=True))
+            written = _write_turntable(ctx, model, typesets, exposure, folder, args)
             timings["turntable"] = time.perf_counter() - clock
-            written = {"gif": str(args.out / "turntable.gif"), "png": str(args.out / "still.png")}
-        else:
-            renderer.release()
     summary = {
         "out": str(args.out),
-        **written,
         "density": float(body.density),
         "thickness": float(body.thickness),
         "curliness": float(body.curliness),
-        "fur_colour": fur_colour.tolist(),
-        "loss": result.loss,
-        "result": result.result,
+        "preset": args.preset,
+        "fur_colour": None if result is None else np.clip(np.asarray(result.values["fur_colour"], dtype=np.float64), 0.0, 1.0).tolist(),
+        "loss": None if result is None else result.loss,
+        "result": None if result is None else result.result,
         "model": str(args.out / "creature.fo"),
         "type_sets": [str(args.out / name) for name in ("fitted.fts", "tail.fts", "ears.fts")],
-        "seconds": time.perf_counter() - start,
-        "timings": timings,
     }
-    if no_window:
-        reason = "--no-window" if args.no_window else display_problem()
-        _step(f"no window ({reason}): wrote {summary['gif']} and {summary['png']}")
-    else:
+    if not no_window:
         from ..render._viewer import run_viewer
 
         _step("opening the viewer (drag to rotate; see docs/viewer.md for the keys)")
-        run_viewer(model, typesets, name="demo creature", save_path=args.out / "creature.fo", wind=(0.4, 0.0, 0.2))
+        try:
+            summary["viewer"] = run_viewer(model, typesets, name="demo creature", save_path=args.out / "creature.fo", wind=DEMO_WIND,
+                                           frames=args.view_frames)  # fmt: skip
+        except NoGLContext as error:  # the check passed, the window did not: still show the fur
+            no_window = str(error)
+            written = _write_turntable(ctx, model, typesets, exposure, args.out, args)
+    if no_window:
+        _step(f"no window ({no_window}): wrote {written['gif']} and {written['png']}")
+    summary.update(written, window=None if no_window else True, no_window_reason=no_window or None)
+    summary.update(seconds=time.perf_counter() - start, timings=timings)
     return summary
 
 

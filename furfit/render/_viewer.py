@@ -31,7 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .._display import display_problem
+from .._display import display_problem, leave_headless_context
 from .._errors import FurfitError, InvalidInput, NoGLContext
 
 VIEW, EDIT, WHISKER = "view", "edit", "whisker"
@@ -712,20 +712,24 @@ class ViewerApp:
 # --- the window --------------------------------------------------------------------------
 
 
-def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None):
+def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None, visible: bool = True):
     """A moderngl-window (pyglet) window with a GL 3.3 context, or :class:`NoGLContext`
     saying why not and, as its hint, what to run instead."""
     problem = display_problem()
     if problem is not None:
         raise NoGLContext(problem, hint=hint)
+    leave_headless_context()  # a current EGL context hides the window's from ModernGL
     try:
         import moderngl_window
         from moderngl_window.context.pyglet import Window
 
-        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=0, cursor=True)
+        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=0, cursor=True,
+                        visible=visible)  # fmt: skip
         moderngl_window.activate_context(window=window)
     except Exception as error:  # pyglet's NoSuchDisplayException, context errors, ...
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        if type(error).__name__ == "NoSuchDisplayException":  # pyglet says 'Cannot connect to "None"'
+            reason = "no X server answers there"
         raise NoGLContext(f"cannot open a window on display {os.environ.get('DISPLAY', '')!r}: {reason}", hint=hint) from None
     window.exit_key = None  # Esc leaves edit mode first (ViewerControls)
     return window
