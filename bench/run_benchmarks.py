@@ -31,6 +31,8 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 
 from _runner import REPO, load_average, machine, machine_line, run_furfit, run_main, shown  # noqa: E402
 
+from furfit._cli._bench import thesis_fps  # noqa: E402  (the CLI's viewer table says the same)
+
 # ---------------------------------------------------------------------- Markdown
 
 
@@ -169,7 +171,7 @@ def format_fit(result: dict) -> list[str]:
 def format_viewer(result: dict) -> list[str]:
     rows = [
         [r["model"], r["size"], f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"], r["floor_share"], r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"],
-         _thesis_fps(r)]
+         thesis_fps(r)]
         for r in result["rows"]
     ]  # fmt: skip
     target = result.get("target", {})
@@ -186,14 +188,6 @@ def format_viewer(result: dict) -> list[str]:
         "Radeon 9600XT GPU (6 fps at worst), and aimed at ≥ 30 fps for a 1,000-polygon model. Ours is a software "
         "rasteriser (Mesa llvmpipe) on shared CPU cores, not a GPU: the rows compare the work, not the hardware.",
     ]
-
-
-def _thesis_fps(row: dict) -> str | None:
-    """The thesis's frame rate for a bench row: its bunny at 1280×960, or its target for
-    a model of about 1,000 polygons."""
-    if row["model"] == "stanford bunny":
-        return "15–25 (6 at worst)" if row["size"] == "1280x960" else None
-    return "target ≥ 30 (1,000 polygons)" if row["faces"] < 5000 else None
 
 
 def format_bend(results: dict) -> list[str]:

@@ -95,8 +95,8 @@ def run_command(args: argparse.Namespace) -> int:
         if result is not None:
             if getattr(args, "json", False):
                 print(json.dumps(result, default=_to_jsonable))
-            else:
-                print_summary(result)
+            else:  # a command's own table (the benches'), else key: value lines
+                getattr(args, "summarise", print_summary)(result)
             sys.stdout.flush()  # a closed pipe shows up here, inside the try
     except FurfitError as error:
         hint = f" ({error.hint})" if error.hint else ""

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import sys
 import time
 from pathlib import Path
 
@@ -336,7 +335,7 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument("--repeats", type=number(1, 1000, int), default=None, metavar="N", help="timed runs per row, best kept (default: more for small meshes)")
 
 
-def run_bench(args) -> dict | None:
+def run_bench(args) -> dict:
     from ..model import prepare_mesh
 
     rows = []
@@ -362,12 +361,4 @@ def run_bench(args) -> dict | None:
         "target": "Stanford bunny (27,864 faces) <= 0.050 s, parsing excluded; linear to 1 M faces",
         "linearity": None if len(scaling) < 2 else scaling[-1]["ns_per_face"] / scaling[0]["ns_per_face"],
     }
-    if args.json:
-        return result
-    print(f"{'model':<24}{'faces':>10}{'ms':>10}{'ns/face':>9}{'thesis ms':>11}", file=sys.stdout)
-    for row in rows:
-        thesis = "" if row["thesis_seconds"] is None else f"{row['thesis_seconds'] * 1e3:.3f} ({row['thesis_faces']})"
-        print(f"{row['name']:<24}{row['faces']:>10,}{row['seconds'] * 1e3:>10.3f}{row['ns_per_face']:>9.0f}  {thesis}")
-    if result["linearity"] is not None:
-        print(f"ns/face at {scaling[-1]['faces']:,} faces / at {scaling[0]['faces']:,}: {result['linearity']:.2f} (1.0 = linear)")
-    return None
+    return result  # without --json: the table of furfit._cli._bench (table 4.4 beside ours)
