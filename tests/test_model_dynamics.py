@@ -162,3 +162,85 @@ def test_bad_constants_and_dt_are_rejected():
     positions, normals, mass = _vertices(2)
     with pytest.raises(InvalidInput, match="dt"):
         dynamics_step(DynamicsState.at_rest(positions), positions, normals, mass, 0.0, PER_SECOND)
+
+
+# --- gusts: a turbulent wind added to eq. 3.12's Ev ------------------------------------------
+
+from furfit.model import gust_components, gust_wind, von_karman_spectrum  # noqa: E402
+
+GUST_KEY = jax.random.key(7)
+
+
+def test_gust_matches_a_numpy_sum_of_sinusoids():
+    frequencies, amplitudes, directions, phases = (np.asarray(a, np.float64) for a in gust_components(GUST_KEY))
+    times = np.array([0.0, 0.4, 3.3, 17.0])
+    reference = 0.6 * np.sin(2 * np.pi * frequencies * times[:, None] + phases) * amplitudes @ directions
+    np.testing.assert_allclose(np.asarray(gust_wind(GUST_KEY, times, strength=0.6)), reference, atol=2e-5)
+    assert np.asarray(gust_wind(GUST_KEY, 3.3)).shape == (3,)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=1), 1.0, atol=1e-6)
+    assert np.all(np.diff(frequencies) > 0) and frequencies[0] >= 0.05 and frequencies[-1] <= 3.0
+
+
+def test_gust_under_jit_and_vmap_over_keys_and_times():
+    keys = jax.random.split(GUST_KEY, 4)
+    times = jnp.linspace(0.0, 5.0, 7)
+    batched = jax.vmap(lambda key: gust_wind(key, times, strength=0.5))(keys)
+    looped = np.stack([np.asarray(gust_wind(key, times, strength=0.5)) for key in keys])
+    np.testing.assert_allclose(np.asarray(batched), looped, atol=1e-6)
+    over_times = jax.vmap(lambda t: gust_wind(GUST_KEY, t, strength=0.5))(times)
+    np.testing.assert_allclose(np.asarray(over_times), np.asarray(gust_wind(GUST_KEY, times, strength=0.5)), atol=1e-6)
+    jitted = jax.jit(lambda key, t, s: gust_wind(key, t, strength=s))  # inside another jit, strength traced
+    np.testing.assert_allclose(np.asarray(jitted(GUST_KEY, times, 0.5)), np.asarray(gust_wind(GUST_KEY, times, strength=0.5)), atol=1e-6)
+    assert not np.allclose(looped[0], looped[1])  # another key, another gust
+
+
+def test_gust_gradient_matches_finite_difference():
+    time, step = 2.5, 1e-3
+    derivative = np.asarray(jax.jacfwd(lambda t: gust_wind(GUST_KEY, t, strength=0.8))(time))
+    difference = (np.asarray(gust_wind(GUST_KEY, time + step, strength=0.8)) - np.asarray(gust_wind(GUST_KEY, time - step, strength=0.8))) / (2 * step)
+    np.testing.assert_allclose(derivative, difference, rtol=2e-2, atol=2e-3)
+    by_strength = np.asarray(jax.jacfwd(lambda s: gust_wind(GUST_KEY, time, strength=s))(0.8))
+    np.testing.assert_allclose(by_strength, np.asarray(gust_wind(GUST_KEY, time, strength=1.0)), atol=1e-6)  # linear in strength
+
+
+def test_gust_statistics_rms_mean_and_von_karman_spectrum():
+    rate, seconds, strength = 20.0, 2000.0, 0.7
+    times = np.arange(0.0, seconds, 1.0 / rate)
+    for key in jax.random.split(GUST_KEY, 3):
+        gust = np.asarray(gust_wind(key, times, strength=strength), np.float64)
+        # the root-mean-square magnitude is the strength, the mean is zero
+        assert np.sqrt(np.mean(np.sum(gust**2, axis=1))) == pytest.approx(strength, rel=0.03)
+        assert np.all(np.abs(gust.mean(axis=0)) < 0.03 * strength)
+        # the periodogram puts the components' share of the power below the corner frequency
+        frequencies, amplitudes, directions, _ = (np.asarray(a, np.float64) for a in gust_components(key))
+        power = np.abs(np.fft.rfft(gust[:, 0])) ** 2
+        bins = np.fft.rfftfreq(len(times), 1.0 / rate)
+        measured = power[(bins > 0) & (bins < 0.3)].sum() / power[bins > 0].sum()
+        weights = (amplitudes * directions[:, 0]) ** 2
+        assert measured == pytest.approx(weights[frequencies < 0.3].sum() / weights.sum(), abs=0.03)
+    # power per hertz follows the von Kármán shape: flat below the corner, f^(-5/3) well above it
+    frequencies, amplitudes, _, _ = (np.asarray(a, np.float64) for a in gust_components(GUST_KEY, components=32))
+    edges = np.geomspace(0.05, 3.0, 33)
+    density = amplitudes**2 / 2 / np.diff(edges)
+    shape = np.asarray(von_karman_spectrum(frequencies), np.float64)
+    np.testing.assert_allclose(density / density[0], shape / shape[0], rtol=1e-4)
+    high = frequencies > 1.2
+    slope = np.polyfit(np.log(frequencies[high]), np.log(density[high]), 1)[0]
+    assert slope == pytest.approx(-5.0 / 3.0, abs=0.15)
+
+
+def test_a_constant_wind_settles_but_gusts_keep_the_fur_moving_over_100_frames():
+    positions, normals, mass = _vertices()
+    wind = np.array([0.4, 0.0, 0.2], np.float32)
+    forces = {}
+    for strength in (0.0, 0.5):
+        state = DynamicsState.at_rest(positions)
+        history = []
+        for frame in range(100):
+            gusted = wind + np.asarray(gust_wind(GUST_KEY, frame / 30.0, strength=strength))
+            state = dynamics_step(state, positions, normals, mass, 1 / 30, LISTING, wind=gusted)
+            history.append(np.asarray(state.force))
+        forces[strength] = np.stack(history)
+    change = {s: np.abs(np.diff(f[50:], axis=0)).max(axis=(1, 2)) for s, f in forces.items()}
+    assert change[0.0].max() < 1e-5  # the thesis's constant wind: still after ~20 frames
+    assert np.all(change[0.5][-20:] > 1e-4) and forces[0.5][50:].std(axis=0).mean() > 0.02  # still moving at frame 100

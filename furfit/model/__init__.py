@@ -43,4 +43,4 @@ from ._mesh import (
 )
 # --- dynamics and summation curves (issue 4) ---
 from ._bend import BendFamily, ControlPointBend, ExactBend, PolynomialBend
-from ._dynamics import DynamicsConstants, DynamicsState, dynamics_step, summation_curve
+from ._dynamics import DynamicsConstants, DynamicsState, dynamics_step, gust_components, gust_wind, summation_curve, von_karman_spectrum

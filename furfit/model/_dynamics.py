@@ -11,9 +11,15 @@ The listing (``fVertex::updateForce``) per vertex and frame, with F the lagged f
 
 Because its momentum subtracts F, the listing's recurrence is F ← 0.7 F + 0.15 C with
 C = gravity + wind + 2·movement: a constant applied force C settles at C/2, not at C.
+
+The thesis's wind is a constant Ev (eq. 3.12), so the fur settles in ~20 frames and then
+stands still. :func:`gust_wind` adds turbulence beyond the thesis: a seeded sum of
+sinusoids with a von Kármán amplitude spectrum (docs/equations.md, "Gusts"), added to Ev.
 """
 
 from __future__ import annotations
+
+import functools
 
 import equinox as eqx
 import jax
@@ -182,3 +188,57 @@ def summation_curve(
     wind = jnp.concatenate([root, jnp.cumsum(jnp.sin(angle), -1) / shells], -1)
     hair = jnp.concatenate([root, jnp.cumsum(jnp.cos(angle), -1) / shells], -1)
     return wind, hair
+
+
+# --- gusts (beyond the thesis: its wind Ev of eq. 3.12 is constant) --------------------------
+
+#: The gust band (Hz) and the von Kármán corner frequency (Hz): gusts of a few seconds, with
+#: the faster eddies weaker as f^(-5/3) (Kolmogorov's inertial range) up to where the
+#: listing's lag (eq. 3.13, a time constant of ~3 frames at 30 fps) smooths them anyway.
+GUST_LOW, GUST_HIGH, GUST_CORNER = 0.05, 3.0, 0.3
+
+
+def von_karman_spectrum(frequency: Float[ArrayLike, "..."], corner: float = GUST_CORNER) -> Float[Array, "..."]:
+    """The shape of the von Kármán longitudinal turbulence spectrum, S(f) = (1 + (f/f_c)²)^(−5/6)
+    (f in Hz, S relative to S(0) = 1): flat below the corner ``corner`` f_c, f^(−5/3) above."""
+    return (1.0 + (jnp.asarray(frequency, jnp.float32) / corner) ** 2) ** (-5.0 / 6.0)
+
+
+@functools.partial(jax.jit, static_argnames=("components",))
+def gust_components(key, *, components: int = 16, low: float = GUST_LOW, high: float = GUST_HIGH, corner: float = GUST_CORNER):
+    """The ``components`` sinusoids of :func:`gust_wind` drawn from ``key``: (frequencies
+    (K,) Hz, amplitudes (K,), unit directions (K, 3), phases (K,) radians).
+
+    The band [``low``, ``high``] Hz is cut into K equal bins in log frequency; component k
+    has a frequency drawn log-uniformly in bin k (so no two gusts repeat in step), an
+    amplitude aₖ = √(2 S(fₖ) Δfₖ) with S the von Kármán shape (:func:`von_karman_spectrum`)
+    and Δfₖ its bin's width, normalised so that Σ aₖ²/2 = 1, a direction uniform on the
+    sphere (small eddies are isotropic) and a phase uniform in [0, 2π)."""
+    k_frequency, k_direction, k_phase = jax.random.split(key, 3)
+    edges = jnp.geomspace(low, high, components + 1)
+    log_frequency = jnp.log(edges[:-1]) + jax.random.uniform(k_frequency, (components,)) * jnp.log(edges[1:] / edges[:-1])
+    frequencies = jnp.exp(log_frequency)
+    power = von_karman_spectrum(frequencies, corner) * jnp.diff(edges)
+    amplitudes = jnp.sqrt(2.0 * power / jnp.sum(power))
+    directions = jax.random.normal(k_direction, (components, 3))
+    directions = directions / jnp.linalg.norm(directions, axis=-1, keepdims=True)
+    phases = jax.random.uniform(k_phase, (components,), maxval=2.0 * jnp.pi)
+    return frequencies, amplitudes, directions, phases
+
+
+@functools.partial(jax.jit, static_argnames=("components",))
+def gust_wind(key, time: Float[ArrayLike, "..."], *, strength: Float[ArrayLike, ""] = 1.0, components: int = 16,
+              low: float = GUST_LOW, high: float = GUST_HIGH, corner: float = GUST_CORNER) -> Float[Array, "... 3"]:  # fmt: skip
+    """A turbulent gust (3,) at ``time`` seconds (any shape: the result is ``time.shape + (3,)``),
+    to add to the constant wind Ev of eq. 3.12 before :func:`dynamics_step`.
+
+    g(t) = strength · Σₖ aₖ dₖ sin(2π fₖ t + φₖ), the components of :func:`gust_components`
+    drawn from ``key``: a stationary, zero-mean wind whose root-mean-square magnitude over
+    time is ``strength`` (world force units, as ``wind``) and whose power spectrum follows
+    the von Kármán shape over [``low``, ``high``] Hz. A function of time rather than a state:
+    the same gust at 30 or 300 frames per second, any frame can be evaluated alone, and it
+    is pure (jit, vmap over keys or times, differentiable in ``strength`` and ``time``)."""
+    frequencies, amplitudes, directions, phases = gust_components(key, components=components, low=low, high=high, corner=corner)
+    time = jnp.asarray(time, jnp.float32)
+    waves = amplitudes * jnp.sin(2.0 * jnp.pi * frequencies * time[..., None] + phases)
+    return jnp.asarray(strength, jnp.float32) * (waves @ directions)
