@@ -45,8 +45,9 @@ def _size(text: str) -> tuple[int, int]:
     return parse(text)
 
 
-#: The demo's steady world wind (force units, eq. 3.12), in the turntable and the viewer.
-DEMO_WIND = (0.4, 0.0, 0.2)
+#: The demo's steady world wind (force units, eq. 3.12) and the RMS of the gusts on top
+#: (``gust_wind``), in the turntable and the viewer: the fur keeps moving.
+DEMO_WIND, DEMO_GUST = (0.4, 0.0, 0.2), 0.3
 
 
 def _step(message: str) -> None:
@@ -107,9 +108,11 @@ def _write_turntable(ctx, model, typesets, exposure: float, folder: Path, args) 
     from .._io import write_bytes_atomic
     from ..render import ModelRenderer
     from ._render import _encode
+    from ._view import gust_function
 
     renderer = ModelRenderer(ctx, model, typesets, wind=DEMO_WIND)
     renderer.exposure = exposure
+    renderer.gust = gust_function(DEMO_GUST, args.seed)
     try:
         frames = _turntable(renderer, renderer.geometry, args.frames, args.size)
     finally:
@@ -187,11 +190,12 @@ def run(args) -> dict:
     }
     if not no_window:
         from ..render._viewer import run_viewer
+        from ._view import gust_function
 
         _step("opening the viewer (drag to rotate; see docs/viewer.md for the keys)")
         try:
             summary["viewer"] = run_viewer(model, typesets, name="demo creature", save_path=args.out / "creature.fo", wind=DEMO_WIND,
-                                           frames=args.view_frames)  # fmt: skip
+                                           gust=gust_function(DEMO_GUST, args.seed), frames=args.view_frames)  # fmt: skip
         except NoGLContext as error:  # the check passed, the window did not: still show the fur
             no_window = str(error)
             written = _write_turntable(ctx, model, typesets, exposure, args.out, args)

@@ -56,6 +56,9 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--camera", type=_vector3, metavar="YAW,PITCH,DIST", help="model: orbit angles in degrees and distance in model radii (default 30,20,3)")
     parser.add_argument("--light", type=_vector3, metavar="X,Y,Z", help="light: patch direction; model position relative to the centre in model radii (default 10,10,10)")
     parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="wind force (patch: bends the shells; model: fed to the dynamics)")
+    from ._view import add_gust_options
+
+    add_gust_options(parser)  # model: gusts on top of --wind
     parser.add_argument("--frames", type=number(1, 10000, int), default=1, metavar="N", help="model: simulate N frames of dynamics (default 1)")
     parser.add_argument("--fps", type=number(1.0, 1000.0), default=30.0, help="model: simulated frames per second (default 30)")
     parser.add_argument("--gif", type=Path, metavar="OUT.gif", help="model: also write the N frames as an animated GIF")
@@ -147,7 +150,7 @@ def _soft_patch(typeset, view):
 def _run_patch(args) -> dict:
     from .._io import write_bytes_atomic
 
-    for name in ("model", "types", "camera", "gif", "no_fins"):
+    for name in ("model", "types", "camera", "gif", "no_fins", "gust"):
         if getattr(args, name):
             raise InvalidInput(f"--patch renders a flat patch; {name.replace('_', '-')} does not apply")
     if args.frames != 1:
@@ -189,6 +192,7 @@ def _run_model(args) -> dict:
     from ..render import create_context
     from ..render._gl_model import ModelRenderer, OrbitCamera
     from ._common import progress
+    from ._view import gust_function
 
     if args.model is None:
         raise InvalidInput("give a MODEL.fo to render (or --patch A.fts for a flat patch)")
@@ -207,6 +211,7 @@ def _run_model(args) -> dict:
     ctx = create_context()
     start = time.perf_counter()
     renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0), per_pixel_lighting=args.per_pixel)
+    renderer.gust = gust_function(args.gust, args.gust_seed)
     try:
         geometry = renderer.geometry
         yaw, pitch, distance = args.camera or (30.0, 20.0, 3.0)

@@ -28,6 +28,26 @@ _CONTROLS = (
 )
 
 
+def add_gust_options(parser) -> None:
+    """``--gust STRENGTH`` and ``--gust-seed S`` (``furfit view``, ``furfit render``)."""
+    parser.add_argument("--gust", type=number(0.0, 100.0), metavar="STRENGTH", help="turbulent gusts on top of --wind: their RMS force "
+                        "(same units as --wind; von Karman spectrum, docs/equations.md; default none)")  # fmt: skip
+    parser.add_argument("--gust-seed", type=number(0, 2**31 - 1, int), default=0, metavar="S", help="the gusts' randomness: jax.random.key(S) (default 0)")
+
+
+def gust_function(strength: float | None, seed: int = 0):
+    """Seconds -> (3,) gust wind for ``ModelRenderer.gust``, or None for no gusts."""
+    if not strength:
+        return None
+    import functools
+
+    import jax
+
+    from ..model import gust_wind
+
+    return functools.partial(gust_wind, jax.random.key(seed), strength=strength)
+
+
 def add_parser(subparsers) -> None:
     parser = add_command(
         subparsers, "view", run, help="view and edit a furry model in an interactive window",
@@ -41,6 +61,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--save", type=Path, metavar="OUT.fo", help="where Ctrl+S writes the edited model (default: MODEL.fo itself)")
     parser.add_argument("--size", type=_size, default=(1024, 768), metavar="WxH", help="window size in pixels (default 1024x768)")
     parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="initial world wind force (default none; arrow keys change it)")
+    add_gust_options(parser)
     parser.add_argument("--vsync", action="store_true", help="cap the frame rate at the display's (default: as fast as it draws)")
     parser.add_argument("--frames", type=number(1, 10_000_000, int), metavar="N", help="close the window after N frames (scripted checks)")
     parser.add_argument("--screenshot", type=Path, metavar="OUT.png", help="write the last frame's window content as PNG")
@@ -69,7 +90,7 @@ def run(args) -> dict:
     model = load_model(args.model)
     typesets = [load_typeset(path) for path in types]
     result = run_viewer(model, typesets, name=args.model.name, save_path=args.save or args.model, size=args.size, vsync=args.vsync,
-                        wind=args.wind, frames=args.frames, screenshot=args.screenshot, hint=hint)  # fmt: skip
+                        wind=args.wind, gust=gust_function(args.gust, args.gust_seed), frames=args.frames, screenshot=args.screenshot, hint=hint)  # fmt: skip
     return {"model": str(args.model), "types": [str(path) for path in types], **result}
 
 

@@ -530,6 +530,8 @@ class ModelRenderer:
         self.weights = weights
         self.bend = bend
         self.wind = np.asarray(wind, dtype=np.float64)
+        self.gust = None  # seconds -> (3,) turbulent wind added to ``wind`` (furfit.model.gust_wind)
+        self.clock = 0.0  # seconds stepped, the gust's time
         self.light_colour = (1.0, 1.0, 1.0)
         self.exposure = 1.0
         self.background = tuple(background)
@@ -615,10 +617,12 @@ class ModelRenderer:
     def step(self, dt: float = 1.0 / 30.0) -> None:
         """Advance the fur's forces by one frame of ``dt`` seconds (the wind alone when
         dynamics are off or unavailable)."""
+        wind = self.wind if self.gust is None else self.wind + np.asarray(self.gust(self.clock), np.float64)  # eq. 3.12's Ev
+        self.clock += dt
         if self.dynamics and self._dynamics is not None:
-            self.forces = self._dynamics.step(self.camera, dt, self.wind)
+            self.forces = self._dynamics.step(self.camera, dt, wind)
         else:
-            self.forces = np.broadcast_to(self.wind, self.geometry.positions.shape).copy()
+            self.forces = np.broadcast_to(wind, self.geometry.positions.shape).copy()
 
     def _common_uniforms(self, prog, view_projection, eye) -> None:
         set_uniform(prog, "view_projection", view_projection)

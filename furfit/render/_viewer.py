@@ -659,10 +659,11 @@ class ViewerApp:
     :class:`MarkerOverlay`, drawn into any framebuffer (the window's, or an offscreen one in
     tests). ``frame(dt)`` once per frame, then ``draw(fbo, size)``."""
 
-    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, pick_radius: float | None = None):
+    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, gust=None, pick_radius: float | None = None):
         from ._gl_model import ModelRenderer
 
         self.renderer = ModelRenderer(ctx, model, typesets)
+        self.renderer.gust = gust
         self.controls = ViewerControls(self.renderer, model, save_path=save_path, type_count=len(self.renderer.textures), pick_radius=pick_radius)
         if wind is not None:
             self.renderer.wind = np.asarray(wind, dtype=np.float64)
@@ -763,15 +764,16 @@ def _connect(window, app: ViewerApp) -> None:
 
 
 def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | None = None, size=(1024, 768),
-               vsync: bool = False, wind=None, frames: int | None = None, screenshot: Path | None = None,
+               vsync: bool = False, wind=None, gust=None, frames: int | None = None, screenshot: Path | None = None,
                hint: str | None = None) -> dict:  # fmt: skip
     """Open the window and run until it is closed (or for ``frames`` frames); returns a
-    summary. ``screenshot``: write the last frame's window content as PNG. Raises
+    summary. ``gust``: seconds -> (3,) wind added to the steady one (``gust_wind``).
+    ``screenshot``: write the last frame's window content as PNG. Raises
     :class:`NoGLContext` (with ``hint``) when no window can be opened."""
     window = open_window(title=f"furfit view {name}", size=tuple(size), vsync=vsync, hint=hint)
     app = None
     try:
-        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind)
+        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind, gust=gust)
         _connect(window, app)
         renderer_name = window.ctx.info["GL_RENDERER"]
         start = last = time.perf_counter()
