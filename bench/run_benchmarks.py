@@ -184,7 +184,7 @@ def format_viewer(result: dict) -> list[str]:
         f"rasteriser can do at all. Target: creature at 1280×960 ≥ {target.get('creature_1280x960_fps')} fps and ≥ "
         f"{target.get('floor_share')} of the floor; met: {result.get('target_met')}.",
         "",
-        "Thesis (ch. 6, `../shared/EQUATIONS.md`): FurGLe drew the three-type bunny at 15–25 fps at 1280×960 on a "
+        "Thesis (ch. 6, `docs/equations.md`): FurGLe drew the three-type bunny at 15–25 fps at 1280×960 on a "
         "Radeon 9600XT GPU (6 fps at worst), and aimed at ≥ 30 fps for a 1,000-polygon model. Ours is a software "
         "rasteriser (Mesa llvmpipe) on shared CPU cores, not a GPU: the rows compare the work, not the hardware.",
     ]
@@ -321,7 +321,7 @@ def page(sections: dict[str, str], info: dict) -> str:
         "```",
         "",
         "It runs each `furfit bench NAME --json` (and `furfit bend --json`) in turn and writes this page; the raw JSON "
-        "of each bench is under its table. Thesis figures are from the thesis as restated in `../shared/EQUATIONS.md` "
+        "of each bench is under its table. Thesis figures are from the thesis as restated in `docs/equations.md` "
         "(tables 4.2–4.4, ch. 6): a Pentium 4 at 2.6 GHz and a Radeon 9600XT in 2004.",
         "",
         f"**The numbers are noisy.** This machine ({info['cores']} cores, {info['cpu']}, GL through "

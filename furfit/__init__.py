@@ -3,7 +3,7 @@
 Subpackages: :mod:`furfit.model` (type-set generator, furry meshes, dynamics),
 :mod:`furfit.render` (JAX soft-shell renderer, ModernGL renderer and viewer) and
 :mod:`furfit.fit` (photo and bend-curve fitting). Equation numbers refer to the 2004
-shells-and-fins thesis as restated in the project's EQUATIONS.md (see docs/).
+shells-and-fins thesis as restated in docs/equations.md.
 """
 
 from ._errors import (

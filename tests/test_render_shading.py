@@ -1,5 +1,5 @@
 """The shading equations of ``furfit.render._shading`` against values worked out by hand
-from each equation (EQUATIONS.md: 2.1–2.4, the Lambert and ambient terms, 3.3, 3.4, 5.1,
+from each equation (docs/equations.md: 2.1–2.4, the Lambert and ambient terms, 3.3, 3.4, 5.1,
 3.5, the bend direction of 3.16), then under jit, vmap and float64 finite differences."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The discrete FurMak type-set generator (thesis ch. 3.3.3 and 4.2).
 
-Pipeline (equation numbers from EQUATIONS.md):
+Pipeline (equation numbers from docs/equations.md):
 
 1. **Draw** — ``sample_hairs(key, params, attempts=retries + 1)`` (table 4.1), jitted
    once per settings: candidate ``[j, i]`` is attempt ``j`` of hair ``i``. Only the

@@ -1,7 +1,7 @@
 """Fur parameters, generator settings, presets and the per-hair draw shared by the
 discrete generator and the soft (differentiable) generator.
 
-Equation numbers refer to EQUATIONS.md (the thesis restated): eq. 4.1 (hair count),
+Equation numbers refer to docs/equations.md (the thesis restated): eq. 4.1 (hair count),
 eq. 3.6 (taper), table 4.1 (per-hair values) and fig. 4.4 (``shellify``).
 """
 

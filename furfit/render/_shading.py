@@ -3,7 +3,7 @@ and mirrored line for line by ``glsl/shading.glsl`` (the GL shaders include that
 
 All functions are pure, broadcast over leading axes (vectors on the last axis, length 3),
 and take unit vectors: ``T`` hair direction, ``L`` to the light, ``V`` to the eye.
-Equation numbers refer to EQUATIONS.md.
+Equation numbers refer to docs/equations.md.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 // furfit shading: the GLSL mirror of furfit/render/_shading.py and furfit/model/_bend.py.
 // Keep the two in step function by function; tests compare them. Equation numbers refer
-// to EQUATIONS.md. Included (prepended after #version) by the shell, fin and whisker shaders.
+// to docs/equations.md. Included (prepended after #version) by the shell, fin and whisker shaders.
 
 struct LightingWeights {
     float ambient;
