@@ -106,7 +106,7 @@ def test_demo_without_an_x_server_writes_the_gif_and_says_why_first(tmp_path):
     out = tmp_path / "demo"
     code, result, err = _demo_process(out, dead)
     assert code == 0, err
-    assert result["window"] is None and (out / "turntable.gif").stat().st_size > 0 and (out / "still.png").stat().st_size > 0
+    assert result["window"] is False and (out / "turntable.gif").stat().st_size > 0 and (out / "still.png").stat().st_size > 0
     reason = f"cannot open a window on display '{dead}': no X server answers there"
     assert result["no_window_reason"] == reason
     lines = [line for line in err.splitlines() if line.startswith("furfit demo:")]
@@ -128,3 +128,20 @@ def test_demo_without_display_variables_says_so(tmp_path, capsys, monkeypatch):
 def test_preset_and_photo_are_exclusive(tmp_path, capsys):
     assert main(["demo", "--preset", "rabbit", "--photo", str(tmp_path / "x.png")]) == 2
     assert "argument --photo: not allowed with argument --preset" in capsys.readouterr().err
+
+
+def test_a_window_that_fails_after_the_check_still_gets_the_gif(tmp_path, capsys, monkeypatch):
+    import furfit._display
+    import furfit.render._viewer
+    from furfit import NoGLContext
+
+    def refuse(*args, **kwargs):
+        raise NoGLContext("cannot open a window on display ':5': lost")
+
+    monkeypatch.setattr(furfit._display, "window_problem", lambda: None)
+    monkeypatch.setattr(furfit.render._viewer, "run_viewer", refuse)
+    out = tmp_path / "demo"
+    assert main([*DEMO, "--out", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["window"] is False and result["no_window_reason"] == "cannot open a window on display ':5': lost"
+    assert (out / "turntable.gif").stat().st_size > 0 and (out / "creature.fo").stat().st_size > 0

@@ -201,7 +201,7 @@ def run(args) -> dict:
             written = _write_turntable(ctx, model, typesets, exposure, args.out, args)
     if no_window:
         _step(f"no window ({no_window}): wrote {written['gif']} and {written['png']}")
-    summary.update(written, window=None if no_window else True, no_window_reason=no_window or None)
+    summary.update(written, window=not no_window, no_window_reason=no_window or None)
     summary.update(seconds=time.perf_counter() - start, timings=timings)
     return summary
 
