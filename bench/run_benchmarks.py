@@ -31,6 +31,8 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 
 from _runner import REPO, load_average, machine, machine_line, run_furfit, run_main, shown  # noqa: E402
 
+from furfit._cli._bench import thesis_fps  # noqa: E402  (the CLI's viewer table says the same)
+
 # ---------------------------------------------------------------------- Markdown
 
 
@@ -169,7 +171,7 @@ def format_fit(result: dict) -> list[str]:
 def format_viewer(result: dict) -> list[str]:
     rows = [
         [r["model"], r["size"], f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"], r["floor_share"], r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"],
-         _thesis_fps(r)]
+         thesis_fps(r)]
         for r in result["rows"]
     ]  # fmt: skip
     target = result.get("target", {})
@@ -182,18 +184,10 @@ def format_viewer(result: dict) -> list[str]:
         f"rasteriser can do at all. Target: creature at 1280×960 ≥ {target.get('creature_1280x960_fps')} fps and ≥ "
         f"{target.get('floor_share')} of the floor; met: {result.get('target_met')}.",
         "",
-        "Thesis (ch. 6, `../shared/EQUATIONS.md`): FurGLe drew the three-type bunny at 15–25 fps at 1280×960 on a "
+        "Thesis (ch. 6, `docs/equations.md`): FurGLe drew the three-type bunny at 15–25 fps at 1280×960 on a "
         "Radeon 9600XT GPU (6 fps at worst), and aimed at ≥ 30 fps for a 1,000-polygon model. Ours is a software "
         "rasteriser (Mesa llvmpipe) on shared CPU cores, not a GPU: the rows compare the work, not the hardware.",
     ]
-
-
-def _thesis_fps(row: dict) -> str | None:
-    """The thesis's frame rate for a bench row: its bunny at 1280×960, or its target for
-    a model of about 1,000 polygons."""
-    if row["model"] == "stanford bunny":
-        return "15–25 (6 at worst)" if row["size"] == "1280x960" else None
-    return "target ≥ 30 (1,000 polygons)" if row["faces"] < 5000 else None
 
 
 def format_bend(results: dict) -> list[str]:
@@ -327,7 +321,7 @@ def page(sections: dict[str, str], info: dict) -> str:
         "```",
         "",
         "It runs each `furfit bench NAME --json` (and `furfit bend --json`) in turn and writes this page; the raw JSON "
-        "of each bench is under its table. Thesis figures are from the thesis as restated in `../shared/EQUATIONS.md` "
+        "of each bench is under its table. Thesis figures are from the thesis as restated in `docs/equations.md` "
         "(tables 4.2–4.4, ch. 6): a Pentium 4 at 2.6 GHz and a Radeon 9600XT in 2004.",
         "",
         f"**The numbers are noisy.** This machine ({info['cores']} cores, {info['cpu']}, GL through "

@@ -113,7 +113,7 @@ def _stdout_failed() -> bool:
     return False
 
 
-def _print_result(result: dict, as_json: bool) -> None:
+def _print_result(result: dict, as_json: bool, summarise=None) -> None:
     """The result on stdout; a closed stdout or one that fails (``/dev/full``) is
     :class:`WriteFailed`, a reader that left (``| head``) ``BrokenPipeError``."""
     if sys.stdout is None:
@@ -121,8 +121,8 @@ def _print_result(result: dict, as_json: bool) -> None:
     try:
         if as_json:
             print(json.dumps(result, default=_to_jsonable))
-        else:
-            print_summary(result)
+        else:  # a command's own table (the benches'), else key: value lines
+            (summarise or print_summary)(result)
         sys.stdout.flush()  # a closed pipe or a full device shows up here, inside the try
     except BrokenPipeError:
         raise
@@ -138,7 +138,7 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         result = args.run(args)
         if result is not None:
-            _print_result(result, getattr(args, "json", False))
+            _print_result(result, getattr(args, "json", False), getattr(args, "summarise", print_summary))
     except FurfitError as error:
         hint = f" ({error.hint})" if error.hint else ""
         print(f"furfit {args.command}: error: {_one_line(str(error) + hint, 1000)}", file=sys.stderr)

@@ -31,7 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .._display import display_problem
+from .._display import display_problem, leave_headless_context
 from .._errors import FurfitError, InvalidInput, NoGLContext
 
 VIEW, EDIT, WHISKER = "view", "edit", "whisker"
@@ -659,10 +659,11 @@ class ViewerApp:
     :class:`MarkerOverlay`, drawn into any framebuffer (the window's, or an offscreen one in
     tests). ``frame(dt)`` once per frame, then ``draw(fbo, size)``."""
 
-    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, pick_radius: float | None = None):
+    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, gust=None, pick_radius: float | None = None):
         from ._gl_model import ModelRenderer
 
         self.renderer = ModelRenderer(ctx, model, typesets)
+        self.renderer.gust = gust
         self.controls = ViewerControls(self.renderer, model, save_path=save_path, type_count=len(self.renderer.textures), pick_radius=pick_radius)
         if wind is not None:
             self.renderer.wind = np.asarray(wind, dtype=np.float64)
@@ -712,20 +713,24 @@ class ViewerApp:
 # --- the window --------------------------------------------------------------------------
 
 
-def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None):
+def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None, visible: bool = True):
     """A moderngl-window (pyglet) window with a GL 3.3 context, or :class:`NoGLContext`
     saying why not and, as its hint, what to run instead."""
     problem = display_problem()
     if problem is not None:
         raise NoGLContext(problem, hint=hint)
+    leave_headless_context()  # a current EGL context hides the window's from ModernGL
     try:
         import moderngl_window
         from moderngl_window.context.pyglet import Window
 
-        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=0, cursor=True)
+        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=0, cursor=True,
+                        visible=visible)  # fmt: skip
         moderngl_window.activate_context(window=window)
     except Exception as error:  # pyglet's NoSuchDisplayException, context errors, ...
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        if type(error).__name__ == "NoSuchDisplayException":  # pyglet says 'Cannot connect to "None"'
+            reason = "no X server answers there"
         raise NoGLContext(f"cannot open a window on display {os.environ.get('DISPLAY', '')!r}: {reason}", hint=hint) from None
     window.exit_key = None  # Esc leaves edit mode first (ViewerControls)
     return window
@@ -759,15 +764,16 @@ def _connect(window, app: ViewerApp) -> None:
 
 
 def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | None = None, size=(1024, 768),
-               vsync: bool = False, wind=None, frames: int | None = None, screenshot: Path | None = None,
+               vsync: bool = False, wind=None, gust=None, frames: int | None = None, screenshot: Path | None = None,
                hint: str | None = None) -> dict:  # fmt: skip
     """Open the window and run until it is closed (or for ``frames`` frames); returns a
-    summary. ``screenshot``: write the last frame's window content as PNG. Raises
+    summary. ``gust``: seconds -> (3,) wind added to the steady one (``gust_wind``).
+    ``screenshot``: write the last frame's window content as PNG. Raises
     :class:`NoGLContext` (with ``hint``) when no window can be opened."""
     window = open_window(title=f"furfit view {name}", size=tuple(size), vsync=vsync, hint=hint)
     app = None
     try:
-        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind)
+        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind, gust=gust)
         _connect(window, app)
         renderer_name = window.ctx.info["GL_RENDERER"]
         start = last = time.perf_counter()
