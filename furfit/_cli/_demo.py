@@ -35,7 +35,7 @@ def add_parser(subparsers) -> None:
 
 
 def _size(text: str) -> tuple[int, int]:
-    from ._render import _size as parse
+    from ._render import parse_size as parse
 
     return parse(text)
 
@@ -101,7 +101,7 @@ def run(args) -> dict:
     from .._io import atomic_directory, write_bytes_atomic, write_text_atomic
     from ..model import demo_creature, generate_typeset, save_fo, save_typeset
     from ..render import ModelRenderer, create_context, render_patch_gl
-    from ._render import _encode
+    from ._render import encode_images
 
     start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -134,15 +134,15 @@ def run(args) -> dict:
         save_fo(model, folder / "creature.fo")
         target = photo if photo is not None else _bundled_image()
         gl_patch = render_patch_gl(typesets[0], result.view(*target.shape[:2]))
-        write_bytes_atomic(folder / "compare.png", _encode([np.concatenate([target, gl_patch], axis=1)]))
+        write_bytes_atomic(folder / "compare.png", encode_images([np.concatenate([target, gl_patch], axis=1)]))
         if no_window:
             clock = time.perf_counter()
             try:
                 frames = _turntable(renderer, renderer.geometry, args.frames, args.size)
             finally:
                 renderer.release()
-            write_bytes_atomic(folder / "still.png", _encode(frames[:1]))
-            write_bytes_atomic(folder / "turntable.gif", _encode(frames, fps=24.0, gif=True))
+            write_bytes_atomic(folder / "still.png", encode_images(frames[:1]))
+            write_bytes_atomic(folder / "turntable.gif", encode_images(frames, fps=24.0, gif=True))
             timings["turntable"] = time.perf_counter() - clock
             written = {"gif": str(args.out / "turntable.gif"), "png": str(args.out / "still.png")}
         else:

@@ -23,11 +23,11 @@ def _vector(text: str, count: int = 3) -> tuple[float, ...]:
     return values
 
 
-def _vector3(text: str) -> tuple[float, ...]:
+def parse_vector3(text: str) -> tuple[float, ...]:
     return _vector(text, 3)
 
 
-def _size(text: str) -> tuple[int, int]:
+def parse_size(text: str) -> tuple[int, int]:
     parts = text.lower().split("x")
     try:
         width, height = (int(parts[0]), int(parts[0])) if len(parts) == 1 else (int(parts[0]), int(parts[1]))
@@ -47,15 +47,15 @@ def add_parser(subparsers) -> None:
     parser.add_argument("model", nargs="?", type=Path, help="a .fo furry model (omit with --patch)")
     parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets for the model's fur types 1..3")
     parser.add_argument("--patch", type=Path, metavar="FTS", help="render a flat patch of this type set instead of a model")
-    parser.add_argument("--size", type=_size, metavar="WxH", help="image size in pixels (patch: PX or WxH, default 256; model: default 640x480)")
-    parser.add_argument("--view", type=_vector3, metavar="X,Y,Z", help="patch: direction to the eye (z > 0 up from the skin); default elevation 0.6 rad")
+    parser.add_argument("--size", type=parse_size, metavar="WxH", help="image size in pixels (patch: PX or WxH, default 256; model: default 640x480)")
+    parser.add_argument("--view", type=parse_vector3, metavar="X,Y,Z", help="patch: direction to the eye (z > 0 up from the skin); default elevation 0.6 rad")
     parser.add_argument("--comb", type=lambda t: _vector(t, 2), metavar="TILT,AZIMUTH", help="patch: hair tilt from the normal and its azimuth, radians (default 1,0)")
     parser.add_argument("--length", type=number(0.0, 1000.0), metavar="TEXELS", help="patch: fur length in texels (default 40)")
     parser.add_argument("--scale", type=number(0.01, 64.0), metavar="PX", help="patch: pixels per texel (default 1)")
     parser.add_argument("--soft", action="store_true", help="patch: render with the differentiable soft renderer instead of GL")
-    parser.add_argument("--camera", type=_vector3, metavar="YAW,PITCH,DIST", help="model: orbit angles in degrees and distance in model radii (default 30,20,3)")
-    parser.add_argument("--light", type=_vector3, metavar="X,Y,Z", help="light: patch direction; model position relative to the centre in model radii (default 10,10,10)")
-    parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="wind force (patch: bends the shells; model: fed to the dynamics)")
+    parser.add_argument("--camera", type=parse_vector3, metavar="YAW,PITCH,DIST", help="model: orbit angles in degrees and distance in model radii (default 30,20,3)")
+    parser.add_argument("--light", type=parse_vector3, metavar="X,Y,Z", help="light: patch direction; model position relative to the centre in model radii (default 10,10,10)")
+    parser.add_argument("--wind", type=parse_vector3, metavar="X,Y,Z", help="wind force (patch: bends the shells; model: fed to the dynamics)")
     parser.add_argument("--frames", type=number(1, 10000, int), default=1, metavar="N", help="model: simulate N frames of dynamics (default 1)")
     parser.add_argument("--fps", type=number(1.0, 1000.0), default=30.0, help="model: simulated frames per second (default 30)")
     parser.add_argument("--gif", type=Path, metavar="OUT.gif", help="model: also write the N frames as an animated GIF")
@@ -65,7 +65,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the PNG to write")
 
 
-def _encode(images, *, fps: float = 30.0, gif: bool = False) -> bytes:
+def encode_images(images, *, fps: float = 30.0, gif: bool = False) -> bytes:
     import numpy as np
     from PIL import Image
 
@@ -164,7 +164,7 @@ def _run_patch(args) -> dict:
         ctx = create_context()
         image, renderer = render_patch_gl(typeset, view, ctx=ctx), ctx.info["GL_RENDERER"]
     seconds = time.perf_counter() - start
-    write_bytes_atomic(args.output, _encode([image]))
+    write_bytes_atomic(args.output, encode_images([image]))
     return {
         "output": str(args.output),
         "width": view.width,
@@ -228,9 +228,9 @@ def _run_model(args) -> dict:
         fins = renderer.last_fin_count
     finally:
         renderer.release()
-    write_bytes_atomic(args.output, _encode(frames[-1:]))
+    write_bytes_atomic(args.output, encode_images(frames[-1:]))
     if args.gif is not None:
-        write_bytes_atomic(args.gif, _encode(frames, fps=args.fps, gif=True))
+        write_bytes_atomic(args.gif, encode_images(frames, fps=args.fps, gif=True))
     return {
         "output": str(args.output),
         "gif": None if args.gif is None else str(args.gif),

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .._errors import InvalidInput, NoGLContext
 from ._common import add_command, number
-from ._render import _size, _vector3
+from ._render import parse_size, parse_vector3
 
 #: Where the Stanford bunny lives beside the project (never copied into it).
 BUNNY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stanford-bunny" / "bunny.obj"
@@ -39,8 +39,8 @@ def add_parser(subparsers) -> None:
     parser.add_argument("model", type=Path, help="a .fo furry model")
     parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets for the model's fur types 1..3")
     parser.add_argument("--save", type=Path, metavar="OUT.fo", help="where Ctrl+S writes the edited model (default: MODEL.fo itself)")
-    parser.add_argument("--size", type=_size, default=(1024, 768), metavar="WxH", help="window size in pixels (default 1024x768)")
-    parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="initial world wind force (default none; arrow keys change it)")
+    parser.add_argument("--size", type=parse_size, default=(1024, 768), metavar="WxH", help="window size in pixels (default 1024x768)")
+    parser.add_argument("--wind", type=parse_vector3, metavar="X,Y,Z", help="initial world wind force (default none; arrow keys change it)")
     parser.add_argument("--vsync", action="store_true", help="cap the frame rate at the display's (default: as fast as it draws)")
     parser.add_argument("--frames", type=number(1, 10_000_000, int), metavar="N", help="close the window after N frames (scripted checks)")
     parser.add_argument("--screenshot", type=Path, metavar="OUT.png", help="write the last frame's window content as PNG")
