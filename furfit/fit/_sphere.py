@@ -123,16 +123,15 @@ def sphere_statistics(images, regions):
 WEIGHT_NAMES = ("ambient", "diffuse", "lambert", "specular", "exponent")
 LIGHT_NAMES = ("light_polar", "light_azimuth")
 #: Noise model of a region's mean colour (the residual's scale): an absolute floor plus a
-#: share of the value — GL sphere targets of four type-set seeds at the bench's view: sd
-#: 0.008 (median) at a mean of 0.17, 4–5 % of the value.
+#: share of the value, set from the seed-to-seed spread of GL sphere targets (docs/fitting.md).
 NOISE_FLOOR, NOISE_RELATIVE = 0.004, 0.04
 #: Exponent starts (the four weights start at 0.25): several, because the loss is flat in
 #: the exponent and need not be convex in it.
 EXPONENT_STARTS = (12.0, 30.0, 80.0, 160.0)
 #: The exponent's bound: the photo fit's floor of 8 (below it the highlight is as broad as the
 #: diffuse term) and a ceiling of 200 — on the sphere the statistics barely see the lobe's
-#: width beyond ~100 (Cramér–Rao sd of the exponent > 30 at n = 50 even under three lights),
-#: and an unbounded exponent drifts to the ceiling, dragging the specular weight with it.
+#: width at large exponents (its Cramér–Rao bound: docs/fitting.md), and an unbounded
+#: exponent drifts to the ceiling, dragging the specular weight with it.
 EXPONENT_BOUND = (8.0, 200.0)
 
 

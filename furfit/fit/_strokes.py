@@ -18,9 +18,8 @@ _LUMA = np.asarray(_stats.LUMA)
 
 
 #: Below this coherence of an image's structure tensor (1: one stroke direction
-#: everywhere, 0: none) its strokes do not say which way the fur is combed: the bench's
-#: GL targets reach 0.16–0.60, the bundled crops 0.08 (crown, swirls), 0.39 (forehead),
-#: 0.17 (grass).
+#: everywhere, 0: none) its strokes do not say which way the fur is combed (the
+#: coherences measured on the bench's targets and the bundled crops: docs/fitting.md).
 STROKE_COHERENCE = 0.15
 
 

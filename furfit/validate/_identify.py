@@ -44,8 +44,8 @@ def identifiability(
 
     Why not the soft model's own Jacobian: for one hair pool it follows that pool's
     hairs, and the derivative of *where they happen to fall* is as large as the
-    derivative of the texture: it claims curliness to ±0.004–0.04 where the ensemble
-    (this function) finds ±0.2 or worse (docs/fitting.md).
+    derivative of the texture: it claims curliness an order of magnitude better than the
+    ensemble (this function) finds (docs/fitting.md).
     """
     views = view if isinstance(view, tuple) else (view,)
 

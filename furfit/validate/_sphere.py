@@ -182,6 +182,6 @@ def format_sphere_lighting(table: dict) -> str:
     lines.append("MAE     " + "".join(f"{table['mae'][n]:>18.3f}" for n in WEIGHT_NAMES[:4]))
     lines.append("max     " + "".join(f"{table['max_error'][n]:>18.3f}" for n in WEIGHT_NAMES[:4]))
     lines.append("CR sd   " + "".join(f"{table['cramer_rao_sd'][n]:>18.3f}" for n in WEIGHT_NAMES))
-    lines.append(f"one light: CR sd " + ", ".join(f"{n} {v:.3f}" for n, v in table["single_light"]["cramer_rao_sd"].items()) + f"; condition {table['single_light']['condition']:.3g}")
+    lines.append("one light: CR sd " + ", ".join(f"{n} {v:.3f}" for n, v in table["single_light"]["cramer_rao_sd"].items()) + f"; condition {table['single_light']['condition']:.3g}")
     lines.append(f"cases with every weight within 0.05: {table['all_within_0.05']:.2f}; exponent median relative error {table['exponent_relative_error']:.2f}; {table['seconds_per_fit']:.1f} s per fit (compile {table['compile_seconds']:.1f} s)")
     return "\n".join(lines)
