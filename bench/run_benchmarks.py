@@ -158,6 +158,12 @@ def format_fit(result: dict) -> list[str]:
         f"(compile {result.get('compile_seconds', float('nan')):.3g} s once), whole bench {result.get('bench_seconds', float('nan')):.0f} s; "
         f"options {result.get('options')}; devices {result.get('devices')}.",
     ]
+    coverage, bounds = result.get("sd_coverage") or {}, result.get("cramer_rao") or {}
+    if coverage or bounds:
+        lines += ["", *table(
+            ["", "median sd", "share |error| ≤ sd", "share ≤ 2 sd", "mean Cramér–Rao bound", "MAE / bound"],
+            [[n, coverage.get(n, {}).get("median_sd"), coverage.get(n, {}).get("within_1sd"), coverage.get(n, {}).get("within_2sd"), bounds.get(n, {}).get("mean_bound"), bounds.get(n, {}).get("mae_over_bound")] for n in names],
+        )]  # fmt: skip
     if result.get("rows"):
         rows = [[" ".join(f"{v:.2f}" for v in r["truth"]), " ".join(f"{v:.3f}" for v in r["fitted"]), max(abs(e) for e in r["error"]), r["loss"], r["floor"], r["result"]] for r in result["rows"]]
         lines += ["", "<details><summary>Every target</summary>", "", *table(["truth d t c", "fitted d t c", "max error", "loss", "floor", "result"], rows), "", "</details>"]

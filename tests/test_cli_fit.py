@@ -102,7 +102,7 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     from test_fit_photo import TINY_SETTINGS, soft_target
 
     monkeypatch.setattr(furfit.fit, "FIT_SETTINGS", TINY_SETTINGS)
-    monkeypatch.setenv("FURFIT_JAX_CACHE", "off")  # keep the persistent cache out of the test session
+    monkeypatch.setenv("FURFIT_NO_CACHE", "1")  # keep the persistent cache out of the test session
     path = tmp_path / "target.png"
     Image.fromarray(np.round(soft_target() * 255).astype(np.uint8)).save(path)
     out_dir = tmp_path / "fit"
@@ -120,10 +120,17 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     assert typeset.manifest["settings"]["variance_range"][0] == pytest.approx(saved["values"]["variance_low"], abs=1e-6)
     assert 0.0 < saved["values"]["variance_low"] < 0.8
     assert Image.open(out_dir / "render.png").size == (32, 32)
-    assert Image.open(out_dir / "compare.png").size[0] > 3 * 32
+    # compare.png: photo | fitted GL | fitted soft, each panel at least 256 pixels, labelled above.
+    width, height = Image.open(out_dir / "compare.png").size
+    assert height >= 256 and width >= 3 * 256
+    # How the fit ended, in words, in fitted.json and on stderr; every fitted value's sd; the scale left open.
+    assert saved["outcome"] and saved["outcome"] in err
+    assert set(saved["sd"]) >= {"density", "thickness", "curliness", "pixels_per_texel"}
+    assert saved["scale"]["given"] is False and "not given" in err
+    assert saved["loss"] <= saved["screen_loss"] * (1 + 1e-3) + 1e-6
 
 
-def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
+def test_shells_correction_curl_samples_and_scale_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
     """--shells N fits with the fitter's generator settings but N shells; --correction and
     --curl-samples are passed through (the fitter itself is stopped at once: this checks
     the wiring)."""
@@ -132,14 +139,14 @@ def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, p
 
     seen = {}
 
-    def stop(images, *, settings, correction, curl_samples, **kwargs):
-        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples)
+    def stop(images, *, settings, correction, curl_samples, fixed, **kwargs):
+        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples, fixed=fixed)
         raise InvalidInput("stopped by the test")
 
     monkeypatch.setattr(furfit.fit, "fit_photos", stop)
-    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "-o", str(tmp_path / "out")], capsys)
+    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "--pixels-per-texel", "0.7", "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and "stopped by the test" in err
-    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16}
+    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16, "fixed": {"pixels_per_texel": 0.7}}
     assert not (tmp_path / "out").exists()
 
 

@@ -439,3 +439,87 @@ def test_strokes_are_read_from_the_crop_at_full_size():
     assert result.fit_shape == (32, 32)
     check_strokes(image, result)
     assert result.strokes["coherence"] != pytest.approx(_strokes.stroke_orientation(_input.downsample(image, (32, 32)))[1], rel=0.05)
+
+
+def test_the_fit_is_never_worse_than_a_point_it_evaluated(fits):
+    """The returned loss is at most the screen's best point's on the same (final)
+    objective, and the outcome says in words how the fit ended (issue 21)."""
+    _, results = fits
+    for result in results:
+        # (up to the closed-form exposure solved after the choice, which the statistics are blind to)
+        assert np.isfinite(result.screen_loss) and result.loss <= result.screen_loss * (1 + 1e-3) + 1e-6
+        assert result.loss <= min(s["loss"] for s in result.starts if s["loss"] is not None) * (1 + 1e-3) + 1e-6
+        assert f"loss {result.loss:.3g}" in result.outcome
+        assert result.seed_floor is not None and result.seed_floor > 0 and "seed-to-seed floor" in result.outcome
+        assert result.outcome.split(";")[0] in ("converged", f"stopped at the step limit ({TINY['rounds']} rounds of {TINY['steps']} Levenberg–Marquardt steps, the fit's budget)")
+
+
+def test_refinement_keeps_an_earlier_point_when_the_last_round_is_worse(fits, monkeypatch):
+    """A round that moves every start somewhere worse (here: far out of the box) is undone:
+    each start returns its best evaluated point, and the outcome says which it kept."""
+    images, _ = fits
+    real = _problem.compiled_steps
+
+    def wandering(problem):
+        steps = real(problem)
+
+        def refine(x0s, *args):
+            x, losses, n, codes = steps.refine(x0s, *args)
+            return x + 6.0, losses, n, codes  # six logits away: the box's corners
+
+        return steps._replace(refine=refine)
+
+    monkeypatch.setattr(_fit, "compiled_steps", wandering)
+    result = _fit.fit_photos(images[:1], key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)[0]
+    assert "kept the screen's point" in result.outcome
+    assert result.loss <= result.screen_loss * (1 + 1e-3) + 1e-6
+
+
+def test_every_fitted_value_reports_a_standard_deviation(fits):
+    """sd by name for each free parameter (curliness: the regression's), positive and at
+    most its bound's spread; the scale note says what was left open (issue 17)."""
+    _, results = fits
+    for result in results:
+        summary = result.as_dict()
+        assert set(summary["sd"]) == set(result.free)
+        for name, sd in summary["sd"].items():
+            assert np.isfinite(sd) and sd > 0, name
+            if name in _space.BOUNDS and name != "pixels_per_texel":
+                low, high = _space.BOUNDS[name].screen_range()
+                assert sd <= (high - low) / math.sqrt(12) + 1e-9, name
+        assert summary["sd"]["curliness"] == pytest.approx(min(result.curl_regression[-1]["sd"], 1 / math.sqrt(12)))
+        assert summary["scale"]["given"] is False and "--pixels-per-texel" in summary["scale"]["note"]
+        assert summary["weakest_direction"]["components"]
+
+
+def test_gauss_newton_sd_of_a_linear_problem_is_the_textbook_one():
+    """For residuals r = A·x − b (logistic-bounded values in value space, here near the
+    middle) the sd is √diag(s²(JᵀJ)⁻¹) mapped through the bound's slope."""
+    from furfit.fit import _uncertainty
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(40, 2))
+    b = rng.normal(size=40)
+    out = _uncertainty.gauss_newton(lambda x: A @ x - b, np.zeros(2), ("density", "thickness"), calibration=1.0)
+    r = -b
+    s2 = r @ r / (40 - 2)
+    slope = 0.25  # d sigmoid / dx at 0, density and thickness in [0, 1]
+    expected = slope * np.sqrt(np.diag(s2 * np.linalg.inv(A.T @ A)))
+    np.testing.assert_allclose([out["sd"]["density"], out["sd"]["thickness"]], expected, rtol=0.05)
+
+
+def test_unknown_fit_options_name_the_option():
+    with pytest.raises(InvalidInput, match="unknown fit option 'stepz'"):
+        _fit.fit_photo(soft_target(), key=jax.random.key(0), stepz=3)
+
+
+def test_progress_reports_real_counts_per_stage(fits):
+    """progress(stage, done, total) gets the screen points, solver steps and curliness
+    samples with their totals, each stage ending at its total."""
+    images, _ = fits
+    seen: dict = {}
+    _fit.fit_photos(images[:1], key=jax.random.key(0), settings=TINY_SETTINGS, progress=lambda stage, done, total: seen.setdefault(stage, []).append((done, total)), **TINY)
+    assert seen["screen points"][-1] == (TINY["screen"] + 1, TINY["screen"] + 1)
+    assert seen["solver steps"][-1] == (TINY["rounds"] * TINY["steps"],) * 2
+    assert seen["curliness samples"][-1] == (TINY["rounds"] * TINY["curl_samples"],) * 2
+    assert seen["photos"][-1] == (1, 1)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
+import sys
 import time
 from pathlib import Path
 
@@ -67,6 +68,10 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--crop", type=_crop, metavar="X,Y,W,H", help="fit only this rectangle of each photo (pixels)")
     parser.add_argument("--what", choices=("fur", "lighting", "all"), default="fur", help="fur parameters and nuisance (default), lighting weights, or both")
     parser.add_argument("--fix", type=_fix, action="append", default=[], metavar="NAME=VALUE", help="hold a parameter (repeatable), e.g. pixels_per_texel=0.3, comb_tilt=1.2, fur_colour=0.8,0.6,0.4")
+    parser.add_argument(
+        "--pixels-per-texel", type=number(1e-3, 1e3), default=None, metavar="PX",
+        help="the photo's scale, photo pixels per texel of the 256-texel type set (default: fitted, and the output says what that leaves open)",
+    )  # fmt: skip
     parser.add_argument("--fit-view", action="store_true", help="also fit the view elevation (otherwise the patch view's 0.6 rad)")
     parser.add_argument(
         "--shells", type=number(2, 128, int), default=None, metavar="N",
@@ -89,6 +94,10 @@ def add_bench(bench_subparsers) -> None:
         "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
         help="with --nuisance: give these nuisance values their truth and fit the rest (comb_tilt, comb_azimuth, fur_length, pixels_per_texel, variance_low, fur_colour, skin_colour)",
     )  # fmt: skip
+    parser.add_argument(
+        "--cramer-rao-seeds", type=number(0, 64, int), default=4, metavar="N",
+        help="seeds of each target's Cramér–Rao bound (default 4; 0: skip the bounds)",
+    )  # fmt: skip
     parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
     parser.add_argument(
         "--lighting", nargs="?", const="both", choices=("patch", "sphere", "both"), default=None,
@@ -96,32 +105,71 @@ def add_bench(bench_subparsers) -> None:
     )  # fmt: skip
     parser.add_argument("--identify", action="store_true", help="instead of fitting, print what each view's statistics identify (Cramér–Rao standard deviations from the GL ensemble, and the curliness error a regression on GL samples reaches; the fit options do not apply)")
     _add_fit_options(parser, fit_size=False)
+    cli = add_command(
+        bench_subparsers, "cli", run_bench_cli, help="time `furfit fit` as a user runs it: N fresh processes, each on a photo it has never seen",
+        description="Write N different 96x96 crops of skimage's chelsea photo, then run `furfit fit CROP -o DIR --json` in a new "
+        "process for each, one after another, and print each process's wall time (imports, compilation or loading the compile "
+        "cache, fitting and writing). With --cold the processes share a new, empty compile cache: the first compiles, the rest load.",
+    )  # fmt: skip
+    cli.add_argument("--processes", type=number(1, 64, int), default=4, metavar="N", help="fresh processes, one photo each (default 4)")
+    cli.add_argument("--cold", action="store_true", help="start from an empty compile cache (default: the user's cache as it is)")
 
 
 # ----------------------------------------------------------------------------- furfit fit
 
 
 def enable_compilation_cache() -> Path | None:
-    """Keep compiled fits between runs in JAX's persistent cache: the first fit of a size
-    compiles for about a minute, later runs skip it. ``FURFIT_JAX_CACHE=off`` disables it;
-    a path chooses the folder (default ``$XDG_CACHE_HOME/furfit/jax``). Returns the folder
-    or ``None``. (The cache is JAX's own, not one of the command's outputs.)"""
+    """Keep compiled fits between runs in JAX's persistent cache, the folder ``furfit``
+    chose at start-up (``$XDG_CACHE_HOME/furfit/jax``, or ``JAX_COMPILATION_CACHE_DIR``);
+    the one switch is ``FURFIT_NO_CACHE=1`` (docs/fitting.md). Caches every compilation of
+    the fit, however quick. Returns the folder or ``None``. (The cache is JAX's own, not
+    one of the command's outputs.)"""
     import os
 
     import jax
 
-    where = os.environ.get("FURFIT_JAX_CACHE", "")
-    if where.lower() in ("off", "0", "no", "false"):
+    if os.environ.get("FURFIT_NO_CACHE", "") not in ("", "0"):
         return None
-    folder = Path(where) if where else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "furfit" / "jax"
+    default = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "furfit" / "jax"
+    folder = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR") or default)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError:
         return None  # an unwritable cache only costs time
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return folder
 
+
+#: Seconds the first fit of a size spends tracing and compiling on the 2-core reference
+#: machine (docs/fitting.md, "Speed"): with an empty compile cache, and loading from it.
+COMPILE_SECONDS = {"cold": 60, "cached": 10}
+
+
+class StageBars:
+    """The fit's progress on stderr: one tqdm bar per stage with its real count and ETA
+    (``report(stage, done, total)``, the fitter's ``progress``), and a line when the first
+    fit of a size compiles."""
+
+    def __init__(self, *, enabled: bool, cache: Path | None):
+        self.enabled, self.cache, self.stage, self.bar = enabled, cache, None, None
+
+    def report(self, stage: str, done: int, total: int) -> None:
+        if stage == "compiling":
+            warm = self.cache is not None and any(self.cache.iterdir())
+            how = f"about {COMPILE_SECONDS['cached']} s from the compile cache" if warm else f"about {COMPILE_SECONDS['cold']} s, kept in the compile cache for later runs"
+            print(f"furfit fit: compiling the fit's steps ({how}), once", file=sys.stderr)
+            return
+        if stage != self.stage:
+            self.close()
+            self.stage, self.bar = stage, progress(total=max(total, 1), desc=stage, enabled=self.enabled)
+        self.bar.n = min(done, self.bar.total)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.stage = self.bar = None
 
 
 def _photo_paths(paths: list[Path]) -> list[Path]:
@@ -162,23 +210,21 @@ def run(args) -> dict:
     from ..render import default_context
 
     paths = _photo_paths(args.photos)
-    enable_compilation_cache()
     if args.output.exists() and not args.output.is_dir():
         raise InvalidInput(f"cannot write folder {args.output}: a file of that name exists")
     # Every input is read and checked before any fitting, and GL before any writing.
     crops = [fit.crop_image(load_image(check_readable(path, what="photo"), min_size=16), args.crop) for path in paths]
     fixed = dict(args.fix)
+    if args.pixels_per_texel is not None:
+        fixed["pixels_per_texel"] = args.pixels_per_texel
     ctx = default_context()  # the one context of the process: the fit's GL correction draws with it too
-    bar = progress(total=len(crops) * (args.rounds + 2), desc="fit", enabled=not args.json)
-
-    def report(stage, done, total):
-        bar.set_postfix_str(stage)
-        bar.update(1 if stage != "prepare" else 0)
-
+    cache = enable_compilation_cache()
+    bar = StageBars(enabled=not args.json, cache=cache)
+    report = bar.report
     try:
         settings = fit.FIT_SETTINGS if args.shells is None else dataclasses.replace(fit.FIT_SETTINGS, shells=args.shells)
         results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
-        bar.set_postfix_str("writing")
+        bar.report("writing", 0, 1)
         with atomic_directory(args.output) as folder:
             names = _folder_names(paths)
             summaries = []
@@ -189,6 +235,10 @@ def run(args) -> dict:
                 summaries.append(summary)
     finally:
         bar.close()
+    for path, result in zip(paths, results):
+        print(f"furfit fit: {path}: {result.outcome}", file=sys.stderr)
+        if not result.scale["given"]:
+            print(f"furfit fit: {path}: {result.scale['note']}", file=sys.stderr)
     if len(summaries) == 1:
         return {**summaries[0], "output": str(args.output)}
     return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "fits": summaries}
@@ -212,7 +262,7 @@ def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, 
     gl = gl_render(typeset, result, ctx=ctx)
     soft = soft_render(result)
     save_png(folder / "render.png", gl)
-    save_png(folder / "compare.png", side_by_side([photo, soft, gl]))
+    save_png(folder / "compare.png", labelled_panels([photo, gl, soft], COMPARE_LABELS))
     write_bytes_atomic(folder / "loss.png", loss_figure(result))
     summary = result.as_dict()
     summary.update(photo=None if source is None else str(source), crop=None if crop_box is None else list(crop_box), typeset_seed=seed)
@@ -220,17 +270,29 @@ def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, 
     return summary
 
 
-def side_by_side(images, gap: int = 4):
-    """Images of equal height, left to right with a white ``gap``-pixel border."""
-    import numpy as np
+#: The panels of compare.png, left to right.
+COMPARE_LABELS = ("photo", "fitted GL", "fitted soft")
 
-    height = max(image.shape[0] for image in images)
-    parts = []
-    for image in images:
-        padded = np.ones((height, image.shape[1], 3), np.float32)
-        padded[: image.shape[0]] = np.clip(image, 0, 1)
-        parts += [padded, np.ones((height, gap, 3), np.float32)]
-    return np.concatenate(parts[:-1], axis=1)
+
+def labelled_panels(images, labels, *, min_size: int = 256, gap: int = 4, strip: int = 22):
+    """Images side by side, each enlarged by a whole factor (pixels kept square and sharp)
+    until its shorter side is at least ``min_size``, under a white ``strip`` naming it."""
+    import numpy as np
+    from PIL import Image, ImageDraw, ImageFont
+
+    factor = max(1, -(-min_size // min(min(image.shape[:2]) for image in images)))
+    panels = [np.repeat(np.repeat(np.clip(np.asarray(image, np.float32), 0, 1), factor, axis=0), factor, axis=1) for image in images]
+    height = max(panel.shape[0] for panel in panels) + strip
+    width = sum(panel.shape[1] for panel in panels) + gap * (len(panels) - 1)
+    canvas = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default(size=strip - 6)
+    x = 0
+    for panel, label in zip(panels, labels):
+        canvas.paste(Image.fromarray(np.round(panel * 255).astype(np.uint8)), (x, strip))
+        draw.text((x + 4, 2), label, fill="black", font=font)
+        x += panel.shape[1] + gap
+    return np.asarray(canvas, np.float32) / 255.0
 
 
 def loss_figure(result) -> bytes:
@@ -279,6 +341,62 @@ def loss_figure(result) -> bytes:
 # ----------------------------------------------------------------------------- bench fit
 
 
+def cli_crops(count: int, size: int = 96):
+    """``count`` different ``size``² crops of ``skimage.data.chelsea()`` (RGB in [0, 1]),
+    their corners spread over the photo's fur."""
+    import numpy as np
+    from skimage import data
+
+    photo = data.chelsea().astype(np.float32) / 255.0
+    height, width = photo.shape[:2]
+    rng = np.random.default_rng(17)
+    corners = rng.integers(0, [height - size + 1, width - size + 1], size=(count, 2))
+    return [photo[y : y + size, x : x + size] for y, x in corners]
+
+
+def run_bench_cli(args) -> dict:
+    import json
+    import os
+    import subprocess
+    import tempfile
+
+    from .._images import save_png
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="furfit-bench-cli-") as work:
+        work = Path(work)
+        env = dict(os.environ)
+        if args.cold:
+            env.pop("FURFIT_NO_CACHE", None)
+            env["JAX_COMPILATION_CACHE_DIR"] = str(work / "jax-cache")
+        for i, crop in enumerate(cli_crops(args.processes)):
+            photo = work / f"crop{i}.png"
+            save_png(photo, crop)
+            start = time.perf_counter()
+            done = subprocess.run([sys.executable, "-m", "furfit", "fit", str(photo), "-o", str(work / f"out{i}"), "--json"], env=env, capture_output=True, text=True)
+            seconds = time.perf_counter() - start
+            if done.returncode != 0:
+                raise InvalidInput(f"bench cli: process {i} failed (exit {done.returncode}): {done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ''}")
+            fit = json.loads(done.stdout)
+            rows.append({"photo": i, "wall_seconds": round(seconds, 2), "fit_seconds": round(fit["seconds"], 2), "loss": fit["loss"]})
+            if not args.json:
+                print(f"process {i}: {seconds:.1f} s wall ({fit['seconds']:.1f} s fitting), loss {fit['loss']:.3g}", file=sys.stderr)
+    walls = [row["wall_seconds"] for row in rows]
+    table = {
+        "processes": len(rows), "cold_cache": bool(args.cold), "first_wall_seconds": walls[0],
+        "later_median_wall_seconds": float(sorted(walls[1:])[len(walls[1:]) // 2]) if len(walls) > 1 else None,
+        "load_average": os.getloadavg()[0], "rows": rows,
+    }
+    if args.json:
+        return table
+    print(f"{'process':>8} {'wall s':>8} {'fit s':>8} {'loss':>8}")
+    for row in rows:
+        print(f"{row['photo']:>8} {row['wall_seconds']:>8.1f} {row['fit_seconds']:>8.1f} {row['loss']:>8.3g}")
+    later = "" if table["later_median_wall_seconds"] is None else f", later processes {table['later_median_wall_seconds']:.1f} s (median)"
+    print(f"first process {walls[0]:.1f} s ({'empty' if args.cold else 'existing'} compile cache){later}; load {table['load_average']:.1f}")
+    return None
+
+
 def run_bench(args) -> dict:
     from .. import validate
 
@@ -291,7 +409,7 @@ def run_bench(args) -> dict:
         else:
             views = (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
             table = validate.validate(
-                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):

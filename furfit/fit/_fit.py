@@ -23,6 +23,7 @@ from ._screen import screen_starts
 from ._solver import rank_starts, result_name
 from ._space import BOUNDS, FIT_SETTINGS, FUR, NAMES, Base, check_fixed, colours, free_parameters
 from ._strokes import STROKE_COHERENCE, stroke_orientation
+from ._uncertainty import gauss_newton, prior_sd
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,7 +81,11 @@ class FitResult:
     statistic (``group/name``); ``starts`` one dict per refined start (``loss``,
     ``steps``, ``result``, ``values`` of the free parameters); ``result`` and ``steps``
     are those of the best start; ``seconds`` the wall time of this photo's fit (a batch's
-    time shared out evenly), compilation included.
+    time shared out evenly), compilation included. ``screen_loss`` is the loss, on the
+    same objective as ``loss`` (the final correction), of the screen's best point — the
+    fit returns the best point any start reached, so ``loss`` ≤ ``screen_loss``;
+    ``seed_floor`` the loss between two seeds of the same fur (what a perfect fit would
+    reach; ``None`` without the GL correction); ``outcome`` all of this in words.
     """
 
     values: dict
@@ -106,6 +111,11 @@ class FitResult:
     placement: np.ndarray = dataclasses.field(repr=False)  # (pools, max_hairs) collision outcome at the fit
     curl_regression: list[dict] | None = None  # each round's regress_curliness summary, when curliness was regressed
     strokes: dict | None = None  # the photo's stroke_orientation and whether it placed the screen's comb azimuths
+    seed_floor: float | None = None
+    outcome: str = ""
+    sd: dict | None = None  # standard deviation of each fitted value by name (furfit.fit._uncertainty)
+    weakest: dict | None = None  # the direction the statistics pin least, in the solver's fitted values
+    scale: dict | None = None  # how the photo's scale (pixels_per_texel) was set, and what that leaves open
 
     @property
     def params(self) -> FurParams:
@@ -152,6 +162,11 @@ class FitResult:
             result=self.result,
             steps=self.steps,
             screen_loss=self.screen_loss,
+            seed_floor=self.seed_floor,
+            outcome=self.outcome,
+            sd=self.sd,
+            weakest_direction=self.weakest,
+            scale=self.scale,
             free=list(self.free),
             values={k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v)) for k, v in self.values.items()},
             residuals=self.residuals,
@@ -215,12 +230,11 @@ def fit_photos(
     results: list[FitResult | None] = [None] * len(crops)
     done = 0
     for shape, members in by_shape.items():
-        report("prepare", done, len(crops))
-        group = _fit_group(shape, [crops[i] for i in members], views, free, fixed, weights, settings, what != "fur", opts, keys, lambda stage, j: report(stage, done + j, len(crops)))
+        group = _fit_group(shape, [crops[i] for i in members], views, free, fixed, weights, settings, what != "fur", opts, keys, report)
         for i, result in zip(members, group):
             results[i] = result
         done += len(members)
-        report("done", done, len(crops))
+        report("photos", done, len(crops))
     seconds = (time.perf_counter() - t0) / len(crops)
     for result in results:
         result.seconds = seconds
@@ -242,6 +256,10 @@ def _crops(images, view, views, crop) -> tuple[tuple, list[np.ndarray]]:
     return views, crops
 
 
+#: The problems this process has fitted (their steps compiled).
+_FITTED: set = set()
+
+
 def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, opts, keys, report) -> list[FitResult]:
     """Fit the images ``crops`` (stacks of one fit ``shape``) together: one problem, one
     compilation, their screens and refinements batched."""
@@ -256,6 +274,9 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
         pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.correction != "none", shading=lighting, weights=weights,
     )
     compiled = compiled_steps(problem)
+    if problem not in _FITTED:  # new to this process: its steps trace and compile (or load from the cache) as they are first called
+        _FITTED.add(problem)
+        report("compiling", 0, 1)
     fit_images = np.stack([np.stack([downsample(image, shape) for image in stack]) for stack in crops])  # (B, V, H, W, 3)
     # pixels_per_texel is fitted in fit-image pixels; the view's and fixed are in crop pixels.
     zoom = np.array([shape[1] / stack.shape[2] for stack in crops])
@@ -271,26 +292,27 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
     # read at the crop's own size: downsampling to the fit size blurs them.
     strokes = [stroke_orientation(stack[0]) for stack in crops]
     placing = ["comb_azimuth" in solver_free and coherence >= STROKE_COHERENCE for _, coherence in strokes]
-    x0s, scales, whitens, screen_losses = screen_starts(
+    x0s, scales, whitens, _, floors = screen_starts(
         problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors,
-        [angle if use else None for (angle, _), use in zip(strokes, placing)], lambda j: report("screen", j),
+        [angle if use else None for (angle, _), use in zip(strokes, placing)], lambda j: report("screen points", j * (opts.screen + 1), len(crops) * (opts.screen + 1)),
     )
-    fit = refine_rounds(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, regressing, lambda r: report(f"refine {r}/{opts.rounds}", 0))
+    fit = refine_rounds(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, regressing, report)
     results = []
     for j, stack in enumerate(crops):
         noise = {"target": targets[j], "scales": scales[j], "whiten": whitens[j]}
         stroke = {"angle": strokes[j][0], "coherence": strokes[j][1], "placed_comb_azimuth": placing[j]}
-        results.append(_result(problem, compiled, fit, j, free, fixed, fulls[j], bases[j], fit_images[j], zoom[j], noise, stroke, screen_losses[j], stack.shape[1:3], fit_key, regressing, opts.starts))
+        noise["floor"] = floors[j]
+        results.append(_result(problem, compiled, fit, j, free, fixed, fulls[j], bases[j], fit_images[j], zoom[j], noise, stroke, stack.shape[1:3], fit_key, regressing, opts))
     return results
 
 
-def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, noise, strokes, screen_loss, crop_shape, key, regressing, starts) -> FitResult:
+def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, noise, strokes, crop_shape, key, regressing, opts) -> FitResult:
     """The :class:`FitResult` of image ``j`` of a group from the refinement's arrays ``fit``:
     its best start, the exposure solved there, its residuals by name."""
     losses = fit["losses"][j]
     if not np.isfinite(losses).any():
         codes = ", ".join(result_name(c) for c in fit["codes"][j])
-        raise FitFailed(f"image {j}: every one of the {starts} starts failed ({codes})")
+        raise FitFailed(f"image {j}: every one of the {opts.starts} starts failed ({codes})")
     order = rank_starts(losses)
     best = order[0]
     x = fit["x"][j, best]
@@ -306,13 +328,22 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
     fur, skin = (np.asarray(c) for c in colours(jnp.asarray(full), jnp.asarray(base.vector())))
     light = np.asarray(problem.scenes(jnp.asarray(full), jnp.asarray(base.vector()))[1][0].light_direction)
     fitted.update(fur_colour=fur.tolist(), skin_colour=skin.tolist(), exposure=base.exposure, light_direction=light.tolist())
+    loss = float(np.mean(whitened**2))
+    uncertainty = gauss_newton(lambda point: np.asarray(compiled.residuals(jnp.asarray(point, jnp.float32), args)), x, problem.free)
+    sd = dict(uncertainty["sd"])
+    if "pixels_per_texel" in sd:
+        sd["pixels_per_texel"] /= zoom  # reported in crop pixels, as the value is
+    if regressing and fit["regressions"][j]:
+        sd["curliness"] = min(float(fit["regressions"][j][-1]["sd"]), prior_sd("curliness"))  # worse than the prior: not identified
+    floor = float(noise["floor"]) if np.isfinite(noise["floor"]) else None
+    result = result_name(fit["codes"][j, best])
     return FitResult(
         values=fitted,
         free=free,
-        loss=float(np.mean(whitened**2)),
+        loss=loss,
         residuals={f"{g}/{n}": float(r) for (g, n), r in zip(statistic_names(problem), residual)},
         steps=int(fit["steps"][j, best]),
-        result=result_name(fit["codes"][j, best]),
+        result=result,
         starts=[
             {
                 "loss": float(losses[k]) if np.isfinite(losses[k]) else None,
@@ -326,7 +357,7 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
             for k in order
         ],
         seconds=0.0,
-        screen_loss=screen_loss,
+        screen_loss=float(fit["screen_losses"][j]),
         crop_shape=tuple(crop_shape),
         fit_shape=tuple(problem.shape),
         problem=problem,
@@ -341,7 +372,57 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
         placement=np.asarray(fit["placements"][j, best]),
         curl_regression=fit["regressions"][j] or None,
         strokes=strokes,
+        seed_floor=floor,
+        sd=sd,
+        weakest=uncertainty["weakest"],
+        scale=scale_note(fitted["pixels_per_texel"], fitted="pixels_per_texel" in free, given="pixels_per_texel" in fixed, weakest=uncertainty["weakest"], start=float(problem.view.pixels_per_texel)),
+        outcome=describe_outcome(result, loss, floor, kept=int(fit["kept"][j, best]), rounds=opts.rounds, steps=opts.steps),
     )
+
+
+def scale_note(pixels_per_texel: float, *, fitted: bool, given: bool, weakest: dict | None, start: float) -> dict:
+    """How the photo's scale was set: given, held at the view's, or fitted — and then which
+    direction the statistics leave open (``weakest``) and the convention that fixed the rest."""
+    if not fitted:
+        how = "given" if given else "held at the view's (not fitted)"
+        return {"pixels_per_texel": pixels_per_texel, "given": True, "note": f"the scale was {how}: {pixels_per_texel:.3g} photo pixels a texel"}
+    direction = ", ".join(f"{name} {value:+.2f}" for name, value in (weakest or {}).get("components", {}).items()) or "none found"
+    return {
+        "pixels_per_texel": pixels_per_texel,
+        "given": False,
+        "weakest_direction": (weakest or {}).get("components"),
+        "note": (
+            f"the scale was not given (--pixels-per-texel): a photo shows hair width and count in pixels only, so the fit chose "
+            f"{pixels_per_texel:.3g} photo pixels a texel, screening from the view's {start:.3g} (its convention); "
+            f"the least-pinned direction of the fit is {direction}"
+        ),
+    }
+
+
+#: How each optimistix outcome reads in words.
+_OUTCOME_WORDS = {
+    "successful": "converged",
+    "nonlinear_max_steps_reached": "stopped at the step limit",
+    "max_steps_reached": "stopped at the step limit",
+}
+
+
+def describe_outcome(result: str, loss: float, floor: float | None, *, kept: int, rounds: int, steps: int) -> str:
+    """One line saying how a fit ended: the solver's outcome (a fit runs a fixed budget of
+    ``rounds`` × ``steps`` Levenberg–Marquardt steps, so the step limit is its usual end),
+    which point was kept (``kept``: 0 the screen's, r the one after round r) and the loss
+    against the seed-to-seed ``floor``."""
+    words = _OUTCOME_WORDS.get(result, f"the solver reported {result.replace('_', ' ')}")
+    if words == "stopped at the step limit":
+        words += f" ({rounds} rounds of {steps} Levenberg–Marquardt steps, the fit's budget)"
+    if kept < rounds:
+        words += "; kept the screen's point, no round improved on it" if kept == 0 else f"; kept the point after round {kept}, a later round was worse"
+    text = f"{words}; loss {loss:.3g}"
+    if floor is not None and floor > 0:
+        ratio = loss / floor
+        verdict = "within the noise between two seeds of one fur" if ratio <= 1.5 else "above the noise between two seeds of one fur: the render does not match the photo fully"
+        text += f" — {ratio:.2f}× the seed-to-seed floor {floor:.3g}, {verdict}"
+    return text
 
 
 def fit_photo(
@@ -368,7 +449,10 @@ def fit_photo(
     ``view``/``weights``: the scene's other numbers (camera azimuth, wind, …) and the
     defaults of unfitted values; ``fit_view``: also fit the view elevation; ``settings``:
     the generator's (default :data:`FIT_SETTINGS`); ``progress(stage, done, total)``:
-    called as the fit goes.
+    called as the fit goes, with real counts per stage — ``"compiling"`` (0 of 1: the
+    first fit of a problem in this process traces and compiles its steps), ``"screen
+    points"``, ``"solver steps"`` (per start), ``"curliness samples"``, ``"scoring"`` (the
+    points each start reached, scored on the final objective) and ``"photos"``.
 
     ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
     ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the

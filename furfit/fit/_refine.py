@@ -86,6 +86,9 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
     losses = np.full((B, K), np.inf)
     steps = np.zeros((B, K), np.int64)
     codes = np.zeros((B, K), np.int64)
+    # Every point each start has been at (its screen point, then after each round): the
+    # fit returns the best of them, never a later, worse one.
+    history = [[[x[b, k].copy()] for k in range(K)] for b in range(B)]
 
     def correct(b, k):
         """Refresh the offset (and placements) of start k of photo b at x[b, k]."""
@@ -102,7 +105,7 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
         offsets[b, k] = corrected - smooth
 
     for round_ in range(opts.rounds):
-        report(round_ + 1)
+        report("solver steps", round_ * opts.steps, opts.rounds * opts.steps)
         for b in range(B):
             for k in range(K):
                 correct(b, k)
@@ -121,6 +124,8 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
             x[b] = np.where(ok[:, None], x_new, x[b])
             codes[b] = code
             steps[b] += round_steps
+            for k in range(K):
+                history[b][k].append(x[b, k].copy())
         if regress:
             for b in range(B):
                 best = int(np.argmin(np.where(np.isfinite(round_losses[b]), round_losses[b], np.inf)))
@@ -130,18 +135,35 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
                 )
                 regressions[b].append(summary)
                 fulls[b, NAMES.index("curliness")] = summary["curliness"]
-    def final_loss(b, k):
+                report("curliness samples", (round_ * B + b + 1) * opts.curl_samples, opts.rounds * B * opts.curl_samples)
+    report("solver steps", opts.rounds * opts.steps, opts.rounds * opts.steps)
+    def corrected_loss(b, k) -> float:
+        """The loss of start k of photo b at x[b, k], its correction refreshed there."""
         if not np.isfinite(x[b, k]).all():
-            return  # a start that never left NaN keeps an infinite loss
+            return np.inf  # a start that never left NaN keeps an infinite loss
         correct(b, k)
         args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]), jnp.asarray(whitens[b]))
         loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))
-        losses[b, k] = loss if np.isfinite(loss) else np.inf
+        return loss if np.isfinite(loss) else np.inf
 
+    # Each start's points are scored on the final objective (the last correction and
+    # regressed curliness); the start keeps its best, the last one on ties.
+    kept = np.zeros((B, K), np.int64)  # index into the start's history: 0 the screen point, r after round r
+    screen_losses = np.full(B, np.inf)
     for b in range(B):
         for k in range(K):
-            final_loss(b, k)
-    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "regressions": regressions}
+            report("scoring", b * K + k, B * K)
+            scored = []
+            for point in history[b][k]:
+                x[b, k] = point
+                scored.append((corrected_loss(b, k), offsets[b, k].copy(), placements[b, k].copy()))
+            if k == 0:
+                screen_losses[b] = scored[0][0]  # the screen's best point
+            best = len(scored) - 1 - int(np.argmin([loss for loss, _, _ in scored][::-1]))
+            kept[b, k] = best
+            x[b, k] = history[b][k][best]
+            losses[b, k], offsets[b, k], placements[b, k] = scored[best]
+    return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "regressions": regressions, "kept": kept, "screen_losses": screen_losses}
 
 
 def solve_exposure(problem, compiled, key, full, base, placements, images: np.ndarray) -> float:

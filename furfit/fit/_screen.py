@@ -30,8 +30,8 @@ SCREEN_RANGES = {
 #: Free parameters the screen does not search but holds, at a value the solver can move
 #: from: the hair-brightness range's low end, whose thesis value 0 is its bound (where
 #: the logistic's gradient vanishes). Searched too, it took a screen dimension and
-#: Levenberg–Marquardt's steps from the comb and density (``bench fit --nuisance``:
-#: direction right in 16 of 27 instead of 21).
+#: Levenberg–Marquardt's steps from the comb and density (``bench fit --nuisance``,
+#: docs/fitting.md).
 SCREEN_HELD = {"variance_low": 0.1}
 
 
@@ -108,14 +108,19 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
     ``"gl"`` correction the best two are also drawn by the discrete generator and GL with
     four hair pools each, and each scale is the larger of the two: the smooth model
     underrates the noise of the discrete pipeline (its low-frequency spectrum and dark
-    quantiles vary up to 7× more from seed to seed), and the targets are discrete. Those
+    quantiles vary several times more from seed to seed: docs/fitting.md), and the
+    targets are discrete. Those
     eight GL samples also give the whitening (:func:`whitening`): the statistics see the
     same hairs, so their noise is strongly correlated, and weighting them as independent
     throws away about half of what they know (docs/fitting.md). Without GL the whitening
-    is the identity."""
+    is the identity.
+
+    Returns (starts, scales, whitenings, screen losses, seed floors): the seed floor of a
+    target is the loss between two of those GL hair pools of one point, with its scales
+    and whitening — what a perfect fit's loss would be (NaN without GL)."""
     correction = effective_correction(problem, opts.correction)
     ctx = correction_context(correction)
-    x0s, scales, whitens, best_losses = [], [], [], []
+    x0s, scales, whitens, best_losses, floors = [], [], [], [], []
     cache: dict = {}
     groups = _stats.group_index(statistic_names(problem))
     for j in range(len(targets)):
@@ -131,6 +136,7 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
         repeat = np.asarray(compiled.screen(noise_key, jnp.asarray(xs[near]), full, base))
         scale = np.asarray(_stats.statistic_scales(np.stack([stats[near], repeat], axis=1), spread_samples=stats, groups=groups))
         whiten = np.eye(len(scale), dtype=np.float32)
+        floor = np.nan
         if correction == "gl":
             gl = np.stack([
                 np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, jax.random.fold_in(noise_key, i), np.asarray(problem.values(jnp.asarray(xs[i]), full)), base_vectors[j], pools=4, ctx=ctx))))
@@ -138,6 +144,8 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
             ])
             scale = np.maximum(scale, np.asarray(_stats.statistic_scales(gl, spread_samples=stats, groups=groups)))
             whiten = whitening((gl - gl.mean(axis=1, keepdims=True)).reshape(-1, gl.shape[-1]) / scale, dof=gl.shape[0] * (gl.shape[1] - 1)).astype(np.float32)
+            pairs = [(p, a, b) for p in range(gl.shape[0]) for a in range(gl.shape[1]) for b in range(a + 1, gl.shape[1])]
+            floor = float(np.mean([np.mean((whiten @ ((gl[p, a] - gl[p, b]) / scale)) ** 2) for p, a, b in pairs]))
         losses = np.mean(((stats - targets[j]) / scale) ** 2, axis=-1)
         losses = np.where(np.isfinite(losses), losses, np.inf)
         best = pick_starts(losses, sides, opts.starts)
@@ -145,5 +153,6 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
         scales.append(scale)
         whitens.append(whiten)
         best_losses.append(float(losses[best[0]]))
+        floors.append(floor)
         report(j + 1)
-    return x0s, np.stack(scales), np.stack(whitens), best_losses
+    return x0s, np.stack(scales), np.stack(whitens), best_losses, floors

@@ -69,10 +69,17 @@ def validate(
     known: tuple[str, ...] = (),
     views: tuple[PatchView, ...] = (BENCH_VIEW, TOP_VIEW),
     seed: int = 0,
+    cramer_rao_seeds: int = 4,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> dict:
     """Fit ``count`` GL targets of :func:`bench_grid` and measure the fitter.
+
+    Each row also holds each fur parameter's reported ``sd`` and, with ``cramer_rao_seeds``
+    (0: skipped), the Cramér–Rao bound at its truth (:func:`~furfit.validate.identifiability`,
+    that many unseen seeds, density, thickness and curliness free, the rest known: a
+    lower bound when the nuisance is fitted too); the table the share of errors within
+    one and two sd (``sd_coverage``) and the MAE over the mean bound per parameter.
 
     Each target is one discrete type set (its own seed) drawn by GL in every view of
     ``views`` (one view: a photo; several: fitted jointly). With ``nuisance`` False the
@@ -136,10 +143,18 @@ def validate(
                 "floor": float(np.mean((result.whiten @ ((floor - result.target) / result.scales)) ** 2)),
                 "result": result.result,
                 "steps": result.steps,
+                "sd": [(result.sd or {}).get(name) for name in FUR],
                 # (fitted, true) of the scene's numbers a photo leaves open.
                 **({"nuisance": {name: [result.values[name], truth[name]] for name in NUISANCE_CHECKED}} if nuisance else {}),
             }
         )
+    if cramer_rao_seeds:
+        from ._identify import identifiability
+
+        for i, row in enumerate(rows):
+            report("cramer-rao", i, count)
+            bound = identifiability(FurParams(*row["truth"]), view=views, seeds=cramer_rao_seeds, settings=settings)
+            row["cramer_rao_sd"] = [bound["sd"][name] if np.isfinite(bound["sd"][name]) else None for name in FUR]
     errors = np.abs(np.array([row["error"] for row in rows]))
     return {
         "targets": count,
@@ -158,8 +173,36 @@ def validate(
         "compile_seconds": max(0.0, warm_seconds - seconds),
         "devices": [str(d) for d in jax.devices()],
         **({"nuisance_mae": _nuisance_errors(rows)} if nuisance else {}),
+        "sd_coverage": _coverage(rows),
+        **({"cramer_rao": _bounds(rows)} if cramer_rao_seeds else {}),
         "rows": rows,
     }
+
+
+def _coverage(rows: list[dict]) -> dict:
+    """Per fur parameter: the share of targets with |error| ≤ sd and ≤ 2 sd, and the median sd."""
+    out = {}
+    for i, name in enumerate(FUR):
+        pairs = [(abs(row["error"][i]), row["sd"][i]) for row in rows if row["sd"][i] is not None]
+        if not pairs:
+            continue
+        error, sd = np.array(pairs).T
+        out[name] = {"within_1sd": float((error <= sd).mean()), "within_2sd": float((error <= 2 * sd).mean()), "median_sd": float(np.median(sd))}
+    return out
+
+
+def _bounds(rows: list[dict]) -> dict:
+    """Per fur parameter: the mean Cramér–Rao bound over the targets where it is finite,
+    and the MAE over it (1: as good as an unbiased fit of one image can be)."""
+    out = {}
+    for i, name in enumerate(FUR):
+        pairs = [(abs(row["error"][i]), row["cramer_rao_sd"][i]) for row in rows if row.get("cramer_rao_sd") and row["cramer_rao_sd"][i] is not None]
+        if not pairs:
+            out[name] = {"mean_bound": None, "mae_over_bound": None, "targets": 0}
+            continue
+        error, bound = np.array(pairs).T
+        out[name] = {"mean_bound": float(bound.mean()), "mae_over_bound": float(error.mean() / max(bound.mean(), 1e-12)), "targets": len(pairs)}
+    return out
 
 
 def _nuisance_errors(rows: list[dict]) -> dict:
@@ -186,10 +229,14 @@ def format_table(table: dict) -> str:
         lines.append(f"{label:12}" + "".join(f"{table[key][name]:>10.3f} " for name in FUR))
     if "nuisance_mae" in table:
         lines.append("nuisance MAE: " + ", ".join(f"{name} {value:.3f}" for name, value in table["nuisance_mae"].items()))
+    for name, row in table.get("sd_coverage", {}).items():
+        lines.append(f"sd {name}: median {row['median_sd']:.3f}; |error| <= sd for {row['within_1sd']:.2f}, <= 2 sd for {row['within_2sd']:.2f} of targets")
+    for name, row in table.get("cramer_rao", {}).items():
+        if row["mean_bound"] is not None:
+            lines.append(f"Cramér–Rao {name}: mean bound {row['mean_bound']:.3f}, MAE / bound {row['mae_over_bound']:.2f} ({row['targets']} targets)")
     lines.append(f"loss / seed-to-seed floor (median): {table['loss_over_floor']:.2f}")
     lines.append(f"seconds per fit: {table['seconds_per_fit']:.2f} (compile {table['compile_seconds']:.1f} s once), devices {table['devices']}")
     return "\n".join(lines)
-
 
 
 #: The lighting bench's fur (the thesis's rabbit, ch. 6.2.1) and its patch, 64×64 at 0.5
