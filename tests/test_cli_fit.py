@@ -162,3 +162,48 @@ def test_bench_fit_help_names_every_knowable_nuisance_value(capsys):
     text = " ".join(out.split())
     listed = re.search(r"fit the rest \(([^)]*)\)", text).group(1)
     assert [name.strip() for name in listed.split(",")] == list(NUISANCE_KNOWABLE)
+
+
+def test_compare_panels_are_enlarged_and_labelled():
+    """compare.png's layout: each panel enlarged by a whole factor to >= 256 pixels (pixels
+    kept square), a white strip above with its label drawn in it."""
+    from furfit._cli._fit import COMPARE_LABELS, labelled_panels
+
+    images = [np.full((40, 48, 3), value, np.float32) for value in (0.2, 0.5, 0.8)]
+    out = labelled_panels(images, COMPARE_LABELS, strip=22, gap=4)
+    factor = 7  # ceil(256 / 40)
+    assert out.shape == (22 + 40 * factor, 3 * 48 * factor + 2 * 4, 3)
+    assert np.allclose(out[22:, : 48 * factor], 0.2, atol=1 / 255)
+    assert np.allclose(out[22:, -48 * factor :], 0.8, atol=1 / 255)
+    for i in range(3):
+        strip = out[:22, i * (48 * factor + 4) : (i + 1) * 48 * factor + i * 4]
+        assert (strip < 0.5).any(), f"panel {i} has no label"
+    assert COMPARE_LABELS == ("photo", "fitted GL", "fitted soft")
+
+
+def test_the_first_fit_of_a_size_says_it_compiles(tmp_path, capsys):
+    """StageBars: a "compiling" report is one line naming its estimate (cold with an empty
+    cache folder, from the cache otherwise); other stages make bars, not lines."""
+    from furfit._cli._fit import COMPILE_SECONDS, StageBars
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    bars = StageBars(enabled=False, cache=cache)
+    bars.report("compiling", 0, 1)
+    bars.report("screen points", 3, 33)
+    bars.close()
+    (cache / "entry").write_bytes(b"x")
+    StageBars(enabled=False, cache=cache).report("compiling", 0, 1)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2
+    assert f"about {COMPILE_SECONDS['cold']} s" in lines[0] and "once" in lines[0]
+    assert f"about {COMPILE_SECONDS['cached']} s from the compile cache" in lines[1]
+
+
+def test_bench_cli_photos_are_different_crops_of_chelsea():
+    from furfit._cli._fit import cli_crops
+
+    crops = cli_crops(4)
+    assert [c.shape for c in crops] == [(96, 96, 3)] * 4
+    assert all(0.0 <= c.min() and c.max() <= 1.0 for c in crops)
+    assert len({c.tobytes() for c in crops}) == 4
