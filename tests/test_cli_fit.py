@@ -120,10 +120,17 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     assert typeset.manifest["settings"]["variance_range"][0] == pytest.approx(saved["values"]["variance_low"], abs=1e-6)
     assert 0.0 < saved["values"]["variance_low"] < 0.8
     assert Image.open(out_dir / "render.png").size == (32, 32)
-    assert Image.open(out_dir / "compare.png").size[0] > 3 * 32
+    # compare.png: photo | fitted GL | fitted soft, each panel at least 256 pixels, labelled above.
+    width, height = Image.open(out_dir / "compare.png").size
+    assert height >= 256 and width >= 3 * 256
+    # How the fit ended, in words, in fitted.json and on stderr; every fitted value's sd; the scale left open.
+    assert saved["outcome"] and saved["outcome"] in err
+    assert set(saved["sd"]) >= {"density", "thickness", "curliness", "pixels_per_texel"}
+    assert saved["scale"]["given"] is False and "not given" in err
+    assert saved["loss"] <= saved["screen_loss"] * (1 + 1e-3) + 1e-6
 
 
-def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
+def test_shells_correction_curl_samples_and_scale_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
     """--shells N fits with the fitter's generator settings but N shells; --correction and
     --curl-samples are passed through (the fitter itself is stopped at once: this checks
     the wiring)."""
@@ -132,14 +139,14 @@ def test_shells_correction_and_curl_samples_reach_the_fitter(tmp_path, capsys, p
 
     seen = {}
 
-    def stop(images, *, settings, correction, curl_samples, **kwargs):
-        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples)
+    def stop(images, *, settings, correction, curl_samples, fixed, **kwargs):
+        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples, fixed=fixed)
         raise InvalidInput("stopped by the test")
 
     monkeypatch.setattr(furfit.fit, "fit_photos", stop)
-    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "-o", str(tmp_path / "out")], capsys)
+    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "--pixels-per-texel", "0.7", "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and "stopped by the test" in err
-    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16}
+    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16, "fixed": {"pixels_per_texel": 0.7}}
     assert not (tmp_path / "out").exists()
 
 
@@ -155,3 +162,48 @@ def test_bench_fit_help_names_every_knowable_nuisance_value(capsys):
     text = " ".join(out.split())
     listed = re.search(r"fit the rest \(([^)]*)\)", text).group(1)
     assert [name.strip() for name in listed.split(",")] == list(NUISANCE_KNOWABLE)
+
+
+def test_compare_panels_are_enlarged_and_labelled():
+    """compare.png's layout: each panel enlarged by a whole factor to >= 256 pixels (pixels
+    kept square), a white strip above with its label drawn in it."""
+    from furfit._cli._fit import COMPARE_LABELS, labelled_panels
+
+    images = [np.full((40, 48, 3), value, np.float32) for value in (0.2, 0.5, 0.8)]
+    out = labelled_panels(images, COMPARE_LABELS, strip=22, gap=4)
+    factor = 7  # ceil(256 / 40)
+    assert out.shape == (22 + 40 * factor, 3 * 48 * factor + 2 * 4, 3)
+    assert np.allclose(out[22:, : 48 * factor], 0.2, atol=1 / 255)
+    assert np.allclose(out[22:, -48 * factor :], 0.8, atol=1 / 255)
+    for i in range(3):
+        strip = out[:22, i * (48 * factor + 4) : (i + 1) * 48 * factor + i * 4]
+        assert (strip < 0.5).any(), f"panel {i} has no label"
+    assert COMPARE_LABELS == ("photo", "fitted GL", "fitted soft")
+
+
+def test_the_first_fit_of_a_size_says_it_compiles(tmp_path, capsys):
+    """StageBars: a "compiling" report is one line naming its estimate (cold with an empty
+    cache folder, from the cache otherwise); other stages make bars, not lines."""
+    from furfit._cli._fit import COMPILE_SECONDS, StageBars
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    bars = StageBars(enabled=False, cache=cache)
+    bars.report("compiling", 0, 1)
+    bars.report("screen points", 3, 33)
+    bars.close()
+    (cache / "entry").write_bytes(b"x")
+    StageBars(enabled=False, cache=cache).report("compiling", 0, 1)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2
+    assert f"about {COMPILE_SECONDS['cold']} s" in lines[0] and "once" in lines[0]
+    assert f"about {COMPILE_SECONDS['cached']} s from the compile cache" in lines[1]
+
+
+def test_bench_cli_photos_are_different_crops_of_chelsea():
+    from furfit._cli._fit import cli_crops
+
+    crops = cli_crops(4)
+    assert [c.shape for c in crops] == [(96, 96, 3)] * 4
+    assert all(0.0 <= c.min() and c.max() <= 1.0 for c in crops)
+    assert len({c.tobytes() for c in crops}) == 4

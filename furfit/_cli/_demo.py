@@ -41,7 +41,7 @@ def add_parser(subparsers) -> None:
 
 
 def _size(text: str) -> tuple[int, int]:
-    from ._render import _size as parse
+    from ._render import parse_size as parse
 
     return parse(text)
 
@@ -108,7 +108,7 @@ def _write_turntable(ctx, model, typesets, exposure: float, folder: Path, args) 
     """Write ``still.png`` and ``turntable.gif`` of the creature into ``folder``; their paths."""
     from .._io import write_bytes_atomic
     from ..render import ModelRenderer
-    from ._render import _encode
+    from ._render import encode_images
     from ._view import gust_function
 
     renderer = ModelRenderer(ctx, model, typesets, wind=DEMO_WIND)
@@ -118,8 +118,8 @@ def _write_turntable(ctx, model, typesets, exposure: float, folder: Path, args) 
         frames = _turntable(renderer, renderer.geometry, args.frames, args.size)
     finally:
         renderer.release()
-    write_bytes_atomic(folder / "still.png", _encode(frames[:1]))
-    write_bytes_atomic(folder / "turntable.gif", _encode(frames, fps=24.0, gif=True))
+    write_bytes_atomic(folder / "still.png", encode_images(frames[:1]))
+    write_bytes_atomic(folder / "turntable.gif", encode_images(frames, fps=24.0, gif=True))
     return {"gif": str(args.out / "turntable.gif"), "png": str(args.out / "still.png")}
 
 
@@ -132,7 +132,7 @@ def run(args) -> dict:
     from ..model import demo_creature, generate_typeset, preset, save_fo, save_typeset
     from ..render import create_context, render_patch_gl
     from ._fit import checked_photo
-    from ._render import _encode
+    from ._render import encode_images
 
     check_output_folder(args.out, force=args.force)  # before anything slow
     start = time.perf_counter()
@@ -173,7 +173,7 @@ def run(args) -> dict:
         if result is not None:
             target = photo if photo is not None else _bundled_image()
             gl_patch = render_patch_gl(typesets[0], result.view(*target.shape[:2]))
-            write_bytes_atomic(folder / "compare.png", _encode([np.concatenate([target, gl_patch], axis=1)]))
+            write_bytes_atomic(folder / "compare.png", encode_images([np.concatenate([target, gl_patch], axis=1)]))
         if no_window:
             clock = time.perf_counter()
             written = _write_turntable(ctx, model, typesets, exposure, folder, args)
