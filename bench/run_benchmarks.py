@@ -168,19 +168,18 @@ def format_fit(result: dict) -> list[str]:
 
 def format_viewer(result: dict) -> list[str]:
     rows = [
-        [r["model"], r["size"], f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"], r["floor_share"], r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"],
-         _thesis_fps(r)]
+        [r["model"], r["size"], r.get("lod", "off"), r.get("distance", 1.0), r.get("msaa", 0), f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"],
+         r.get("share", r.get("floor_share")), r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"], _thesis_fps(r)]
         for r in result["rows"]
     ]  # fmt: skip
     target = result.get("target", {})
     return [
-        *table(["model", "size", "faces", "fins drawn", "fps", "floor fps", "fps / floor", "CPU ms/frame", "floor CPU ms/frame", "thesis fps"], rows),
+        *table(["model", "size", "lod", "distance", "msaa", "faces", "fins drawn", "fps", "floor fps", "fps / floor", "CPU ms/frame", "floor CPU ms/frame", "thesis fps"], rows),
         "",
         f"GL renderer {result.get('renderer')}, {result.get('cpu_count')} cores; best of {result.get('rounds')} rounds of "
         f"{result.get('frames_per_round')} frames (orbiting camera, dynamics, 16 shells, fins, three fur types), full "
         "and floor rounds interleaved. The floor is the same draws with a constant-colour fragment shader: what this "
-        f"rasteriser can do at all. Target: creature at 1280×960 ≥ {target.get('creature_1280x960_fps')} fps and ≥ "
-        f"{target.get('floor_share')} of the floor; met: {result.get('target_met')}.",
+        f"rasteriser can do at all. Targets at 1280×960: {target}; met: {result.get('target_met')}.",
         "",
         "Thesis (ch. 6, `../shared/EQUATIONS.md`): FurGLe drew the three-type bunny at 15–25 fps at 1280×960 on a "
         "Radeon 9600XT GPU (6 fps at worst), and aimed at ≥ 30 fps for a 1,000-polygon model. Ours is a software "

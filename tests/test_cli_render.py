@@ -144,9 +144,15 @@ def test_bench_viewer_rows(monkeypatch, capsys):
     monkeypatch.setattr(_view, "_bench_typesets", lambda paths: [synthetic_typeset(shells=6, size=32, seed=s) for s in range(3)])
     assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert result["renderer"] and result["target_met"] is None
-    (row,) = result["rows"]
-    assert row["model"] == "sphere" and row["size"] == "48x32" and row["faces"] == 80
-    assert row["fps"] > 0 and row["floor_fps"] > 0 and row["types"] == 3 and row["lighting"] == "vertex"
-    assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--per-pixel", "--json"]) == 0
+    assert result["renderer"] and result["target_met"] == {"creature": None, "bunny": None}
+    rows = result["rows"]
+    # The default (LOD on), LOD off and on at three distances, MSAA 4x (issue 19's columns).
+    assert [(r["lod"], r["distance"], r["msaa"]) for r in rows] == [("on", 1.0, 0), ("off", 1.0, 0), ("off", 2.0, 0), ("on", 2.0, 0),
+                                                                    ("off", 4.0, 0), ("on", 4.0, 0), ("on", 1.0, 4)]  # fmt: skip
+    for row in rows:
+        assert row["model"] == "sphere" and row["size"] == "48x32" and row["faces"] == 80
+        assert row["shadows"] == "off" and row["animation"] == "none"
+        assert row["fps"] > 0 and row["floor_fps"] > 0 and row["share"] == row["fps"] / row["floor_fps"]
+        assert row["types"] == 3 and row["lighting"] == "vertex"
+    assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--per-pixel", "--quick", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["rows"][0]["lighting"] == "pixel"

@@ -30,7 +30,7 @@ def typesets():
 
 @pytest.fixture
 def renderer(gl_ctx, model, typesets):
-    renderer = ModelRenderer(gl_ctx, model, typesets, dynamics=False)
+    renderer = ModelRenderer(gl_ctx, model, typesets, dynamics=False, lod=False)  # every layer: the reference's
     renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, yaw=0.4, pitch=0.3)
     yield renderer
     renderer.release()
@@ -55,8 +55,8 @@ def test_geometry_corners_tangents_and_types(model):
     for k in (1, 2, 3):
         has = (model.fur_type[model.faces] == k).any(axis=1)
         np.testing.assert_array_equal(np.flatnonzero(has), geometry.type_faces[k - 1])
-    # Fins: 4 vertices per edge, 12 indices (two windings of two triangles).
-    assert geometry.fin_indices.shape == (len(geometry.edges), 12)
+    # Fins: 4 vertices per edge, 6 indices (two triangles, drawn with culling off).
+    assert geometry.fin_indices.shape == (len(geometry.edges), 6)
     assert len(geometry.fur_vertices) == len(fur) + 4 * len(geometry.edges)
 
 
@@ -247,7 +247,7 @@ def test_vertex_and_pixel_lighting_differ_only_in_shading(gl_ctx, model):
     images = {}
     for normals in ("flat", "random"):
         typesets = [synthetic_typeset(shells=8, size=64, hairs=120, seed=s, normals=normals) for s in range(3)]
-        renderer = ModelRenderer(gl_ctx, model, typesets, dynamics=False, wind=(0.5, 0.2, 0.0))
+        renderer = ModelRenderer(gl_ctx, model, typesets, dynamics=False, wind=(0.5, 0.2, 0.0), lod=False)
         renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, yaw=0.4, pitch=0.3)
         try:
             for exposure in (0.0, 1.0):
@@ -280,7 +280,7 @@ def test_empty_layers_are_skipped_without_changing_a_pixel(gl_ctx, model):
     typesets = [synthetic_typeset(shells=8, size=64, fin_height=16, hairs=120, seed=s) for s in range(3)]
     for t in typesets:
         t.shells[5:] = 0  # hair in shells 0..4; the fin map's rows 0..7 reach sub-fin layer 5
-    renderer = ModelRenderer(gl_ctx, model, typesets, wind=(0.6, 0.0, 0.3))
+    renderer = ModelRenderer(gl_ctx, model, typesets, wind=(0.6, 0.0, 0.3), lod=False)
     try:
         assert [(t.shell_layers, t.fin_layers, t.layers) for t in renderer.textures] == [(5, 6, 6)] * 3
         renderer.step(0.1)

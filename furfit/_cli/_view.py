@@ -15,8 +15,11 @@ from ._render import _size, _vector3
 #: Where the Stanford bunny lives beside the project (never copied into it).
 BUNNY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stanford-bunny" / "bunny.obj"
 SIZES = ((1024, 768), (1280, 960))
-#: The issue's targets for llvmpipe: fps of the creature at 1280x960, share of the floor.
-TARGET_FPS, TARGET_FLOOR_SHARE = 25.0, 0.5
+#: Camera distances (multiples of the framing distance) of the level-of-detail rows.
+LOD_DISTANCES = (1.0, 2.0, 4.0)
+#: Issue 19's targets on llvmpipe at 1280x960: the creature keeps >= 50 % of its fill-rate
+#: floor; the bunny >= 20 fps and >= 60 % of its floor.
+CREATURE_SHARE, BUNNY_FPS, BUNNY_SHARE = 0.5, 20.0, 0.6
 
 
 _CONTROLS = (
@@ -85,6 +88,7 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument("--frames", type=number(2, 1000, int), default=8, help="frames per timed round (default 8)")
     parser.add_argument("--rounds", type=number(1, 20, int), default=3, help="timed rounds per mode; the best is kept (default 3)")
     parser.add_argument("--per-pixel", action="store_true", help="time per-pixel lighting from the normal maps (default: lit per vertex, the viewer's default)")
+    parser.add_argument("--quick", action="store_true", help="only the default rows at 1280x960 (no level-of-detail distances, no MSAA)")
 
 
 def _bench_typesets(paths):
@@ -122,9 +126,20 @@ def _time_frames(ctx, renderer, fbo, frames: int) -> tuple[float, float]:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
+def _bench_configs(quick: bool):
+    """(size, distance, lod, msaa) of each row: the default (LOD on) at both sizes, then at
+    1280x960 LOD off beside on at three distances, and MSAA 4x with alpha-to-coverage."""
+    big = SIZES[-1]
+    if quick:
+        return [(big, 1.0, True, 0), (big, 1.0, False, 0)]
+    configs = [(size, 1.0, True, 0) for size in SIZES]
+    configs += [(big, distance, lod, 0) for distance in LOD_DISTANCES for lod in (False, True) if (distance, lod) != (1.0, True)]
+    return configs + [(big, 1.0, True, 4)]
+
+
 def run_bench(args) -> dict:
     from ..render import create_context
-    from ..render._gl_model import ModelRenderer
+    from ..render._gl_model import ModelRenderer, OrbitCamera
     from ._common import progress
 
     ctx = create_context()
@@ -133,11 +148,15 @@ def run_bench(args) -> dict:
         raise InvalidInput("--types must all have the same number of shells")
     rows = []
     models = list(_bench_models(args.bunny))
-    bar = progress(total=len(models) * len(SIZES), desc="viewer bench")
+    configs = _bench_configs(args.quick)
+    bar = progress(total=len(models) * len(configs), desc="viewer bench")
     for name, model in models:
         renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2), per_pixel_lighting=args.per_pixel)
+        framing = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius)
         try:
-            for width, height in SIZES:
+            for (width, height), distance, lod, msaa in configs:
+                renderer.lod, renderer.msaa = lod, msaa
+                renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, distance=3.2 * distance)
                 fbo = renderer.framebuffer((width, height))
                 best = {False: (math.inf, math.inf), True: (math.inf, math.inf)}
                 fins = 0
@@ -154,6 +173,15 @@ def run_bench(args) -> dict:
                 rows.append({
                     "model": name,
                     "size": f"{width}x{height}",
+                    "lod": "on" if lod else "off",
+                    "msaa": msaa,
+                    "shadows": "off",
+                    "animation": "none",
+                    "fps": fps,
+                    "floor_fps": floor_fps,
+                    "share": fps / floor_fps,
+                    "distance": distance,
+                    "lod_levels": [round(level, 2) for level in renderer.last_lod[: len(typesets)]],
                     "faces": int(renderer.geometry.face_count),
                     "shells": renderer.shell_count,
                     "layers_drawn": [t.layers for t in renderer.textures],
@@ -162,9 +190,6 @@ def run_bench(args) -> dict:
                     "types": len(typesets),
                     "fins": int(fins),
                     "dynamics": renderer.dynamics,
-                    "fps": fps,
-                    "floor_fps": floor_fps,
-                    "floor_share": fps / floor_fps,
                     "cpu_ms_per_frame": 1000.0 * best[False][1] / args.frames,
                     "floor_cpu_ms_per_frame": 1000.0 * best[True][1] / args.frames,
                 })  # fmt: skip
@@ -172,7 +197,8 @@ def run_bench(args) -> dict:
         finally:
             renderer.release()
     bar.close()
-    creature = next((r for r in rows if r["model"] == "demo creature" and r["size"] == "1280x960"), None)
+    default = {(r["model"], r["size"]): r for r in rows if r["lod"] == "on" and r["msaa"] == 0 and r["distance"] == 1.0}
+    creature, bunny = default.get(("demo creature", "1280x960")), default.get(("stanford bunny", "1280x960"))
     return {
         "renderer": ctx.info["GL_RENDERER"],
         "cpu_count": os.cpu_count(),
@@ -180,6 +206,9 @@ def run_bench(args) -> dict:
         "frames_per_round": args.frames,
         "rounds": args.rounds,
         "rows": rows,
-        "target": {"creature_1280x960_fps": TARGET_FPS, "floor_share": TARGET_FLOOR_SHARE},
-        "target_met": None if creature is None else bool(creature["fps"] >= TARGET_FPS and creature["floor_share"] >= TARGET_FLOOR_SHARE),
+        "target": {"creature_1280x960_share": CREATURE_SHARE, "bunny_1280x960_fps": BUNNY_FPS, "bunny_1280x960_share": BUNNY_SHARE},
+        "target_met": {
+            "creature": None if creature is None else bool(creature["share"] >= CREATURE_SHARE),
+            "bunny": None if bunny is None else bool(bunny["fps"] >= BUNNY_FPS and bunny["share"] >= BUNNY_SHARE),
+        },
     }

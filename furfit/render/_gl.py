@@ -240,9 +240,30 @@ class TypeSetTextures:
         self.shell_layers, self.fin_layers = _layers_in_use(shells, fin)
         self.layers = max(self.shell_layers, self.fin_layers)
         self.root_alpha = shells[0, ..., 2]
+        # Per shell layer in use, the summed-area table of "a texel has hair" over the map
+        # tiled 2 x 2, so that any wrapped box of texels is counted in four lookups.
+        hair = np.tile(shells[: self.shell_layers, ..., 2] > 0, (1, 2, 2)).astype(np.int32)
+        self._hair_table = np.zeros((self.shell_layers, 2 * height + 1, 2 * width + 1), np.int32)
+        self._hair_table[:, 1:, 1:] = hair.cumsum(axis=1).cumsum(axis=2)
         make_current(ctx)
         self.shells = self._array(ctx, shells, fin, mipmaps)
         self.normals = self._array(ctx, normals, fin_normals, mipmaps)
+
+    def face_layers(self, fur_uv: np.ndarray) -> np.ndarray:
+        """Per triangle, how many shell layers it must draw: one more than the highest layer
+        with a hair texel in its fur-uv bounding box (widened by a texel for the bilinear
+        filter), 0 where none has; ``fur_uv (F, 3, 2)`` in repeats -> ``(F,)`` int. Layers
+        above it would only rasterise fragments that the alpha test discards."""
+        size = np.asarray(self.size, np.float64)
+        texels = np.asarray(fur_uv, np.float64) * size
+        low = np.floor(texels.min(axis=1)).astype(np.int64) - 1
+        extent = np.minimum(np.ceil(texels.max(axis=1)).astype(np.int64) + 1 - low, self.size)
+        x0, y0 = low[:, 0] % self.size[0], low[:, 1] % self.size[1]
+        x1, y1 = x0 + extent[:, 0], y0 + extent[:, 1]
+        table = self._hair_table
+        hairs = table[:, y1, x1] - table[:, y0, x1] - table[:, y1, x0] + table[:, y0, x0]  # (layers, F)
+        has = hairs > 0
+        return np.where(has.any(axis=0), len(has) - np.argmax(has[::-1], axis=0), 0)
 
     @staticmethod
     def _array(ctx, layers: np.ndarray, fin: np.ndarray, mipmaps: bool):
@@ -457,6 +478,8 @@ def render_patch_gl(
         ctx.depth_mask = False
         set_uniform(fur_prog, "shell_layers", textures.shell_layers)
         set_uniform(fur_prog, "fin_layers", 0)
+        for name in ("first_layer", "fin_span", "coverage_extra"):  # the program is shared with the model renderer
+            set_uniform(fur_prog, name, 0)
         if textures.shell_layers:
             fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers)
         ctx.depth_mask = True

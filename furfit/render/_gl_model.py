@@ -10,10 +10,16 @@ writes on; the whiskers (depth writes on, so fur in front of them blends over th
 for fur types 1, 2, 3 in turn, blending SRC_ALPHA/ONE_MINUS_SRC_ALPHA, depth test LEQUAL
 against the skin and depth writes off (the thesis turned the depth test off entirely,
 which lets far-side fur show through; fur writing no depth keeps its reason, no z-fighting
-between the coincident passes of two types), one instanced draw of S instances whose
-index buffer holds that type's selected sub-fins, sorted far to near, followed by its
-shell triangles: instance l draws the sub-fins between shells l−1 and l and then shell l,
-the thesis's "per layer, fins then shells" without per-shell CPU work.
+between the coincident passes of two types), layer by layer: the sub-fins between shells
+l−1 and l (culling off, sorted far to near), then shell l — the thesis's "per layer, fins
+then shells".
+
+What is not drawn (``cull_hidden``, on by default; every rule drops only triangles that
+would add no pixel): a shell triangle above the highest layer with hair in its fur-uv
+footprint (:meth:`TypeSetTextures.face_layers`: the alpha test would discard all of it);
+skin and shell triangles that GL would cull anyway — back-facing at the skin, halfway up
+and at the hair tips under this frame's forces, with a small margin — so that llvmpipe,
+which sets up culled triangles on one thread like drawn ones, never sees them.
 
 Fins (ch. 3.2.1): each frame every mesh edge is tested with eq. 3.1,
 (N1·V)(N2·V) < 0.3 with V from the eye to the midpoint of the edge's hair tips (the
@@ -23,8 +29,8 @@ selected edges are sorted far to near. Alpha fades by the listing's form of eq. 
 the view (a silhouette) and reaches 0 at |T·V| = 1/3, well inside eq. 3.1's cut-off, so
 fins fade out before they are dropped and never pop, which is why the thesis added the
 fade; the text's 3(N·V) with N the fin polygon's normal does not vanish at the cut-off.
-Every fin is stored with both windings so that back-face culling, needed for the shells,
-keeps exactly one side of each fin (the thesis disabled culling for fins).
+Fins are drawn with culling off, as the thesis drew them; the shells and the skin with
+back faces culled.
 
 Fur types (ch. 3.3, eq. 3.5): a type's pass draws every face and edge with a vertex of
 that type; existence e is 1 at the type's vertices and 0 elsewhere, interpolated over the
@@ -62,10 +68,12 @@ import dataclasses
 import math
 from typing import Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .._errors import InvalidInput
-from ..model._bend import THESIS_BEND, BendCoefficients
+from ..model._bend import THESIS_BEND, BendCoefficients, bend_offset
 from ._gl import (
     FIN_BOTTOM,
     FIN_TOP,
@@ -91,6 +99,20 @@ from ._shading import LightingWeights
 
 #: Eq. 3.1's threshold: an edge gets a fin when (N1·V)(N2·V) is below it.
 SILHOUETTE_THRESHOLD = 0.3
+#: A triangle is left to GL unless its cosine to the eye is below −CULL_MARGIN at the skin,
+#: halfway up and at the tips (the bend between them is quadratic, the margin covers it).
+CULL_MARGIN = 0.05
+#: Level of detail (on by default): the layers drawn are kept at least this many pixels
+#: apart on screen (see :func:`lod_plan`), every second, fourth or eighth one drawn, at most.
+LOD_LAYER_PIXELS = 3.0
+MAX_LOD_STEP = 8
+#: The fraction of a level over which its layers blend into the next level's.
+LOD_BLEND = 0.3
+#: Multisampling choices (0: none; else alpha-to-coverage replaces the fur's blending).
+MSAA_SAMPLES = (0, 2, 4)
+GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
+#: Heights (layer fractions) at which shells are tested for facing the eye.
+_CULL_HEIGHTS = (0.5, 1.0)
 MAX_TYPES = 3
 #: Default fur colours of types 1, 2, 3 (multiplied by the colour map, if any).
 DEFAULT_FUR_COLOURS = ((0.85, 0.70, 0.55), (0.95, 0.93, 0.90), (0.90, 0.70, 0.70))
@@ -329,7 +351,7 @@ class ModelGeometry:
 
     def _fins(self, edges, faces, face_tex, tex, shells, corner_of_face, gl_count):
         """Four fin vertices per usable edge (bottom v0, bottom v1, top v0, top v1) and the
-        edge's 12 indices: two triangles, each with both windings."""
+        edge's 6 indices: two triangles (drawn with culling off)."""
         valid = (edges[:, 2] >= 0) & (edges[:, 2] < len(faces)) & (edges[:, 3] < len(faces))
         valid &= (edges[:, 0] >= 0) & (edges[:, 1] >= 0) & (edges[:, 0] < len(self.positions)) & (edges[:, 1] < len(self.positions))
         edges = edges[valid]
@@ -350,7 +372,7 @@ class ModelGeometry:
         fins["kind"] = np.array([FIN_BOTTOM, FIN_BOTTOM, FIN_TOP, FIN_TOP], np.float32)
         base = gl_count + 4 * np.arange(count, dtype=np.uint32)[:, None]
         b0, b1, t0, t1 = 0, 1, 2, 3
-        pattern = np.array([b0, b1, t1, b0, t1, t0, b0, t1, b1, b0, t0, t1], dtype=np.uint32)
+        pattern = np.array([b0, b1, t1, b0, t1, t0], dtype=np.uint32)
         return fins.reshape(-1), (base + pattern).astype(np.uint32), edges
 
 
@@ -443,6 +465,48 @@ class FurDynamics:
         return np.asarray(self.state.force, dtype=np.float64) @ R
 
 
+def lod_level(pixels_per_layer: float, *, bias: float = 0.0) -> float:
+    """The level of detail λ ≥ 0 for shells ``pixels_per_layer`` apart on screen (the
+    type's longest fur, projected, over S): log2(:data:`LOD_LAYER_PIXELS` / spacing) + ``bias``,
+    so that every whole level doubles the spacing of the layers drawn (Lengyel et al. 2001)."""
+    top = math.log2(MAX_LOD_STEP)
+    if not pixels_per_layer > 0.0:
+        return float(top)
+    return float(np.clip(math.log2(LOD_LAYER_PIXELS / pixels_per_layer) + bias, 0.0, top))
+
+
+def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, list[tuple[int, float]]]:
+    """(fin span, [(layer, coverage), ...]) for level of detail ``level``: at level λ the
+    step is s = 2^⌊λ⌋ and every s-th layer is drawn standing for s layers — its alpha a
+    becomes 1 − (1 − a)^coverage with coverage s, so the fur's coverage is kept as layers
+    drop; in the last :data:`LOD_BLEND` of a level the layers that the next level drops fade
+    (coverage s(1 − t)) while the ones it keeps thicken (s(1 + t)), t from 0 to 1
+    (smoothstep), so that nothing pops. Sub-fins span s layers (the same fin, in fewer
+    pieces). Layers in drawing order, up to the last one a shell or sub-fin needs."""
+    whole = int(math.floor(level + 1e-9))
+    step = 2**whole
+    t = float(np.clip((level - whole - (1.0 - LOD_BLEND)) / LOD_BLEND, 0.0, 1.0))
+    t = t * t * (3.0 - 2.0 * t)
+    last = max(shell_layers, fin_layers + step - 1)
+    plan = []
+    for layer in range(0, last, step):
+        kept = layer % (2 * step) == 0
+        plan.append((layer, step * (1.0 + t) if kept else step * (1.0 - t)))
+    return step, plan
+
+
+def shell_offsets(direction: np.ndarray, force: np.ndarray, length: np.ndarray, bend: BendCoefficients) -> np.ndarray:
+    """(len(_CULL_HEIGHTS), N, 3) float64: eq. 3.16's shell displacement (``bend_offset``,
+    as ``fur.vert`` computes it) of N vertices at each of the culling test heights."""
+    return np.asarray(_shell_offsets(direction, force, length, bend), np.float64)
+
+
+@jax.jit
+def _shell_offsets(direction, force, length, bend):
+    u = jnp.asarray(_CULL_HEIGHTS)[:, None]
+    return bend_offset(direction[None], force[None], u, length[None], bend)
+
+
 def _dynamics_available() -> bool:
     try:
         from ..model import DynamicsState, dynamics_step  # noqa: F401
@@ -481,8 +545,13 @@ class ModelRenderer:
     per vertex, and the skin's), ``exposure``, ``background``, the
     toggles ``show_skin``, ``show_shells``, ``show_fins``, ``show_whiskers`` (the thesis's B,
     S, F keys), ``dynamics`` (step the forces in :meth:`step`; with ``False`` the force is
-    the wind alone) and ``floor`` (the same draws with a constant-colour fragment shader:
-    the fill-rate floor of ``furfit bench viewer``).
+    the wind alone), ``floor`` (the same draws with a constant-colour fragment shader:
+    the fill-rate floor of ``furfit bench viewer``), ``cull_hidden`` (leave out triangles
+    that add no pixel, see the module docstring), ``lod`` (level of detail, :func:`lod_plan`;
+    on by default; ``lod_bias`` is added to the level), ``banks_shadow`` (eq. 2.5 instead of eq. 3.4 for fur over fur) and
+    ``msaa`` (0, 2 or 4 samples in :meth:`framebuffer`; with samples the fur is drawn with
+    alpha-to-coverage instead of blending). After a frame, ``last_fin_count``,
+    ``last_triangles`` (triangles submitted) and ``last_lod`` (level per type) say what it drew.
 
     Call :meth:`step` once per frame to advance the dynamics, then :meth:`render` with a
     framebuffer (the window's screen) or :meth:`render_image` for a numpy image.
@@ -508,6 +577,9 @@ class ModelRenderer:
         per_pixel_lighting: bool = False,
         mipmaps: bool = False,
         background=(1.0, 1.0, 1.0),
+        lod: bool = True,
+        banks_shadow: bool = False,
+        msaa: int = 0,
     ):
         typesets = list(typesets)
         if not 1 <= len(typesets) <= MAX_TYPES:
@@ -537,7 +609,16 @@ class ModelRenderer:
         self.dynamics = bool(dynamics) and _dynamics_available()
         self.floor = False
         self.per_pixel_lighting = bool(per_pixel_lighting)
-        self.last_fin_count = 0
+        self.last_fin_count = self.last_triangles = 0
+        self.cull_hidden = True
+        self.lod = bool(lod)
+        self.lod_bias = 0.0
+        self.banks_shadow = bool(banks_shadow)
+        if msaa not in MSAA_SAMPLES:
+            raise InvalidInput(f"msaa must be one of {MSAA_SAMPLES} samples, got {msaa!r}")
+        self.msaa = int(msaa)
+        self._resolve_fbo = None
+        self.last_lod = [0.0] * MAX_TYPES
         self._colour_map = _colour_map(ctx, colour_map)
         self._roots = roots_texture(ctx, [t.root_alpha for t in self.textures])
         self._forces = None
@@ -564,16 +645,25 @@ class ModelRenderer:
         self._fur_vbo = self._keep(ctx.buffer(geometry.fur_vertices.tobytes()))
         self._skin_vbo = self._keep(ctx.buffer(geometry.skin_vertices.tobytes()))
         self._skin_ibo = self._keep(ctx.buffer(geometry.triangles.tobytes()))
-        # Per type: [room for every fin of the type | its shell triangles]; the frame's fins
-        # are written right-aligned against the shells so that one draw covers both.
-        self._type_ibos = []
+        # Per type: [room for every fin of the type | room for its shell triangles], both
+        # written each frame. A type's faces are kept ordered by how many layers they draw
+        # (most first), so that layer l draws a prefix of the frame's shell triangles.
+        self._type_ibos, self._type_faces = [], []
+        gl_uv = geometry.fur_vertices["fur_uv"][: len(geometry.skin_vertices)]
         for k in range(MAX_TYPES):
-            fin_room = int(geometry.type_edges[k].sum()) * 12
-            shells = geometry.triangles[geometry.type_faces[k]].reshape(-1)
-            buffer = self._keep(ctx.buffer(reserve=max((fin_room + len(shells)) * 4, 4)))
-            if len(shells):
-                buffer.write(shells.tobytes(), offset=fin_room * 4)
-            self._type_ibos.append((buffer, fin_room, len(shells)))
+            faces = geometry.type_faces[k]
+            if k < len(self.textures) and len(faces):
+                layers = self.textures[k].face_layers(gl_uv[geometry.triangles[faces]])
+                order = np.argsort(-layers, kind="stable")
+                faces, layers = faces[order], layers[order]
+            else:
+                layers = np.full(len(faces), self.shell_count)
+            fin_room = int(geometry.type_edges[k].sum()) * 6
+            buffer = self._keep(ctx.buffer(reserve=max((fin_room + 3 * len(faces)) * 4, 4)))
+            self._type_ibos.append((buffer, fin_room))
+            self._type_faces.append((faces, layers))
+        kinds = geometry.fur_type
+        self._type_lengths = [float(geometry.length[kinds == k + 1].max(initial=0.0)) for k in range(MAX_TYPES)]
         self._whisker_vbo = None
         if self.whiskers is not None:
             # Rogue-hair thickness proportional to the fur type's (ch. 3.2.2): 1 + 3·thickness px.
@@ -587,6 +677,34 @@ class ModelRenderer:
             self._dynamics.state = previous.state  # an edit keeps the fur's motion
         self.forces = np.broadcast_to(self.wind, geometry.positions.shape).copy()
 
+    def _drawn_faces(self) -> np.ndarray:
+        """(F,) bool: the faces whose skin or shell triangles GL might not cull this frame —
+        front-facing (within :data:`CULL_MARGIN`) at the skin, halfway up or at the tips."""
+        geometry = self.geometry
+        if not self.cull_hidden:
+            return np.ones(geometry.face_count, bool)
+        corners = geometry.skin_vertices["position"].astype(np.float64)
+        model_vertex = geometry.fur_vertices["vertex"][: len(corners)]
+        up = shell_offsets(geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex], self.bend)
+        layers = np.concatenate([corners[None], corners[None] + up])[:, geometry.triangles]  # (3 heights, F, 3 corners, 3)
+        normal = np.cross(layers[:, :, 1] - layers[:, :, 0], layers[:, :, 2] - layers[:, :, 0])
+        if self.camera.orthographic:
+            to_eye = np.broadcast_to(self.camera.rotation()[2], normal.shape)
+        else:
+            to_eye = self.camera.eye_position() - layers.mean(axis=2)
+        facing = np.einsum("lfi,lfi->lf", normal, to_eye)
+        scale = np.linalg.norm(normal, axis=-1) * np.linalg.norm(to_eye, axis=-1)
+        return (facing > -CULL_MARGIN * scale).any(axis=0)
+
+    def _type_length_pixels(self, k: int, height: int) -> float:
+        """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
+        for a perspective camera (``height`` pixels over the field of view)."""
+        camera = self.camera
+        half = camera.distance * math.tan(camera.fov_y / 2.0)
+        if not camera.orthographic:
+            half = max(float(np.linalg.norm(self.geometry.center - camera.eye_position())), 1e-9) * math.tan(camera.fov_y / 2.0)
+        return self._type_lengths[k] * height / (2.0 * half)
+
     def _keep(self, thing):
         self._buffers.append(thing)
         return thing
@@ -595,7 +713,9 @@ class ModelRenderer:
         """The vertex array of ``kind`` (skin, fur per type, whiskers) for the current
         program set (full or floor; fur lit per vertex or per pixel)."""
         fragment = "floor.frag" if self.floor else None
-        defines = ("PER_PIXEL",) if self.per_pixel_lighting and kind == "fur" else ()
+        defines = ()
+        if kind == "fur":
+            defines = ("PER_PIXEL",) * self.per_pixel_lighting + ("BANKS_SHADOW",) * self.banks_shadow
         key = (kind, k, self.floor, defines)
         if key not in self._vaos:
             ctx = self.ctx
@@ -655,6 +775,8 @@ class ModelRenderer:
         ctx.depth_mask = True
         ctx.front_face = "ccw"
 
+        drawn = self._drawn_faces()
+        self.last_triangles = 0
         if self.show_skin:
             vao = self._vao("skin")
             self._common_uniforms(vao.program, view_projection, eye)
@@ -663,7 +785,10 @@ class ModelRenderer:
             self._colour_map.use(1)
             set_uniform(vao.program, "skin_map", 1)
             set_uniform(vao.program, "skin_colour", self.skin_colour)
-            vao.render(moderngl.TRIANGLES)
+            skin = self.geometry.triangles[drawn]
+            self._skin_ibo.write(skin.tobytes())
+            vao.render(moderngl.TRIANGLES, vertices=skin.size)
+            self.last_triangles += len(skin)
 
         if self.show_whiskers and self._whisker_vbo is not None:
             vao = self._vao("whiskers")
@@ -675,19 +800,28 @@ class ModelRenderer:
 
         fins = select_fins(self.geometry, self.camera) if self.show_fins else np.zeros(0, np.int64)
         self.last_fin_count = 0
-        ctx.enable(moderngl.BLEND)
-        ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
+        if self.msaa:
+            ctx.enable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)  # alpha picks the samples covered: no blending
+        else:
+            ctx.enable(moderngl.BLEND)
+            ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         ctx.depth_mask = False
         for k, textures in enumerate(self.textures):
-            buffer, fin_room, shell_count = self._type_ibos[k]
+            buffer, fin_room = self._type_ibos[k]
             type_fins = fins[self.geometry.type_edges[k][fins]]
             fin_indices = self.geometry.fin_indices[type_fins].reshape(-1)
             self.last_fin_count += len(type_fins)
             if len(fin_indices):
-                buffer.write(fin_indices.tobytes(), offset=(fin_room - len(fin_indices)) * 4)
-            first = fin_room - len(fin_indices)
-            count = len(fin_indices) + (shell_count if self.show_shells else 0)
-            if count == 0:
+                buffer.write(fin_indices.tobytes())
+            faces, face_layers = self._type_faces[k]
+            keep = drawn[faces] if self.show_shells else np.zeros(len(faces), bool)
+            shells = self.geometry.triangles[faces[keep]]
+            if len(shells):
+                buffer.write(shells.tobytes(), offset=fin_room * 4)
+            # Layer l draws the faces with more than l layers: a prefix, as faces are ordered.
+            face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
+            shell_counts = 3 * (face_layers[None, :] > np.arange(max(textures.layers, 1))[:, None]).sum(axis=1)
+            if not len(fin_indices) and not shell_counts.any():
                 continue
             vao = self._vao("fur", k)
             prog = vao.program
@@ -705,17 +839,40 @@ class ModelRenderer:
             set_uniform(prog, "density", textures.density)
             set_uniform(prog, "shell_layers", textures.shell_layers)
             set_uniform(prog, "fin_layers", textures.fin_layers)
-            vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=textures.layers)
+            level = lod_level(self._type_length_pixels(k, height) / self.shell_count, bias=self.lod_bias) if self.lod else 0.0
+            self.last_lod[k] = level
+            span, shell_plan = lod_plan(level, textures.shell_layers, textures.fin_layers)
+            set_uniform(prog, "fin_span", span)
+            for layer, coverage in shell_plan:
+                set_uniform(prog, "first_layer", layer)
+                if len(fin_indices) and layer >= 1 and layer % span == 0 and layer - span < textures.fin_layers - 1:
+                    set_uniform(prog, "coverage_extra", 0.0)
+                    ctx.disable(moderngl.CULL_FACE)
+                    vao.render(moderngl.TRIANGLES, vertices=len(fin_indices))
+                    ctx.enable(moderngl.CULL_FACE)
+                    self.last_triangles += len(fin_indices) // 3
+                if coverage > 0.0 and layer < textures.shell_layers and shell_counts[layer]:
+                    set_uniform(prog, "coverage_extra", coverage - 1.0)
+                    vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room)
+                    self.last_triangles += int(shell_counts[layer]) // 3
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
+        ctx.disable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
+        if fbo is self._own_fbo and self._resolve_fbo is not None:
+            ctx.copy_framebuffer(self._resolve_fbo, fbo)
 
     def framebuffer(self, size: tuple[int, int]):
-        """This renderer's own RGBA8 + depth framebuffer of ``size`` = (width, height)."""
+        """This renderer's own RGBA8 + depth framebuffer of ``size`` = (width, height), with
+        ``msaa`` samples (then :meth:`render` resolves it into a single-sample one that
+        :meth:`render_image` reads)."""
         make_current(self.ctx)
-        if self._own_fbo is None or self._own_fbo.size != tuple(size):
+        if self._own_fbo is None or self._own_fbo.size != tuple(size) or self._own_fbo.samples != self.msaa:
             self._release_fbo()
             ctx = self.ctx
-            self._own_fbo = ctx.framebuffer([ctx.renderbuffer(tuple(size), 4)], ctx.depth_renderbuffer(tuple(size)))
+            size = tuple(size)
+            self._own_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4, samples=self.msaa)], ctx.depth_renderbuffer(size, samples=self.msaa))
+            if self.msaa:
+                self._resolve_fbo = ctx.framebuffer([ctx.renderbuffer(size, 4)])
         return self._own_fbo
 
     def render_image(self, size: tuple[int, int] = (640, 480)) -> np.ndarray:
@@ -724,20 +881,23 @@ class ModelRenderer:
         fbo = self.framebuffer(size)
         previous = self.ctx.fbo or self.ctx.detect_framebuffer(0)
         self.render(fbo)
-        image = read_rgb(fbo, components=4, dtype="f1")
+        image = read_rgb(self._resolve_fbo or fbo, components=4, dtype="f1")
         previous.use()
         return image
 
     def _release_fbo(self) -> None:
         if self._own_fbo is not None:
-            if self.ctx.fbo is self._own_fbo:
+            if self.ctx.fbo is self._own_fbo or self.ctx.fbo is self._resolve_fbo:
                 # Never leave a released framebuffer bound: ModernGL would re-bind it
                 # for the next caller (``ctx.fbo``), whose draws then fail.
                 self.ctx.detect_framebuffer(0).use()
-            for attachment in (*self._own_fbo.color_attachments, self._own_fbo.depth_attachment):
-                attachment.release()
-            self._own_fbo.release()
-            self._own_fbo = None
+            for fbo in (self._own_fbo, self._resolve_fbo):
+                if fbo is not None:
+                    for attachment in (*fbo.color_attachments, fbo.depth_attachment):
+                        if attachment is not None:
+                            attachment.release()
+                    fbo.release()
+            self._own_fbo = self._resolve_fbo = None
 
     def release(self) -> None:
         """Free every GL object this renderer made (programs stay cached per context)."""

@@ -8,6 +8,7 @@
 #include "shading.glsl"
 
 uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
+uniform float coverage_extra;        // level of detail: this layer stands for 1 + extra layers' coverage
 #ifdef PER_PIXEL
 uniform sampler2DArray normal_maps;  // RGBA8 encoded tangent-space hair direction
 uniform vec3 light_colour;
@@ -36,6 +37,7 @@ void main() {
     vec4 texel = texture(shell_maps, tex);
     float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
     if (alpha <= 0.0) discard;
+    if (coverage_extra != 0.0) alpha = 1.0 - pow(1.0 - min(alpha, 0.9999), 1.0 + coverage_extra);
 #ifdef PER_PIXEL
     // hair_tangent normalises its result, so decode_normal's own normalisation would change nothing.
     vec3 n = (texture(normal_maps, tex).rgb - 0.5) * 2.0;

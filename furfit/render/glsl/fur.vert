@@ -1,10 +1,10 @@
 #version 330 core
-// Shells and fins of one fur type in ONE instanced draw (instance l = layer l of S):
-// the index buffer holds the sub-fins (sorted far to near) first and the shell triangles
-// after them, so GL draws, layer by layer, the sub-fins below shell l and then shell l --
-// the thesis's per-layer order (ch. 5.2.3, fig. 5.7) without per-shell CPU work. A layer
-// above the type set's last shell (or fin row) with hair, and the zero-height sub-fin of
-// layer 0, is moved outside the clip volume: dropped before rasterisation, not drawn empty.
+// Shells and fins of one fur type, one layer (or, for the flat patch, every layer as
+// instances) per draw: layer l = first_layer + gl_InstanceID. The model draws, layer by
+// layer, the sub-fins below shell l (sorted far to near) and then shell l -- the thesis's
+// per-layer order (ch. 5.2.3, fig. 5.7). A layer above the type set's last shell (or fin
+// row) with hair, and the zero-height sub-fin of layer 0, is moved outside the clip
+// volume: dropped before rasterisation, not drawn empty.
 // Bend: eqs. 2.12, 3.14-3.16 through shading.glsl's bend_offset (coefficients a uniform).
 //
 // Two lightings, chosen when the program is linked:
@@ -20,6 +20,8 @@ uniform vec4 eye;        // w = 1: eye position; w = 0: unit direction to an ort
 uniform vec4 light;      // w = 1: light position; w = 0: unit direction to the light
 uniform vec4 bend;       // (a, b, c, d): Wx = a f - b f^2, Hx = 1 - c f - d f^2
 uniform int shells;      // S, the number of shell layers
+uniform int first_layer; // layer of instance 0 (the model draws one layer per call, the patch all at once)
+uniform int fin_span;    // level of detail: a sub-fin spans this many layers (0 or 1: one)
 uniform int shell_layers; // shells 0 .. shell_layers - 1 have hair
 uniform int fin_layers;   // sub-fins 1 .. fin_layers - 1 have hair
 uniform float fur_type;  // the type drawn by this pass, 1..3
@@ -63,13 +65,14 @@ void main() {
     int width = textureSize(forces, 0).x;
     vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
     bool fin = in_kind > 0.5;
-    int layer = gl_InstanceID;
-    // A sub-fin drawn with layer l spans [(l - 1)/S, l/S]: the fin below shell l (ch. 3.4.3).
-    float u = max(float(layer) - (in_kind > 1.5 ? 1.0 : 0.0), 0.0) / float(shells);
+    int layer = first_layer + gl_InstanceID;
+    // A sub-fin drawn with layer l spans [(l - span)/S, l/S]: the fin below shell l (ch. 3.4.3).
+    int span = max(fin_span, 1);
+    float u = max(float(layer - (in_kind > 1.5 ? span : 0)), 0.0) / float(shells);
     vec3 p = in_position + bend_offset(in_direction, wind, u, in_length, bend);
     gl_Position = view_projection * vec4(p, 1.0);
     gl_Position.z -= depth_bias * gl_Position.w;
-    if (fin ? layer < 1 || layer >= fin_layers : layer >= shell_layers)
+    if (fin ? layer < 1 || layer - span >= fin_layers - 1 : layer >= shell_layers)
         gl_Position = vec4(2.0, 2.0, 2.0, 1.0);  // every corner outside: the triangle is clipped away
 
     vec3 b; float f;

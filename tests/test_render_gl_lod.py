@@ -1,0 +1,165 @@
+"""What the model renderer leaves out (issue 19): triangles that add no pixel (per-face
+layer clipping, predicted back faces), level of detail (layers by projected size, coverage
+kept, blended transitions), alpha-to-coverage with MSAA, and eq. 2.5 (Banks) in the viewer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from furfit import InvalidInput
+from furfit.render._gl import TypeSetTextures
+from furfit.render._gl_model import LOD_BLEND, ModelRenderer, OrbitCamera, lod_level, lod_plan
+from _gl_helpers import synthetic_model, synthetic_typeset
+
+
+@pytest.fixture(scope="module")
+def model():
+    return synthetic_model(subdivisions=3)
+
+
+@pytest.fixture(scope="module")
+def typesets():
+    return [synthetic_typeset(shells=8, size=64, hairs=40, seed=s) for s in range(3)]
+
+
+def _renderer(ctx, model, typesets, **kwargs):
+    renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.3), **kwargs)
+    renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, yaw=0.4, pitch=0.3)
+    renderer.step(0.1)
+    return renderer
+
+
+def test_face_layers_match_a_direct_count(gl_ctx):
+    """Per face, one more than the highest layer with hair in the uv box (widened a texel,
+    wrapped), counted directly over the texels of each box."""
+    typeset = synthetic_typeset(shells=8, size=32, hairs=12, seed=4)
+    textures = TypeSetTextures(gl_ctx, typeset)
+    try:
+        rng = np.random.default_rng(0)
+        uv = rng.uniform(-2.0, 2.0, (200, 1, 2)) + rng.uniform(0.0, 0.3, (200, 3, 2))
+        got = textures.face_layers(uv)
+        hair = typeset.shells[..., 2] > 0
+        for face, corners in enumerate(uv * 32):
+            low = np.floor(corners.min(axis=0)).astype(int) - 1
+            high = np.ceil(corners.max(axis=0)).astype(int) + 1
+            rows = np.arange(low[1], high[1]) % 32
+            cols = np.arange(low[0], high[0]) % 32
+            has = hair[:, rows[:, None], cols[None, :]].any(axis=(1, 2))[: textures.shell_layers]
+            assert got[face] == (np.flatnonzero(has)[-1] + 1 if has.any() else 0)
+        assert len(np.unique(got)) > 3 and got.max() == textures.shell_layers  # faces that clip some layers, all, none
+    finally:
+        textures.release()
+
+
+def test_culling_drops_triangles_and_no_pixel(gl_ctx, model, typesets):
+    """Layer clipping per face and the predicted back faces change no pixel, and draw
+    fewer triangles, with wind bending the fur."""
+    renderer = _renderer(gl_ctx, model, typesets, lod=False)
+    try:
+        for yaw in (0.4, 2.0):
+            renderer.camera.yaw = yaw
+            images, triangles = {}, {}
+            for cull in (False, True):
+                renderer.cull_hidden = cull
+                images[cull] = renderer.render_image((128, 96))
+                triangles[cull] = renderer.last_triangles
+            np.testing.assert_array_equal(images[True], images[False])
+            assert triangles[True] < 0.7 * triangles[False]
+            assert np.abs(images[True] - 1.0).max(axis=-1).mean() > 0.05  # something drawn
+    finally:
+        renderer.release()
+
+
+def test_lod_plan_levels_and_blend():
+    # Level 0: every layer, as without level of detail.
+    span, plan = lod_plan(0.0, 6, 7)
+    assert span == 1 and plan == [(layer, 1.0) for layer in range(7)]
+    # Level 1: every second layer, each standing for two (coverage 2); sub-fins span 2.
+    span, plan = lod_plan(1.0, 6, 7)
+    assert span == 2 and plan == [(0, 2.0), (2, 2.0), (4, 2.0), (6, 2.0)]
+    # Nothing pops: the coverages are continuous across the level's end...
+    below, above = dict(lod_plan(2.0 - 1e-6, 8, 8)[1]), dict(lod_plan(2.0, 8, 8)[1])
+    for layer in range(8):
+        assert below.get(layer, 0.0) == pytest.approx(above.get(layer, 0.0), abs=1e-4)
+    # ...and within it only the last LOD_BLEND fraction blends.
+    assert dict(lod_plan(1.0 + 0.9 * (1.0 - LOD_BLEND), 8, 8)[1]) == dict(lod_plan(1.0, 8, 8)[1])
+    assert lod_level(100.0) == 0.0 and lod_level(1.5) == pytest.approx(1.0) and lod_level(1e-9) == 3.0
+
+
+def test_lod_keeps_coverage_and_does_not_pop(gl_ctx, model, typesets):
+    """Close up the level is 0 and the image is exactly the full one; far away fewer
+    triangles are drawn while the fur's coverage stays close; crossing a level boundary
+    changes the image by little."""
+    renderer = _renderer(gl_ctx, model, typesets)
+    size = (160, 120)
+    try:
+        fov = renderer.camera.fov_y
+        renderer.camera.fov_y = fov / 6.0  # a close-up: the fur many pixels long
+        near = renderer.render_image(size)
+        assert max(renderer.last_lod) == 0.0
+        renderer.lod = False
+        np.testing.assert_array_equal(renderer.render_image(size), near)
+        renderer.camera.fov_y = fov
+        full = renderer.render_image(size)
+        full_triangles = renderer.last_triangles
+        renderer.lod = True
+        reduced = renderer.render_image(size)
+        assert min(renderer.last_lod[:3]) >= 1.0 and renderer.last_triangles < 0.7 * full_triangles
+        renderer.show_shells = renderer.show_fins = False
+        skin = renderer.render_image(size)
+        renderer.show_shells = renderer.show_fins = True
+        fur = np.abs(full - skin).max(axis=-1) > 0.02
+        darkening = lambda image: float((skin - image)[fur].mean())  # noqa: E731
+        assert abs(darkening(reduced) - darkening(full)) < 0.25 * abs(darkening(full))
+        # Step the level across a whole level boundary (geometry fixed): each step changes
+        # the image by a fraction of what the whole step from level 1 to 2 changes.
+        renderer.camera.zoom(0.5)
+        renderer.render_image(size)
+        base = renderer.last_lod[0]
+        steps = []
+        for level in np.linspace(1.0, 2.0, 11):
+            renderer.lod_bias = level - base
+            steps.append(renderer.render_image(size))
+        assert renderer.last_lod[0] == pytest.approx(2.0)
+        whole = np.abs(steps[-1] - steps[0]).mean()
+        assert whole > 0.002
+        assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.5 * whole
+    finally:
+        renderer.release()
+
+
+def test_msaa_alpha_to_coverage(gl_ctx, model, typesets):
+    with pytest.raises(InvalidInput, match="msaa"):
+        ModelRenderer(gl_ctx, model, typesets, msaa=3)
+    images = {}
+    for msaa in (0, 4):
+        renderer = _renderer(gl_ctx, model, typesets, msaa=msaa)
+        try:
+            renderer.show_shells = renderer.show_fins = False
+            skin = renderer.render_image((96, 72))
+            renderer.show_shells = renderer.show_fins = True
+            images[msaa] = (skin, renderer.render_image((96, 72)))
+        finally:
+            renderer.release()
+
+    def edge(image):  # pixels part skin, part background: under half the skin's usual darkening
+        darkening = (1.0 - image).max(axis=-1)
+        return int(((darkening > 0.01) & (darkening < 0.5 * np.median(darkening[darkening > 0.05]))).sum())
+
+    assert edge(images[4][0]) > edge(images[0][0])  # the skin's silhouette is antialiased
+    assert np.abs(images[4][1] - images[0][1]).mean() < 0.03  # the same fur, coverage instead of blending
+
+
+def test_banks_shadow_darkens_roots_not_skin(gl_ctx, model, typesets):
+    images = {}
+    for banks in (False, True):
+        renderer = _renderer(gl_ctx, model, typesets, banks_shadow=banks, lod=False)
+        try:
+            images[banks] = renderer.render_image((96, 72))
+            renderer.show_shells = renderer.show_fins = False
+            images[banks, "skin"] = renderer.render_image((96, 72))
+        finally:
+            renderer.release()
+    np.testing.assert_array_equal(images[True, "skin"], images[False, "skin"])
+    assert np.abs(images[True] - images[False]).max() > 0.05
