@@ -91,6 +91,13 @@ def fur_over_fur_shadow(height: Scalar, density: Scalar, F: Scalar, *, fin: bool
     return jnp.clip(raw, low, 1.0)
 
 
+def banks_shadow(height: Scalar, minimum: Scalar) -> Scalar:
+    """Eq. 2.5, Banks self-shadowing (the thesis's starting point for eq. 3.4):
+    S = (Dcur/Dmax)(1 − Smin) + Smin, light growing linearly from ``minimum`` (Smin) at the
+    root to 1 at the tip; Dcur/Dmax is the layer fraction ``height`` ∈ [0, 1]."""
+    return height * (1.0 - minimum) + minimum
+
+
 def object_over_fur_shadow(T: Vec, L: Vec, offset: Scalar) -> Scalar:
     """Eq. 5.1 (listing form): saturate(L·T + offset); offset 0.5 on shells, 0.6 on fins."""
     return jnp.clip(_dot(L, T) + offset, 0.0, 1.0)
@@ -106,13 +113,16 @@ def fur_light(
     light_colour: Vec = jnp.ones(3),
     *,
     fin: bool = False,
+    banks: bool = False,
 ) -> Vec:
     """The listing's light of a fur fragment (RGB, before the colour map and variance):
-    ambient + (w_d·D + w_l·Lambert + w_s·S)·lightColour·min(eq. 3.4, eq. 5.1)."""
+    ambient + (w_d·D + w_l·Lambert + w_s·S)·lightColour·min(eq. 3.4, eq. 5.1). With
+    ``banks`` the fur-over-fur term is eq. 2.5 with Smin = 1 − density (eq. 3.4's floor on
+    shells) instead of eq. 3.4 (GLSL: ``#define BANKS_SHADOW``)."""
     D = kajiya_diffuse(T, L)
     S = kajiya_specular(T, half_vector(L, V), weights.exponent)
     shadow = jnp.minimum(
-        fur_over_fur_shadow(height, density, light_factor(T, L), fin=fin),
+        banks_shadow(height, 1.0 - density) if banks else fur_over_fur_shadow(height, density, light_factor(T, L), fin=fin),
         object_over_fur_shadow(T, L, weights.fin_shadow_offset if fin else weights.shell_shadow_offset),
     )
     direct = weights.diffuse * D + weights.lambert * lambert(T, L) + weights.specular * S

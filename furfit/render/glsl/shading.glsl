@@ -35,13 +35,23 @@ float fur_over_fur_shadow(float h, float density, float F, bool fin) {
     float raw = F > 1e-6 ? (4.0 * h / max(density, 1e-6) - 3.0 * F) / F : 1.0;
     return clamp(raw, fin ? 0.0 : 1.0 - density, 1.0);
 }
+// Eq. 2.5 (Banks): light from s_min at the root to 1 at the tip
+float banks_shadow(float h, float s_min) { return h * (1.0 - s_min) + s_min; }
+// The fur-over-fur term of fur_light: eq. 3.4, or with BANKS_SHADOW eq. 2.5 (Smin = 1 - d)
+float self_shadow(float h, float density, vec3 T, vec3 L, bool fin) {
+#ifdef BANKS_SHADOW
+    return banks_shadow(h, 1.0 - density);
+#else
+    return fur_over_fur_shadow(h, density, light_factor(T, L), fin);
+#endif
+}
 // Eq. 5.1 (listing form)
 float object_over_fur_shadow(vec3 T, vec3 L, float offset) { return clamp(dot(L, T) + offset, 0.0, 1.0); }
 
 vec3 fur_light(vec3 T, vec3 L, vec3 V, float h, float density, LightingWeights w, vec3 light_colour, bool fin) {
     float D = kajiya_diffuse(T, L);
     float S = kajiya_specular(T, half_vector(L, V), w.exponent);
-    float shadow = min(fur_over_fur_shadow(h, density, light_factor(T, L), fin),
+    float shadow = min(self_shadow(h, density, T, L, fin),
                        object_over_fur_shadow(T, L, fin ? w.fin_shadow_offset : w.shell_shadow_offset));
     float direct = w.diffuse * D + w.lambert * lambert_term(T, L) + w.specular * S;
     return vec3(w.ambient) + direct * shadow * light_colour;
