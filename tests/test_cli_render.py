@@ -71,6 +71,21 @@ def test_render_model_per_pixel_lighting(fake_model, fake_fts, tmp_path, capsys)
     assert 0 < np.abs(images["vertex"] - images["pixel"]).mean() < 10  # the same fur, shaded differently
 
 
+def test_render_model_viewer_options(fake_model, fake_fts, tmp_path, capsys):
+    """Issue 19's renderer options reach the renderer: level of detail, MSAA with
+    alpha-to-coverage, eq. 2.5 (Banks) for fur over fur; a bad sample count is refused."""
+    images = {}
+    for flags in ([], ["--lod", "off", "--msaa", "4", "--self-shadow", "banks"]):
+        out = tmp_path / f"o{len(flags)}.png"
+        assert cli(["render", str(fake_model), "--types", str(fake_fts), "--size", "64x48", *flags, "-o", str(out), "--json"]) == 0
+        result = json.loads(capsys.readouterr().out)
+        images[result["self_shadow"]] = np.asarray(Image.open(out), np.float64)
+        assert (result["lod"], result["msaa"]) == (("off", 4) if flags else ("on", 0))
+    assert np.abs(images["banks"] - images["eq3.4"]).mean() > 0.1
+    assert cli(["render", str(fake_model), "--types", str(fake_fts), "--msaa", "3", "-o", str(tmp_path / "x.png")]) == 2
+    assert "msaa" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

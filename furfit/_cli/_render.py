@@ -62,7 +62,20 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--no-fins", action="store_true", help="model: leave out the fins")
     parser.add_argument("--per-pixel", action="store_true", help="model: per-pixel lighting from the type sets' normal maps (default: lit per vertex, as the thesis's listing; a patch is always per pixel)")
     parser.add_argument("--exposure", type=number(0.0, 100.0), default=1.0, help="model: multiply the rendered light (default 1)")
+    add_renderer_options(parser)
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.png", help="the PNG to write")
+
+
+def add_renderer_options(parser) -> None:
+    """The model renderer's options shared by ``furfit render`` and ``furfit view`` (issue 19)."""
+    parser.add_argument("--lod", choices=("on", "off"), default="on", help="model: level of detail, layers by projected fur size (default on)")
+    parser.add_argument("--msaa", type=int, choices=(0, 2, 4), default=0, help="model: multisample with alpha-to-coverage for the fur (default 0: off, blended)")
+    parser.add_argument("--self-shadow", choices=("eq3.4", "banks"), default="eq3.4", help="model: fur-over-fur shadow, eq. 3.4 (default) or eq. 2.5 Banks")
+
+
+def renderer_options(args) -> dict:
+    """``ModelRenderer`` keywords from :func:`add_renderer_options`'s arguments."""
+    return {"lod": args.lod == "on", "msaa": args.msaa, "banks_shadow": args.self_shadow == "banks"}
 
 
 def _encode(images, *, fps: float = 30.0, gif: bool = False) -> bytes:
@@ -206,7 +219,7 @@ def _run_model(args) -> dict:
     width, height = args.size or (640, 480)
     ctx = create_context()
     start = time.perf_counter()
-    renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0), per_pixel_lighting=args.per_pixel)
+    renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0), per_pixel_lighting=args.per_pixel, **renderer_options(args))
     try:
         geometry = renderer.geometry
         yaw, pitch, distance = args.camera or (30.0, 20.0, 3.0)
@@ -244,6 +257,7 @@ def _run_model(args) -> dict:
         "types": len(typesets),
         "dynamics": renderer.dynamics,
         "lighting": "pixel" if renderer.per_pixel_lighting else "vertex",
+        **{"lod": args.lod, "msaa": args.msaa, "self_shadow": args.self_shadow},
         "seconds": time.perf_counter() - start,
         "render_seconds_per_frame": render_seconds / len(frames),
     }

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .._errors import InvalidInput, NoGLContext
 from ._common import add_command, number
-from ._render import _size, _vector3
+from ._render import _size, _vector3, add_renderer_options, renderer_options
 
 #: Where the Stanford bunny lives beside the project (never copied into it).
 BUNNY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stanford-bunny" / "bunny.obj"
@@ -47,6 +47,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--vsync", action="store_true", help="cap the frame rate at the display's (default: as fast as it draws)")
     parser.add_argument("--frames", type=number(1, 10_000_000, int), metavar="N", help="close the window after N frames (scripted checks)")
     parser.add_argument("--screenshot", type=Path, metavar="OUT.png", help="write the last frame's window content as PNG")
+    add_renderer_options(parser)
 
 
 def run(args) -> dict:
@@ -72,7 +73,7 @@ def run(args) -> dict:
     model = load_model(args.model)
     typesets = [load_typeset(path) for path in types]
     result = run_viewer(model, typesets, name=args.model.name, save_path=args.save or args.model, size=args.size, vsync=args.vsync,
-                        wind=args.wind, frames=args.frames, screenshot=args.screenshot, hint=hint)  # fmt: skip
+                        wind=args.wind, frames=args.frames, screenshot=args.screenshot, hint=hint, renderer_options=renderer_options(args))  # fmt: skip
     return {"model": str(args.model), "types": [str(path) for path in types], **result}
 
 

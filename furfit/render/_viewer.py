@@ -652,10 +652,11 @@ class ViewerApp:
     :class:`MarkerOverlay`, drawn into any framebuffer (the window's, or an offscreen one in
     tests). ``frame(dt)`` once per frame, then ``draw(fbo, size)``."""
 
-    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, pick_radius: float | None = None):
+    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, pick_radius: float | None = None,
+                 renderer_options: dict | None = None):  # fmt: skip
         from ._gl_model import ModelRenderer
 
-        self.renderer = ModelRenderer(ctx, model, typesets)
+        self.renderer = ModelRenderer(ctx, model, typesets, **(renderer_options or {}))
         self.controls = ViewerControls(self.renderer, model, save_path=save_path, type_count=len(self.renderer.textures), pick_radius=pick_radius)
         if wind is not None:
             self.renderer.wind = np.asarray(wind, dtype=np.float64)
@@ -705,7 +706,7 @@ class ViewerApp:
 # --- the window --------------------------------------------------------------------------
 
 
-def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None):
+def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None, samples: int = 0):
     """A moderngl-window (pyglet) window with a GL 3.3 context, or :class:`NoGLContext`
     saying why not and, as its hint, what to run instead."""
     problem = display_problem()
@@ -715,7 +716,7 @@ def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | N
         import moderngl_window
         from moderngl_window.context.pyglet import Window
 
-        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=0, cursor=True)
+        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=samples, cursor=True)
         moderngl_window.activate_context(window=window)
     except Exception as error:  # pyglet's NoSuchDisplayException, context errors, ...
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
@@ -753,14 +754,17 @@ def _connect(window, app: ViewerApp) -> None:
 
 def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | None = None, size=(1024, 768),
                vsync: bool = False, wind=None, frames: int | None = None, screenshot: Path | None = None,
-               hint: str | None = None) -> dict:  # fmt: skip
+               hint: str | None = None, renderer_options: dict | None = None) -> dict:  # fmt: skip
     """Open the window and run until it is closed (or for ``frames`` frames); returns a
     summary. ``screenshot``: write the last frame's window content as PNG. Raises
-    :class:`NoGLContext` (with ``hint``) when no window can be opened."""
-    window = open_window(title=f"furfit view {name}", size=tuple(size), vsync=vsync, hint=hint)
+    :class:`NoGLContext` (with ``hint``) when no window can be opened. ``renderer_options``:
+    ``ModelRenderer`` keywords (``lod``, ``msaa`` — the window is opened with that many
+    samples — ``banks_shadow``)."""
+    options = dict(renderer_options or {})
+    window = open_window(title=f"furfit view {name}", size=tuple(size), vsync=vsync, hint=hint, samples=options.get("msaa", 0))
     app = None
     try:
-        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind)
+        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind, renderer_options=options)
         _connect(window, app)
         renderer_name = window.ctx.info["GL_RENDERER"]
         start = last = time.perf_counter()
