@@ -73,14 +73,15 @@ def test_render_model_per_pixel_lighting(fake_model, fake_fts, tmp_path, capsys)
 
 def test_render_model_viewer_options(fake_model, fake_fts, tmp_path, capsys):
     """Issue 19's renderer options reach the renderer: level of detail, MSAA with
-    alpha-to-coverage, eq. 2.5 (Banks) for fur over fur; a bad sample count is refused."""
+    alpha-to-coverage, eq. 2.5 (Banks) for fur over fur, the shadow map; a bad sample count
+    is refused."""
     images = {}
-    for flags in ([], ["--lod", "off", "--msaa", "4", "--self-shadow", "banks"]):
+    for flags in ([], ["--lod", "off", "--msaa", "4", "--self-shadow", "banks", "--shadows"]):
         out = tmp_path / f"o{len(flags)}.png"
         assert cli(["render", str(fake_model), "--types", str(fake_fts), "--size", "64x48", *flags, "-o", str(out), "--json"]) == 0
         result = json.loads(capsys.readouterr().out)
         images[result["self_shadow"]] = np.asarray(Image.open(out), np.float64)
-        assert (result["lod"], result["msaa"]) == (("off", 4) if flags else ("on", 0))
+        assert (result["lod"], result["msaa"], result["shadows"]) == (("off", 4, True) if flags else ("on", 0, False))
     assert np.abs(images["banks"] - images["eq3.4"]).mean() > 0.1
     assert cli(["render", str(fake_model), "--types", str(fake_fts), "--msaa", "3", "-o", str(tmp_path / "x.png")]) == 2
     assert "msaa" in capsys.readouterr().err and not (tmp_path / "x.png").exists()
@@ -161,12 +162,13 @@ def test_bench_viewer_rows(monkeypatch, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["renderer"] and result["target_met"] == {"creature": None, "bunny": None}
     rows = result["rows"]
-    # The default (LOD on), LOD off and on at three distances, MSAA 4x (issue 19's columns).
-    assert [(r["lod"], r["distance"], r["msaa"]) for r in rows] == [("on", 1.0, 0), ("off", 1.0, 0), ("off", 2.0, 0), ("on", 2.0, 0),
-                                                                    ("off", 4.0, 0), ("on", 4.0, 0), ("on", 1.0, 4)]  # fmt: skip
+    # The default (LOD on), LOD off and on at three distances, MSAA 4x, shadows (issue 19's columns).
+    assert [(r["lod"], r["distance"], r["msaa"], r["shadows"]) for r in rows] == [
+        ("on", 1.0, 0, "off"), ("off", 1.0, 0, "off"), ("off", 2.0, 0, "off"), ("on", 2.0, 0, "off"),
+        ("off", 4.0, 0, "off"), ("on", 4.0, 0, "off"), ("on", 1.0, 4, "off"), ("on", 1.0, 0, "on")]  # fmt: skip
     for row in rows:
         assert row["model"] == "sphere" and row["size"] == "48x32" and row["faces"] == 80
-        assert row["shadows"] == "off" and row["animation"] == "none"
+        assert row["animation"] == "none"
         assert row["fps"] > 0 and row["floor_fps"] > 0 and row["share"] == row["fps"] / row["floor_fps"]
         assert row["types"] == 3 and row["lighting"] == "vertex"
     assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--per-pixel", "--quick", "--json"]) == 0

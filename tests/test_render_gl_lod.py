@@ -163,3 +163,29 @@ def test_banks_shadow_darkens_roots_not_skin(gl_ctx, model, typesets):
             renderer.release()
     np.testing.assert_array_equal(images[True, "skin"], images[False, "skin"])
     assert np.abs(images[True] - images[False]).max() > 0.05
+
+
+def test_shadow_map_darkens_floor_and_skin_only(gl_ctx, model, typesets):
+    """The key light's shadow map: the model casts onto the floor beside it, the body onto
+    itself; shadows only darken, and without casters the floor is evenly lit."""
+    renderer = _renderer(gl_ctx, model, typesets, shadows=True, lod=False)
+    renderer.light = np.array([*(renderer.geometry.center + np.array([6.0, 10.0, -4.0]) * renderer.geometry.radius), 1.0])
+    size = (128, 96)
+    try:
+        lit = renderer.render_image(size)
+        renderer.show_skin = renderer.show_shells = renderer.show_fins = False
+        empty_floor = renderer.render_image(size)  # nothing casts
+        renderer.shadows = False
+        background = renderer.render_image(size)
+        renderer.show_skin = renderer.show_shells = renderer.show_fins = True
+        unshadowed = renderer.render_image(size)
+    finally:
+        renderer.release()
+    floor = np.abs(empty_floor - background).max(axis=-1) > 0.05
+    model_pixels = np.abs(unshadowed - background).max(axis=-1) > 0.02
+    assert floor.sum() > 2000 and np.ptp(empty_floor[floor & ~model_pixels].mean(axis=-1)) < 0.25
+    cast = floor & ~model_pixels & ((empty_floor - lit).mean(axis=-1) > 0.1)
+    assert cast.sum() > 30  # the model's shadow on the floor
+    on_model = model_pixels & (np.abs(lit - unshadowed).max(axis=-1) > 0.05)
+    assert on_model.sum() > 10  # the body shadows its own skin and fur
+    assert (lit[model_pixels] - unshadowed[model_pixels]).max() <= 2.0 / 255.0  # shadows never brighten

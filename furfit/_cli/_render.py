@@ -71,11 +71,12 @@ def add_renderer_options(parser) -> None:
     parser.add_argument("--lod", choices=("on", "off"), default="on", help="model: level of detail, layers by projected fur size (default on)")
     parser.add_argument("--msaa", type=int, choices=(0, 2, 4), default=0, help="model: multisample with alpha-to-coverage for the fur (default 0: off, blended)")
     parser.add_argument("--self-shadow", choices=("eq3.4", "banks"), default="eq3.4", help="model: fur-over-fur shadow, eq. 3.4 (default) or eq. 2.5 Banks")
+    parser.add_argument("--shadows", action="store_true", help="model: a shadow map from the key light (fur and body onto skin, fur and a floor)")
 
 
 def renderer_options(args) -> dict:
     """``ModelRenderer`` keywords from :func:`add_renderer_options`'s arguments."""
-    return {"lod": args.lod == "on", "msaa": args.msaa, "banks_shadow": args.self_shadow == "banks"}
+    return {"lod": args.lod == "on", "msaa": args.msaa, "banks_shadow": args.self_shadow == "banks", "shadows": args.shadows}
 
 
 def _encode(images, *, fps: float = 30.0, gif: bool = False) -> bytes:
@@ -257,7 +258,7 @@ def _run_model(args) -> dict:
         "types": len(typesets),
         "dynamics": renderer.dynamics,
         "lighting": "pixel" if renderer.per_pixel_lighting else "vertex",
-        **{"lod": args.lod, "msaa": args.msaa, "self_shadow": args.self_shadow},
+        **{"lod": args.lod, "msaa": args.msaa, "self_shadow": args.self_shadow, "shadows": args.shadows},
         "seconds": time.perf_counter() - start,
         "render_seconds_per_frame": render_seconds / len(frames),
     }

@@ -128,14 +128,15 @@ def _time_frames(ctx, renderer, fbo, frames: int) -> tuple[float, float]:
 
 
 def _bench_configs(quick: bool):
-    """(size, distance, lod, msaa) of each row: the default (LOD on) at both sizes, then at
-    1280x960 LOD off beside on at three distances, and MSAA 4x with alpha-to-coverage."""
+    """(size, distance, lod, msaa, shadows) of each row: the default (LOD on) at both sizes,
+    then at 1280x960 LOD off beside on at three distances, MSAA 4x with alpha-to-coverage
+    and the shadow map."""
     big = SIZES[-1]
     if quick:
-        return [(big, 1.0, True, 0), (big, 1.0, False, 0)]
-    configs = [(size, 1.0, True, 0) for size in SIZES]
-    configs += [(big, distance, lod, 0) for distance in LOD_DISTANCES for lod in (False, True) if (distance, lod) != (1.0, True)]
-    return configs + [(big, 1.0, True, 4)]
+        return [(big, 1.0, True, 0, False), (big, 1.0, False, 0, False)]
+    configs = [(size, 1.0, True, 0, False) for size in SIZES]
+    configs += [(big, distance, lod, 0, False) for distance in LOD_DISTANCES for lod in (False, True) if (distance, lod) != (1.0, True)]
+    return configs + [(big, 1.0, True, 4, False), (big, 1.0, True, 0, True)]
 
 
 def run_bench(args) -> dict:
@@ -155,8 +156,8 @@ def run_bench(args) -> dict:
         renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2), per_pixel_lighting=args.per_pixel)
         framing = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius)
         try:
-            for (width, height), distance, lod, msaa in configs:
-                renderer.lod, renderer.msaa = lod, msaa
+            for (width, height), distance, lod, msaa, shadows in configs:
+                renderer.lod, renderer.msaa, renderer.shadows = lod, msaa, shadows
                 renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, distance=3.2 * distance)
                 fbo = renderer.framebuffer((width, height))
                 best = {False: (math.inf, math.inf), True: (math.inf, math.inf)}
@@ -176,7 +177,7 @@ def run_bench(args) -> dict:
                     "size": f"{width}x{height}",
                     "lod": "on" if lod else "off",
                     "msaa": msaa,
-                    "shadows": "off",
+                    "shadows": "on" if shadows else "off",
                     "animation": "none",
                     "fps": fps,
                     "floor_fps": floor_fps,
@@ -198,7 +199,7 @@ def run_bench(args) -> dict:
         finally:
             renderer.release()
     bar.close()
-    default = {(r["model"], r["size"]): r for r in rows if r["lod"] == "on" and r["msaa"] == 0 and r["distance"] == 1.0}
+    default = {(r["model"], r["size"]): r for r in rows if r["lod"] == "on" and r["msaa"] == 0 and r["distance"] == 1.0 and r["shadows"] == "off"}
     creature, bunny = default.get(("demo creature", "1280x960")), default.get(("stanford bunny", "1280x960"))
     return {
         "renderer": ctx.info["GL_RENDERER"],

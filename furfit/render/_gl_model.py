@@ -580,6 +580,7 @@ class ModelRenderer:
         lod: bool = True,
         banks_shadow: bool = False,
         msaa: int = 0,
+        shadows: bool = False,
     ):
         typesets = list(typesets)
         if not 1 <= len(typesets) <= MAX_TYPES:
@@ -614,6 +615,9 @@ class ModelRenderer:
         self.lod = bool(lod)
         self.lod_bias = 0.0
         self.banks_shadow = bool(banks_shadow)
+        self.shadows = bool(shadows)
+        self.ground_colour = (0.82, 0.80, 0.76)
+        self._shadow_map = None
         if msaa not in MSAA_SAMPLES:
             raise InvalidInput(f"msaa must be one of {MSAA_SAMPLES} samples, got {msaa!r}")
         self.msaa = int(msaa)
@@ -648,7 +652,7 @@ class ModelRenderer:
         # Per type: [room for every fin of the type | room for its shell triangles], both
         # written each frame. A type's faces are kept ordered by how many layers they draw
         # (most first), so that layer l draws a prefix of the frame's shell triangles.
-        self._type_ibos, self._type_faces = [], []
+        self._type_ibos, self._type_faces, self._shadow_ibos = [], [], []
         gl_uv = geometry.fur_vertices["fur_uv"][: len(geometry.skin_vertices)]
         for k in range(MAX_TYPES):
             faces = geometry.type_faces[k]
@@ -662,6 +666,13 @@ class ModelRenderer:
             buffer = self._keep(ctx.buffer(reserve=max((fin_room + 3 * len(faces)) * 4, 4)))
             self._type_ibos.append((buffer, fin_room))
             self._type_faces.append((faces, layers))
+            self._shadow_ibos.append(self._keep(ctx.buffer(geometry.triangles[faces].tobytes() or b"\0" * 4)))
+        self._skin_all_ibo = self._keep(ctx.buffer(geometry.triangles.tobytes()))
+        low, high = geometry.positions.min(axis=0).astype(np.float64), geometry.positions.max(axis=0).astype(np.float64)
+        reach = 2.5 * geometry.radius
+        ground_y = low[1] - 1e-3 * geometry.radius
+        corners = [(geometry.center[0] + sx * reach, ground_y, geometry.center[2] + sz * reach) for sx, sz in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        self._ground_vbo = self._keep(ctx.buffer(np.asarray(corners, np.float32).tobytes()))
         kinds = geometry.fur_type
         self._type_lengths = [float(geometry.length[kinds == k + 1].max(initial=0.0)) for k in range(MAX_TYPES)]
         self._whisker_vbo = None
@@ -713,18 +724,27 @@ class ModelRenderer:
         """The vertex array of ``kind`` (skin, fur per type, whiskers) for the current
         program set (full or floor; fur lit per vertex or per pixel)."""
         fragment = "floor.frag" if self.floor else None
-        defines = ()
+        defines = ("SHADOW_MAP",) * (self.shadows and kind in ("skin", "fur", "ground"))
         if kind == "fur":
-            defines = ("PER_PIXEL",) * self.per_pixel_lighting + ("BANKS_SHADOW",) * self.banks_shadow
-        key = (kind, k, self.floor, defines)
+            defines += ("PER_PIXEL",) * self.per_pixel_lighting + ("BANKS_SHADOW",) * self.banks_shadow
+        if kind.endswith("_depth"):  # the shadow pass: depth only (fur keeps its alpha test)
+            fragment, defines = ("floor.frag" if kind == "skin_depth" else "fur.frag"), ()
+        key = (kind, k, self.floor if not kind.endswith("_depth") else False, defines)
         if key not in self._vaos:
             ctx = self.ctx
             if kind == "skin":
                 prog = program(ctx, "skin.vert", fragment or "skin.frag")
                 vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT)], self._skin_ibo)
-            elif kind == "fur":
+            elif kind == "skin_depth":
+                prog = program(ctx, "skin.vert", fragment)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT)], self._skin_all_ibo)
+            elif kind in ("fur", "fur_depth"):
                 prog = program(ctx, "fur.vert", fragment or "fur.frag", defines)
-                vao = ctx.vertex_array(prog, [vertex_content(prog, self._fur_vbo, *FUR_FORMAT)], self._type_ibos[k][0], index_element_size=4)
+                ibo = self._type_ibos[k][0] if kind == "fur" else self._shadow_ibos[k]
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._fur_vbo, *FUR_FORMAT)], ibo, index_element_size=4)
+            elif kind == "ground":
+                prog = program(ctx, "ground.vert", fragment or "ground.frag", defines)
+                vao = ctx.vertex_array(prog, [(self._ground_vbo, "3f", "in_position")])
             else:
                 prog = program(ctx, "whisker.vert", fragment or "whisker.frag")
                 vao = ctx.vertex_array(prog, [vertex_content(prog, self._whisker_vbo, *Whiskers.FORMAT)])
@@ -740,6 +760,64 @@ class ModelRenderer:
         else:
             self.forces = np.broadcast_to(self.wind, self.geometry.positions.shape).copy()
 
+    def _fur_uniforms(self, prog, k: int, view_projection, eye) -> None:
+        """The uniforms of fur type ``k``'s program (textures bound to their units)."""
+        textures = self.textures[k]
+        self._common_uniforms(prog, view_projection, eye)
+        textures.shells.use(0)
+        textures.normals.use(3)
+        self._colour_map.use(1)
+        set_uniform(prog, "shell_maps", 0)
+        set_uniform(prog, "normal_maps", 3)
+        set_uniform(prog, "colour_map", 1)
+        set_uniform(prog, "shells", self.shell_count)
+        set_uniform(prog, "fur_type", float(k + 1))
+        set_uniform(prog, "depth_bias", FUR_DEPTH_BIAS)
+        set_uniform(prog, "fur_colour", self.fur_colours[k])
+        set_uniform(prog, "density", textures.density)
+        set_uniform(prog, "shell_layers", textures.shell_layers)
+        set_uniform(prog, "fin_layers", textures.fin_layers)
+
+    def _shadow_pass(self, plans) -> None:
+        """Draw the skin and the shells (every face, the frame's layers) into the shadow
+        map from the key light, depth writes on; the frame's programs then read it."""
+        import moderngl
+
+        from ._shadow import ShadowMap, light_view_projection
+
+        ctx = self.ctx
+        if self._shadow_map is None:
+            self._shadow_map = ShadowMap(ctx)
+        shadow = self._shadow_map
+        matrix = light_view_projection(self.light, self.geometry.center, self.geometry.radius)
+        self._shadow_matrix = matrix
+        shadow.fbo.use()
+        ctx.viewport = (0, 0, shadow.size, shadow.size)
+        shadow.fbo.clear(depth=1.0)
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        ctx.depth_mask = True
+        light_eye = np.append(self.light[:3] - self.geometry.center if self.light[3] > 0.5 else self.light[:3], 0.0)
+        light_eye[:3] /= max(np.linalg.norm(light_eye[:3]), 1e-12)
+        if self.show_skin:
+            vao = self._vao("skin_depth")
+            self._common_uniforms(vao.program, matrix, light_eye)
+            vao.render(moderngl.TRIANGLES)
+        if self.show_shells:
+            for k, textures in enumerate(self.textures):
+                faces, face_layers = self._type_faces[k]
+                if not len(faces):
+                    continue
+                vao = self._vao("fur_depth", k)
+                prog = vao.program
+                self._fur_uniforms(prog, k, matrix, light_eye)
+                set_uniform(prog, "fin_span", plans[k][0])
+                for layer, coverage in plans[k][1]:
+                    count = 3 * int((face_layers > layer).sum())
+                    if coverage > 0.0 and layer < textures.shell_layers and count:
+                        set_uniform(prog, "first_layer", layer)
+                        set_uniform(prog, "coverage_extra", coverage - 1.0)
+                        vao.render(moderngl.TRIANGLES, vertices=count)
+
     def _common_uniforms(self, prog, view_projection, eye) -> None:
         set_uniform(prog, "view_projection", view_projection)
         set_uniform(prog, "eye", eye)
@@ -749,6 +827,11 @@ class ModelRenderer:
         set_uniform(prog, "bend", np.asarray(self.bend.as_tuple()))
         set_uniform(prog, "forces", 2)
         set_weights(prog, self.weights)
+        if self._shadow_map is not None and self.shadows:
+            self._shadow_map.texture.use(5)
+            set_uniform(prog, "shadow_map", 5)
+            set_uniform(prog, "shadow_matrix", self._shadow_matrix)
+            set_uniform(prog, "shadow_bias", self._shadow_map.bias())
 
     def render(self, target=None) -> None:
         """Draw one frame into framebuffer ``target`` (default: this renderer's own, see
@@ -777,6 +860,16 @@ class ModelRenderer:
 
         drawn = self._drawn_faces()
         self.last_triangles = 0
+        plans = []
+        for k, textures in enumerate(self.textures):
+            level = lod_level(self._type_length_pixels(k, height) / self.shell_count, bias=self.lod_bias) if self.lod else 0.0
+            self.last_lod[k] = level
+            plans.append(lod_plan(level, textures.shell_layers, textures.fin_layers))
+        if self.shadows:
+            self._shadow_pass(plans)
+            fbo.use()
+            ctx.viewport = (0, 0, width, height)
+            ctx.enable(moderngl.CULL_FACE)
         if self.show_skin:
             vao = self._vao("skin")
             self._common_uniforms(vao.program, view_projection, eye)
@@ -789,6 +882,14 @@ class ModelRenderer:
             self._skin_ibo.write(skin.tobytes())
             vao.render(moderngl.TRIANGLES, vertices=skin.size)
             self.last_triangles += len(skin)
+
+        if self.shadows:  # the floor that receives the shadow
+            vao = self._vao("ground")
+            self._common_uniforms(vao.program, view_projection, eye)
+            set_uniform(vao.program, "ground_colour", self.ground_colour)
+            ctx.disable(moderngl.CULL_FACE)
+            vao.render(moderngl.TRIANGLE_FAN, vertices=4)
+            ctx.enable(moderngl.CULL_FACE)
 
         if self.show_whiskers and self._whisker_vbo is not None:
             vao = self._vao("whiskers")
@@ -825,23 +926,8 @@ class ModelRenderer:
                 continue
             vao = self._vao("fur", k)
             prog = vao.program
-            self._common_uniforms(prog, view_projection, eye)
-            textures.shells.use(0)
-            textures.normals.use(3)
-            self._colour_map.use(1)
-            set_uniform(prog, "shell_maps", 0)
-            set_uniform(prog, "normal_maps", 3)
-            set_uniform(prog, "colour_map", 1)
-            set_uniform(prog, "shells", self.shell_count)
-            set_uniform(prog, "fur_type", float(k + 1))
-            set_uniform(prog, "depth_bias", FUR_DEPTH_BIAS)
-            set_uniform(prog, "fur_colour", self.fur_colours[k])
-            set_uniform(prog, "density", textures.density)
-            set_uniform(prog, "shell_layers", textures.shell_layers)
-            set_uniform(prog, "fin_layers", textures.fin_layers)
-            level = lod_level(self._type_length_pixels(k, height) / self.shell_count, bias=self.lod_bias) if self.lod else 0.0
-            self.last_lod[k] = level
-            span, shell_plan = lod_plan(level, textures.shell_layers, textures.fin_layers)
+            self._fur_uniforms(prog, k, view_projection, eye)
+            span, shell_plan = plans[k]
             set_uniform(prog, "fin_span", span)
             for layer, coverage in shell_plan:
                 set_uniform(prog, "first_layer", layer)
@@ -906,6 +992,6 @@ class ModelRenderer:
         for thing in self._buffers + list(self._vaos.values()):
             thing.release()
         self._buffers, self._vaos = [], {}
-        for thing in (*self.textures, self._colour_map, self._roots, self._forces):
+        for thing in (*self.textures, self._colour_map, self._roots, self._forces, self._shadow_map):
             if thing is not None:
                 thing.release()

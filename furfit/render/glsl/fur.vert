@@ -14,6 +14,10 @@
 // * PER_PIXEL: T per fragment from the type set's normal map (what the thesis left
 //   unfinished, ch. 5.3.1), the path the fitted patch (render_patch_gl) uses.
 #include "shading.glsl"
+// SHADOW_MAP: the key light's shadow map, read per vertex as the light is computed.
+#if defined(SHADOW_MAP) && !defined(PER_PIXEL)
+#include "shadow.glsl"
+#endif
 
 uniform mat4 view_projection;
 uniform vec4 eye;        // w = 1: eye position; w = 0: unit direction to an orthographic eye
@@ -98,6 +102,10 @@ void main() {
     v_to_eye = V;
     v_fin = fin ? 1.0 : 0.0;
 #else
+#ifdef SHADOW_MAP
+    v_colour *= fur_light(hair, L, V, u, density, weights, light_colour * shadow_visibility(p), fin) * exposure;
+#else
     v_colour *= fur_light(hair, L, V, u, density, weights, light_colour, fin) * exposure;
+#endif
 #endif
 }

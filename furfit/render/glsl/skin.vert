@@ -16,9 +16,11 @@ out vec2 v_colour_uv;
 out vec3 v_normal;
 out vec3 v_to_light;
 out vec3 v_existence;    // per fur type 1..3, interpolated: which type's roots make pores here
+out vec3 v_world;
 
 void main() {
     gl_Position = view_projection * vec4(in_position, 1.0);
+    v_world = in_position;
     v_fur_uv = in_fur_uv;
     v_colour_uv = in_colour_uv;
     v_normal = in_normal;
