@@ -481,8 +481,10 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     becomes 1 − (1 − a)^coverage with coverage s, so the fur's coverage is kept as layers
     drop; in the last :data:`LOD_BLEND` of a level the layers that the next level drops fade
     (coverage s(1 − t)) while the ones it keeps thicken (s(1 + t)), t from 0 to 1
-    (smoothstep), so that nothing pops. Sub-fins span s layers (the same fin, in fewer
-    pieces). Layers in drawing order, up to the last one a shell or sub-fin needs."""
+    (smoothstep), so that nothing pops. The fin span is s: at level 0 the sub-fins are drawn
+    layer by layer; from level 1 on :meth:`ModelRenderer.render` draws each fin as one quad
+    before the type's shells (the same fin map; only the blending order with the shells
+    changes). Layers in drawing order, up to the last one a shell or sub-fin needs."""
     whole = int(math.floor(level + 1e-9))
     step = 2**whole
     t = float(np.clip((level - whole - (1.0 - LOD_BLEND)) / LOD_BLEND, 0.0, 1.0))
@@ -760,6 +762,17 @@ class ModelRenderer:
         else:
             self.forces = np.broadcast_to(self.wind, self.geometry.positions.shape).copy()
 
+    def _draw_fins(self, vao, count: int, layer: int) -> None:
+        """The frame's ``count`` fin indices as the sub-fins below ``layer``, culling off."""
+        import moderngl
+
+        set_uniform(vao.program, "first_layer", layer)
+        set_uniform(vao.program, "coverage_extra", 0.0)
+        self.ctx.disable(moderngl.CULL_FACE)
+        vao.render(moderngl.TRIANGLES, vertices=count)
+        self.ctx.enable(moderngl.CULL_FACE)
+        self.last_triangles += count // 3
+
     def _fur_uniforms(self, prog, k: int, view_projection, eye) -> None:
         """The uniforms of fur type ``k``'s program (textures bound to their units)."""
         textures = self.textures[k]
@@ -928,15 +941,17 @@ class ModelRenderer:
             prog = vao.program
             self._fur_uniforms(prog, k, view_projection, eye)
             span, shell_plan = plans[k]
-            set_uniform(prog, "fin_span", span)
+            # From level 1 on each fin is one quad up to the fin map's last hair row, drawn
+            # before the type's shells (the thesis's per-layer interleave kept at level 0).
+            whole_fins = span > 1
+            fin_span = max(textures.fin_layers - 1, 1) if whole_fins else span
+            set_uniform(prog, "fin_span", fin_span)
+            if whole_fins and len(fin_indices):
+                self._draw_fins(vao, len(fin_indices), fin_span)
             for layer, coverage in shell_plan:
+                if not whole_fins and len(fin_indices) and layer >= 1 and layer - span < textures.fin_layers - 1:
+                    self._draw_fins(vao, len(fin_indices), layer)
                 set_uniform(prog, "first_layer", layer)
-                if len(fin_indices) and layer >= 1 and layer % span == 0 and layer - span < textures.fin_layers - 1:
-                    set_uniform(prog, "coverage_extra", 0.0)
-                    ctx.disable(moderngl.CULL_FACE)
-                    vao.render(moderngl.TRIANGLES, vertices=len(fin_indices))
-                    ctx.enable(moderngl.CULL_FACE)
-                    self.last_triangles += len(fin_indices) // 3
                 if coverage > 0.0 and layer < textures.shell_layers and shell_counts[layer]:
                     set_uniform(prog, "coverage_extra", coverage - 1.0)
                     vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room)
