@@ -106,6 +106,10 @@ def test_lod_keeps_coverage_and_does_not_pop(gl_ctx, model, typesets):
         renderer.lod = True
         reduced = renderer.render_image(size)
         assert min(renderer.last_lod[:3]) >= 1.0 and renderer.last_triangles < 0.7 * full_triangles
+        renderer.show_skin = renderer.show_shells = False  # from level 1 on a fin is one quad: 2 triangles
+        renderer.render_image(size)
+        assert renderer.last_fin_count > 0 and renderer.last_triangles == 2 * renderer.last_fin_count
+        renderer.show_skin = renderer.show_shells = True
         renderer.show_shells = renderer.show_fins = False
         skin = renderer.render_image(size)
         renderer.show_shells = renderer.show_fins = True

@@ -233,7 +233,8 @@ def test_key_names_reverse_a_keys_class():
 
 def test_view_keys_toggle_the_renderer_flags(app):
     controls, renderer = app.controls, app.renderer
-    for key, flag in (("B", "show_skin"), ("S", "show_shells"), ("F", "show_fins"), ("V", "show_whiskers"), ("D", "dynamics"), ("P", "per_pixel_lighting")):
+    for key, flag in (("B", "show_skin"), ("S", "show_shells"), ("F", "show_fins"), ("V", "show_whiskers"), ("D", "dynamics"), ("P", "per_pixel_lighting"),
+                      ("O", "lod"), ("H", "shadows")):
         before = getattr(renderer, flag)
         assert controls.key(key)
         assert getattr(renderer, flag) is (not before), key

@@ -54,8 +54,14 @@ sub-fins, are clipped away in ``fur.vert`` (``TypeSetTextures.shell_layers``/``f
 about 8 of 16 for FurMak maps) rather than rasterised empty; fins with zero alpha at both
 ends are not selected; the fur colour map is read per vertex and the skin reads all types'
 pores in one fetch. Triangles cost too (llvmpipe sets each up on one thread; culled ones
-pass through the pipeline as well): the bunny's ~13k fins × 8 sub-fin layers × 4 triangles
-make it geometry-bound.
+pass through the pipeline as well), hence ``cull_hidden`` above and the level of detail.
+
+Level of detail (``lod``, on by default; :func:`lod_level`, :func:`lod_plan`): per fur
+type, every 2nd, 4th or 8th layer by the fur's projected length, each drawn layer's alpha
+raised to stand for the ones dropped, blended over the last part of each level; from
+level 1 on each fin is one quad drawn before the type's shells. ``msaa``: a multisampled
+framebuffer, the fur drawn with alpha-to-coverage instead of blending. ``shadows``: the key
+light's shadow map (:mod:`furfit.render._shadow`) on the skin, the fur and a floor.
 
 Conventions shared with the flat patch (``render_patch_gl``): shell l at u = l/S (the
 thesis's loop drew map l at (l + 1)/S; furfit keeps shell 0 on the skin so that the model

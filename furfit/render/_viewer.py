@@ -74,6 +74,7 @@ CONTROLS = (
     ("B / S / F / V", "all", "toggle base (skin), shells, fins, whiskers"),
     ("D", "all", "toggle dynamics (off: the wind alone bends the fur)"),
     ("P", "all", "toggle per-pixel lighting from the normal maps (off: lit per vertex, as the thesis's listing)"),
+    ("O / H", "all", "toggle level of detail (off: every layer), the key light's shadow map"),
     ("arrows", "all", "wind towards the screen's left/right/top/bottom (again: off)"),
     ("Page Up / Page Down", "all", "wind away from / towards the viewer (again: off)"),
     ("G", "all", f"cycle wind strength {', '.join(f'{s:g}' for s in WIND_STRENGTHS)}"),
@@ -299,7 +300,7 @@ _WIND_KEYS = {
     "PAGE_UP": (0.0, 0.0, -1.0),
     "PAGE_DOWN": (0.0, 0.0, 1.0),
 }
-_TOGGLES = {"B": "show_skin", "S": "show_shells", "F": "show_fins", "V": "show_whiskers", "D": "dynamics", "P": "per_pixel_lighting"}
+_TOGGLES = {"B": "show_skin", "S": "show_shells", "F": "show_fins", "V": "show_whiskers", "D": "dynamics", "P": "per_pixel_lighting", "O": "lod", "H": "shadows"}
 _COMB_KEYS = {"I": (0.0, -1.0), "J": (-1.0, 0.0), "K": (0.0, 1.0), "L": (1.0, 0.0)}  # screen (dx, dy)
 _TYPE_KEYS = {f"{prefix}_{k}": k for prefix in ("NUMBER", "NUMPAD") for k in range(4)}
 
