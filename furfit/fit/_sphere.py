@@ -138,6 +138,7 @@ def gl_sphere_target(typeset, view, *, weights=None, fins: bool = True, ctx=None
         ctx, model, [typeset], camera=camera, light=(*(light / np.linalg.norm(light)), 0.0), weights=weights,
         fur_colours=[tuple(float(c) for c in np.asarray(view.fur_colour))], skin_colour=tuple(float(c) for c in np.asarray(view.skin_colour)),
         dynamics=False, per_pixel_lighting=True, background=tuple(float(c) for c in np.asarray(view.background)),
+        lod=False,  # every layer: the fitter's GL targets stay exact (issue 19's LOD is the viewer's)
     )  # fmt: skip
     try:
         renderer.exposure = float(view.exposure)
