@@ -11,18 +11,21 @@ from pathlib import Path
 
 from .._errors import InvalidInput, NoGLContext
 from ._common import add_command, number
-from ._render import parse_size, parse_vector3
+from ._render import add_renderer_options, parse_size, parse_vector3, renderer_options
 
 #: Where the Stanford bunny lives beside the project (never copied into it).
 BUNNY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stanford-bunny" / "bunny.obj"
 SIZES = ((1024, 768), (1280, 960))
-#: The issue's targets for llvmpipe: fps of the creature at 1280x960, share of the floor.
-TARGET_FPS, TARGET_FLOOR_SHARE = 25.0, 0.5
+#: Camera distances (multiples of the framing distance) of the level-of-detail rows.
+LOD_DISTANCES = (1.0, 2.0, 4.0)
+#: Issue 19's targets on llvmpipe at 1280x960: the creature keeps >= 50 % of its fill-rate
+#: floor; the bunny >= 20 fps and >= 60 % of its floor.
+CREATURE_SHARE, BUNNY_FPS, BUNNY_SHARE = 0.5, 20.0, 0.6
 
 
 _CONTROLS = (
     "controls (full table: docs/viewer.md): left drag rotate, right drag zoom, Ctrl+left drag spin, "
-    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; P per-pixel lighting; arrows and "
+    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; P per-pixel lighting; O level of detail; H shadows; arrows and "
     "PgUp/PgDn wind, G strength, Space calm; R reset camera; E edit mode (click selects a vertex, drag combs, "
     "I/J/K/L comb, C uncomb, right drag or +/- length, 0-3 fur type, [ ] brush); W whisker mode (click adds or "
     "removes, right drag or +/- length); Ctrl+S save; Esc leaves a mode, Esc or Q quits."
@@ -66,6 +69,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--vsync", action="store_true", help="cap the frame rate at the display's (default: as fast as it draws)")
     parser.add_argument("--frames", type=number(1, 10_000_000, int), metavar="N", help="close the window after N frames (scripted checks)")
     parser.add_argument("--screenshot", type=Path, metavar="OUT.png", help="write the last frame's window content as PNG")
+    add_renderer_options(parser)
 
 
 def run(args) -> dict:
@@ -92,7 +96,7 @@ def run(args) -> dict:
     model = load_model(args.model)
     typesets = [load_typeset(path) for path in types]
     result = run_viewer(model, typesets, name=args.model.name, save_path=args.save or args.model, size=args.size, vsync=args.vsync,
-                        wind=args.wind, gust=gust_function(args.gust, args.gust_seed), frames=args.frames, screenshot=args.screenshot, hint=hint)  # fmt: skip
+                        wind=args.wind, gust=gust_function(args.gust, args.gust_seed), frames=args.frames, screenshot=args.screenshot, hint=hint, renderer_options=renderer_options(args))  # fmt: skip
     return {"model": str(args.model), "types": [str(path) for path in types], **result}
 
 
@@ -108,6 +112,7 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument("--frames", type=number(2, 1000, int), default=8, help="frames per timed round (default 8)")
     parser.add_argument("--rounds", type=number(1, 20, int), default=3, help="timed rounds per mode; the best is kept (default 3)")
     parser.add_argument("--per-pixel", action="store_true", help="time per-pixel lighting from the normal maps (default: lit per vertex, the viewer's default)")
+    parser.add_argument("--quick", action="store_true", help="only the default rows at 1280x960 (no level-of-detail distances, no MSAA)")
 
 
 def _bench_typesets(paths):
@@ -145,9 +150,21 @@ def _time_frames(ctx, renderer, fbo, frames: int) -> tuple[float, float]:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
+def _bench_configs(quick: bool):
+    """(size, distance, lod, msaa, shadows) of each row: the default (LOD on) at both sizes,
+    then at 1280x960 LOD off beside on at three distances, MSAA 4x with alpha-to-coverage
+    and the shadow map."""
+    big = SIZES[-1]
+    if quick:
+        return [(big, 1.0, True, 0, False), (big, 1.0, False, 0, False)]
+    configs = [(size, 1.0, True, 0, False) for size in SIZES]
+    configs += [(big, distance, lod, 0, False) for distance in LOD_DISTANCES for lod in (False, True) if (distance, lod) != (1.0, True)]
+    return configs + [(big, 1.0, True, 4, False), (big, 1.0, True, 0, True)]
+
+
 def run_bench(args) -> dict:
     from ..render import create_context
-    from ..render._gl_model import ModelRenderer
+    from ..render._gl_model import ModelRenderer, OrbitCamera
     from ._common import progress
 
     ctx = create_context()
@@ -156,11 +173,15 @@ def run_bench(args) -> dict:
         raise InvalidInput("--types must all have the same number of shells")
     rows = []
     models = list(_bench_models(args.bunny))
-    bar = progress(total=len(models) * len(SIZES), desc="viewer bench")
+    configs = _bench_configs(args.quick)
+    bar = progress(total=len(models) * len(configs), desc="viewer bench")
     for name, model in models:
         renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2), per_pixel_lighting=args.per_pixel)
+        framing = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius)
         try:
-            for width, height in SIZES:
+            for (width, height), distance, lod, msaa, shadows in configs:
+                renderer.lod, renderer.msaa, renderer.shadows = lod, msaa, shadows
+                renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, distance=3.2 * distance)
                 fbo = renderer.framebuffer((width, height))
                 best = {False: (math.inf, math.inf), True: (math.inf, math.inf)}
                 fins = 0
@@ -177,6 +198,15 @@ def run_bench(args) -> dict:
                 rows.append({
                     "model": name,
                     "size": f"{width}x{height}",
+                    "lod": "on" if lod else "off",
+                    "msaa": msaa,
+                    "shadows": "on" if shadows else "off",
+                    "animation": "none",
+                    "fps": fps,
+                    "floor_fps": floor_fps,
+                    "share": fps / floor_fps,
+                    "distance": distance,
+                    "lod_levels": [round(level, 2) for level in renderer.last_lod[: len(typesets)]],
                     "faces": int(renderer.geometry.face_count),
                     "shells": renderer.shell_count,
                     "layers_drawn": [t.layers for t in renderer.textures],
@@ -185,9 +215,6 @@ def run_bench(args) -> dict:
                     "types": len(typesets),
                     "fins": int(fins),
                     "dynamics": renderer.dynamics,
-                    "fps": fps,
-                    "floor_fps": floor_fps,
-                    "floor_share": fps / floor_fps,
                     "cpu_ms_per_frame": 1000.0 * best[False][1] / args.frames,
                     "floor_cpu_ms_per_frame": 1000.0 * best[True][1] / args.frames,
                 })  # fmt: skip
@@ -195,7 +222,8 @@ def run_bench(args) -> dict:
         finally:
             renderer.release()
     bar.close()
-    creature = next((r for r in rows if r["model"] == "demo creature" and r["size"] == "1280x960"), None)
+    default = {(r["model"], r["size"]): r for r in rows if r["lod"] == "on" and r["msaa"] == 0 and r["distance"] == 1.0 and r["shadows"] == "off"}
+    creature, bunny = default.get(("demo creature", "1280x960")), default.get(("stanford bunny", "1280x960"))
     return {
         "renderer": ctx.info["GL_RENDERER"],
         "cpu_count": os.cpu_count(),
@@ -203,6 +231,9 @@ def run_bench(args) -> dict:
         "frames_per_round": args.frames,
         "rounds": args.rounds,
         "rows": rows,
-        "target": {"creature_1280x960_fps": TARGET_FPS, "floor_share": TARGET_FLOOR_SHARE},
-        "target_met": None if creature is None else bool(creature["fps"] >= TARGET_FPS and creature["floor_share"] >= TARGET_FLOOR_SHARE),
+        "target": {"creature_1280x960_share": CREATURE_SHARE, "bunny_1280x960_fps": BUNNY_FPS, "bunny_1280x960_share": BUNNY_SHARE},
+        "target_met": {
+            "creature": None if creature is None else bool(creature["share"] >= CREATURE_SHARE),
+            "bunny": None if bunny is None else bool(bunny["fps"] >= BUNNY_FPS and bunny["share"] >= BUNNY_SHARE),
+        },
     }

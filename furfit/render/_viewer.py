@@ -74,6 +74,7 @@ CONTROLS = (
     ("B / S / F / V", "all", "toggle base (skin), shells, fins, whiskers"),
     ("D", "all", "toggle dynamics (off: the wind alone bends the fur)"),
     ("P", "all", "toggle per-pixel lighting from the normal maps (off: lit per vertex, as the thesis's listing)"),
+    ("O / H", "all", "toggle level of detail (off: every layer), the key light's shadow map"),
     ("arrows", "all", "wind towards the screen's left/right/top/bottom (again: off)"),
     ("Page Up / Page Down", "all", "wind away from / towards the viewer (again: off)"),
     ("G", "all", f"cycle wind strength {', '.join(f'{s:g}' for s in WIND_STRENGTHS)}"),
@@ -299,7 +300,7 @@ _WIND_KEYS = {
     "PAGE_UP": (0.0, 0.0, -1.0),
     "PAGE_DOWN": (0.0, 0.0, 1.0),
 }
-_TOGGLES = {"B": "show_skin", "S": "show_shells", "F": "show_fins", "V": "show_whiskers", "D": "dynamics", "P": "per_pixel_lighting"}
+_TOGGLES = {"B": "show_skin", "S": "show_shells", "F": "show_fins", "V": "show_whiskers", "D": "dynamics", "P": "per_pixel_lighting", "O": "lod", "H": "shadows"}
 _COMB_KEYS = {"I": (0.0, -1.0), "J": (-1.0, 0.0), "K": (0.0, 1.0), "L": (1.0, 0.0)}  # screen (dx, dy)
 _TYPE_KEYS = {f"{prefix}_{k}": k for prefix in ("NUMBER", "NUMPAD") for k in range(4)}
 
@@ -659,10 +660,11 @@ class ViewerApp:
     :class:`MarkerOverlay`, drawn into any framebuffer (the window's, or an offscreen one in
     tests). ``frame(dt)`` once per frame, then ``draw(fbo, size)``."""
 
-    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, gust=None, pick_radius: float | None = None):
+    def __init__(self, ctx, model, typesets: Sequence, *, save_path: Path | None = None, wind=None, gust=None, pick_radius: float | None = None,
+                 renderer_options: dict | None = None):  # fmt: skip
         from ._gl_model import ModelRenderer
 
-        self.renderer = ModelRenderer(ctx, model, typesets)
+        self.renderer = ModelRenderer(ctx, model, typesets, **(renderer_options or {}))
         self.renderer.gust = gust
         self.controls = ViewerControls(self.renderer, model, save_path=save_path, type_count=len(self.renderer.textures), pick_radius=pick_radius)
         if wind is not None:
@@ -713,7 +715,7 @@ class ViewerApp:
 # --- the window --------------------------------------------------------------------------
 
 
-def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None, visible: bool = True):
+def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | None = None, visible: bool = True, samples: int = 0):
     """A moderngl-window (pyglet) window with a GL 3.3 context, or :class:`NoGLContext`
     saying why not and, as its hint, what to run instead."""
     problem = display_problem()
@@ -724,7 +726,7 @@ def open_window(*, title: str, size: tuple[int, int], vsync: bool, hint: str | N
         import moderngl_window
         from moderngl_window.context.pyglet import Window
 
-        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=0, cursor=True,
+        window = Window(title=title, size=size, resizable=True, vsync=vsync, gl_version=(3, 3), aspect_ratio=None, samples=samples, cursor=True,
                         visible=visible)  # fmt: skip
         moderngl_window.activate_context(window=window)
     except Exception as error:  # pyglet's NoSuchDisplayException, context errors, ...
@@ -765,15 +767,18 @@ def _connect(window, app: ViewerApp) -> None:
 
 def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | None = None, size=(1024, 768),
                vsync: bool = False, wind=None, gust=None, frames: int | None = None, screenshot: Path | None = None,
-               hint: str | None = None) -> dict:  # fmt: skip
+               hint: str | None = None, renderer_options: dict | None = None) -> dict:  # fmt: skip
     """Open the window and run until it is closed (or for ``frames`` frames); returns a
     summary. ``gust``: seconds -> (3,) wind added to the steady one (``gust_wind``).
     ``screenshot``: write the last frame's window content as PNG. Raises
-    :class:`NoGLContext` (with ``hint``) when no window can be opened."""
-    window = open_window(title=f"furfit view {name}", size=tuple(size), vsync=vsync, hint=hint)
+    :class:`NoGLContext` (with ``hint``) when no window can be opened. ``renderer_options``:
+    ``ModelRenderer`` keywords (``lod``, ``msaa`` — the window is opened with that many
+    samples — ``banks_shadow``, ``shadows``)."""
+    options = dict(renderer_options or {})
+    window = open_window(title=f"furfit view {name}", size=tuple(size), vsync=vsync, hint=hint, samples=options.get("msaa", 0))
     app = None
     try:
-        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind, gust=gust)
+        app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind, gust=gust, renderer_options=options)
         _connect(window, app)
         renderer_name = window.ctx.info["GL_RENDERER"]
         start = last = time.perf_counter()
