@@ -143,7 +143,7 @@ def test_a_failed_start_does_not_poison_the_batch(fits):
     problem = result.problem
     compiled = _problem.compiled_steps(problem)
     x0 = np.stack([result.x, np.full_like(result.x, np.nan)])[None]
-    fit = _refine.refine_rounds(problem, compiled, _fit.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], False, lambda r: None)
+    fit = _refine.refine_rounds(problem, compiled, _fit.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], False, lambda stage, done, total: None)
     assert np.isfinite(fit["losses"][0, 0]) and not np.isfinite(fit["losses"][0, 1])
 
 
