@@ -14,7 +14,7 @@ from ._space import BOUNDS
 
 #: Factor on the Gauss–Newton standard deviations, measured on ``furfit bench fit`` so that
 #: about 70 % of the targets' errors lie within one sd (docs/fitting.md, "Uncertainty").
-SD_CALIBRATION = 1.0
+SD_CALIBRATION = 4.0
 #: Forward-difference step on the solver's unconstrained variables.
 STEP = 1e-2
 
