@@ -140,7 +140,7 @@ def cluster(tmp_path_factory):
     previous = os.environ.get("FURFIT_JAX_CACHE")
     os.environ["FURFIT_JAX_CACHE"] = str(tmp_path_factory.mktemp("jax-cache"))  # the worker processes inherit it
     try:
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40) as local:
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40) as local:
             with Client(local, set_as_default=False) as client:
                 yield client
     finally:
@@ -218,7 +218,7 @@ def test_batch_on_two_workers_survives_a_corrupt_photo_and_a_killed_worker(clust
     assert (summary.fitted, summary.skipped, summary.failed) == (4, 0, 1)
     rows = {row["name"]: row for row in _batch.read_table(out)}
     assert set(rows) == {"corrupt", *GOOD}
-    assert rows["corrupt"]["status"] == _batch.FAILED and "not a readable image" in rows["corrupt"]["error"]
+    assert rows["corrupt"]["status"] == _batch.FAILED and "not an image" in rows["corrupt"]["error"]
     killed_name = next(name for name in rows if f"fit-{name}-" in killer.killed["task"])
     assert rows[killed_name]["status"] == _batch.FITTED and rows[killed_name]["worker"] != killer.killed["worker"]  # fitted again elsewhere
     # Nothing half-written: each photo's folder complete, no staging folder left.
@@ -283,6 +283,6 @@ def test_cli_batch_of_one_bad_photo_is_one_line_exit_2_with_its_row(cluster, pho
     line, exit code 2, and its error row in the table."""
     address = cluster.scheduler_info()["address"]
     code, _, err = _run(["batch", str(photos / "corrupt.png"), "--scheduler", address, "--json", "-o", str(tmp_path / "out")], capsys)
-    assert code == 2 and len(_shown(err)) == 1 and "not a readable image" in err
+    assert code == 2 and len(_shown(err)) == 1 and "not an image" in err
     (row,) = _batch.read_table(tmp_path / "out")
     assert row["name"] == "corrupt" and row["status"] == _batch.FAILED

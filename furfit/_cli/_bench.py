@@ -13,6 +13,7 @@ BENCHES = (
     ("soft", "furfit._cli._soft"),
     ("fit", "furfit._cli._fit"),
     ("batch", "furfit._cli._batch"),
+    ("photos", "furfit._cli._judge"),
     ("viewer", "furfit._cli._view"),
 )
 

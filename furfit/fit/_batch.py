@@ -9,13 +9,14 @@ the table), which is what makes a batch resumable: a photo whose folder is compl
 whose hash and options match is skipped on the next run (unless ``redo``).
 
 The results table ``OUTPUT/results.csv`` and ``OUTPUT/results.jsonl`` (the same rows,
-one JSON object a line) is rewritten whole and atomically as rows arrive (at most every
-few seconds) and when the batch ends, however it ends: it is always a complete
-snapshot. Rows of earlier runs for photos this run does not touch are kept.
+one JSON object a line; a skipped photo keeps the row of its earlier fit) is rewritten
+whole and atomically as rows arrive (at most every few seconds) and when the batch ends,
+however it ends: it is always a complete snapshot. Rows of earlier runs for photos this
+run does not touch are kept.
 
 Failures: a photo that cannot be read or fitted gets a row with its error and the batch
 goes on; a worker that dies mid-photo (killed, out of memory) leaves at most a hidden
-``.NAME.*.part`` folder, removed by the next batch, and Dask gives the task to another
+``.NAME.*.part`` folder, removed when a local batch ends or by the next batch, and Dask gives the task to another
 worker (``distributed.scheduler.allowed-failures`` deaths, then the photo gets an error
 row).
 
@@ -361,7 +362,7 @@ def connect(scheduler=None, *, workers: int | None = None):
     count = workers or 1
     import logging
 
-    with LocalCluster(n_workers=count, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+    with LocalCluster(n_workers=count, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR) as cluster:
         with Client(cluster, set_as_default=False) as client:
             yield client
 
@@ -414,10 +415,12 @@ def fit_batch(
         worker_count = len(client.scheduler_info().get("workers", {}))
         futures = {client.submit(fit_photo_job, job, key=f"fit-{job.name}-{uuid.uuid4().hex[:8]}"): job for job in jobs}
         try:
-            for future in as_completed(futures):
+            for future in as_completed(futures, loop=client.loop):
                 job = futures[future]
                 row = _row_of(future, job)
-                done[job.name] = rows[job.name] = row
+                done[job.name] = row
+                # A skipped photo's row in the table stays the row of the fit in its folder.
+                rows[job.name] = {**row, "status": FITTED} if row["status"] == SKIPPED else row
                 counts[row["status"]] += 1
                 counts["done"] += 1
                 elapsed = time.perf_counter() - t0
