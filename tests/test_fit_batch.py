@@ -3,9 +3,9 @@ input, and one batch on a LocalCluster of two single-threaded worker processes w
 corrupt photo and a worker killed mid-photo, its table checked against single
 ``fit_photo`` calls with the same key.
 
-The fits use the tiny generator and options of tests/test_fit_photo.py (the reference
-fits in this process share its compilation); the workers compile once each, through a
-persistent compilation cache in a temporary folder that the restarted worker loads."""
+The fits use the tiny generator and options of tests/test_fit_photo.py; the workers
+compile once each, through a persistent compilation cache (a temporary folder unless
+``FURFIT_JAX_CACHE`` names one) that the restarted worker loads."""
 
 from __future__ import annotations
 
@@ -134,11 +134,13 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch):
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """Two single-threaded worker processes (with nannies, which restart a killed one),
-    sharing a persistent compilation cache in a temporary folder."""
+    sharing a persistent compilation cache (``FURFIT_JAX_CACHE``, else a temporary
+    folder)."""
     from distributed import Client, LocalCluster
 
     previous = os.environ.get("FURFIT_JAX_CACHE")
-    os.environ["FURFIT_JAX_CACHE"] = str(tmp_path_factory.mktemp("jax-cache"))  # the worker processes inherit it
+    if previous in (None, ""):  # a cache the caller names is used as is (e.g. a warm one)
+        os.environ["FURFIT_JAX_CACHE"] = str(tmp_path_factory.mktemp("jax-cache"))  # the worker processes inherit it
     try:
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40) as local:
             with Client(local, set_as_default=False) as client:
@@ -201,12 +203,8 @@ class _Killer:
             time.sleep(self.every)
 
 
+@pytest.mark.slow  # each worker compiles the tiny fit (minutes on two shared cores), the restarted one again
 def test_batch_on_two_workers_survives_a_corrupt_photo_and_a_killed_worker(cluster, photos, tmp_path):
-    import jax
-
-    from furfit._images import load_image
-    from furfit.fit import _photo
-
     from test_fit_photo import TINY, TINY_SETTINGS
 
     out = tmp_path / "out"
@@ -232,18 +230,30 @@ def test_batch_on_two_workers_survives_a_corrupt_photo_and_a_killed_worker(clust
             compiles[row["worker"]] = compiles.get(row["worker"], 0) + bool(row["compiled"])
     assert all(count <= 1 for count in compiles.values()), compiles
 
-    # The table holds what single fit_photo calls with the same key give.
+    # The table holds what single fit_photo calls with the same key give (run on a
+    # worker, whose compilation they share, in its fitter thread, where its GL context is).
+    def single_fit(path, seed, settings, options):
+        def fit():
+            import jax
+
+            from furfit._images import load_image
+            from furfit.fit import _photo
+
+            result = _photo.fit_photo(load_image(path, min_size=16), key=jax.random.key(seed), settings=settings, **options)
+            return {"values": {name: float(result.values[name]) for name in result.free}, "loss": result.loss, "result": result.result}
+
+        return _batch._fitter_thread().submit(fit).result()
+
     with open(out / _batch.TABLE_CSV, newline="") as handle:
         table = {row["name"]: row for row in csv.DictReader(handle)}
     for name in GOOD:
-        image = load_image(photos / f"{name}.png", min_size=16)
-        reference = _photo.fit_photo(image, key=jax.random.key(5), settings=TINY_SETTINGS, **TINY)
-        for parameter in reference.free:
-            assert float(table[name][parameter]) == pytest.approx(reference.values[parameter], rel=1e-4, abs=1e-5), (name, parameter)
-        assert float(table[name]["loss"]) == pytest.approx(reference.loss, rel=1e-3)
-        assert table[name]["result"] == reference.result
+        reference = cluster.submit(single_fit, str(photos / f"{name}.png"), 5, TINY_SETTINGS, TINY, pure=False).result()
+        for parameter, value in reference["values"].items():
+            assert float(table[name][parameter]) == pytest.approx(value, rel=1e-4, abs=1e-5), (name, parameter)
+        assert float(table[name]["loss"]) == pytest.approx(reference["loss"], rel=1e-3)
+        assert table[name]["result"] == reference["result"]
         assert table[name]["hash"] == _batch.photo_hash(photos / f"{name}.png")
-        assert json.loads((out / name / "fitted.json").read_text())["density"] == pytest.approx(reference.values["density"], rel=1e-4, abs=1e-5)
+        assert json.loads((out / name / "fitted.json").read_text())["density"] == pytest.approx(reference["values"]["density"], rel=1e-4, abs=1e-5)
 
     # Resumed: complete results with matching hashes are skipped, the bad photo retried.
     stamps = {name: (out / name / "fitted.json").stat().st_mtime_ns for name in GOOD}
