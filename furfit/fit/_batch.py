@@ -23,8 +23,9 @@ row).
 Workers: every worker runs its fits one at a time in one thread of its own (the fitter
 thread), which keeps JAX's compiled functions (cached per process, so a worker compiles
 a fit size once, not once per photo) and the GL context (current in one thread only).
-A worker process enables JAX's persistent compilation cache as ``furfit fit`` does, so a
-restarted or new worker loads the compiled fit instead of compiling it again. Photos are
+A worker process enables JAX's persistent compilation cache as ``furfit fit`` does, for
+a restarted or new worker to load the compiled fit (docs/fitting.md says how far that
+works today). Photos are
 read by the workers: on a cluster of several machines, photo and output paths must be on
 a file system all of them see.
 """
