@@ -25,9 +25,8 @@ thread), which keeps JAX's compiled functions (cached per process, so a worker c
 a fit size once, not once per photo) and the GL context (current in one thread only).
 A worker process enables JAX's persistent compilation cache as ``furfit fit`` does, for
 a restarted or new worker to load the compiled fit (docs/fitting.md says how far that
-works today). Photos are
-read by the workers: on a cluster of several machines, photo and output paths must be on
-a file system all of them see.
+works today). Photos are read by the workers: on a cluster of several machines, photo
+and output paths must be on a file system all of them see.
 """
 
 from __future__ import annotations
