@@ -439,3 +439,156 @@ def test_maps_beyond_the_typeset_texels_limit_are_refused_before_any_work(monkey
     monkeypatch.setenv("FURFIT_MAX_TYPESET_TEXELS", str(6 * 64 * 64 - 1))
     with pytest.raises(ResourceLimit, match="6 shells of 64x64"):
         generate_typeset(0, FURRY, settings=SMALL)
+
+
+# ---- the coat (beyond the thesis) -------------------------------------------------------
+
+import dataclasses as _dataclasses  # noqa: E402
+import hashlib  # noqa: E402
+import json  # noqa: E402
+
+from furfit import InvalidInput  # noqa: E402
+from furfit.model import PRESETS, Coat  # noqa: E402
+from furfit.model._params import hair_colour  # noqa: E402
+from furfit.model._typeset import _settings_from_json, load_typeset, save_typeset  # noqa: E402
+
+#: SHA-256 (first 24 hex digits) of the four maps and the manifest (less furfit_version)
+#: of SMALL type sets at seed 3, recorded with the generator of commit c88dc09, before
+#: coats existed: a thesis type set must keep these bytes.
+THESIS_DIGESTS = {
+    "rabbit": "b7a3cf218dd0ee1e3e84b74d",
+    "border-collie": "97c60970b516841bffdd9675",
+    "chinchilla": "0d8eee73538a9381ce262252",
+    "synthetic": "6dc78a62dcd969ab91ec52da",
+    "forearm": "15458a16929f44422f839b29",
+    "rabbit-thin": "4b11204ec08c82acb9472030",
+    "rabbit-clumped": "5897e0465744ab7c992c521e",
+    "forearm-unfilled": "4dd372a9b57fd35f48213c77",
+}
+COAT = Coat(
+    length_mean=0.6, length_spread=0.35, undercoat_density=1.0, undercoat_hairs=400, undercoat_thickness=0.45, undercoat_length=0.5,
+    root_colour=(0.5, 0.35, 0.25), tip_colour=(0.9, 0.8, 0.6), band_colour=(0.3, 0.2, 0.1), band_width=0.3, brightness_spread=0.3,
+)  # fmt: skip
+COATED = _dataclasses.replace(SMALL, coat=COAT)
+
+
+def _digest(typeset) -> str:
+    digest = hashlib.sha256()
+    for name in ("shells", "normals", "fin", "fin_normals"):
+        digest.update(np.ascontiguousarray(getattr(typeset, name)).tobytes())
+    manifest = {key: value for key, value in typeset.manifest.items() if key != "furfit_version"}
+    digest.update(json.dumps(manifest, sort_keys=True).encode())
+    return digest.hexdigest()[:24]
+
+
+@pytest.mark.parametrize("name", list(THESIS_DIGESTS))
+def test_thesis_type_sets_keep_their_bytes_from_before_coats(name):
+    preset_name, _, variant = name.partition("-") if name != "border-collie" else (name, "", "")
+    settings = {"": SMALL, "thin": _dataclasses.replace(SMALL, thin_hairs=True), "clumped": _dataclasses.replace(SMALL, clumping=0.5),
+                "unfilled": _dataclasses.replace(SMALL, fill=False)}[variant]  # fmt: skip
+    typeset = generate_typeset(3, PRESETS[preset_name], settings=settings)
+    assert _digest(typeset) == THESIS_DIGESTS[name]
+    assert typeset.manifest["version"] == 1 and typeset.colours is None and "coat" not in typeset.manifest["settings"]
+
+
+@pytest.fixture(scope="module")
+def coated():
+    return generate_typeset(3, FURRY, settings=COATED)
+
+
+def test_a_coat_type_set_is_version_2_with_colour_layers_and_round_trips(coated, tmp_path):
+    assert coated.manifest["version"] == 2 and coated.manifest["settings"]["coat"]["undercoat_hairs"] == 400
+    assert coated.colours.shape == coated.shells.shape and coated.fin_colours.shape == coated.fin.shape
+    save_typeset(coated, tmp_path / "coat.fts")
+    loaded = load_typeset(tmp_path / "coat.fts")
+    for name in ("shells", "normals", "fin", "fin_normals", "colours", "fin_colours"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(coated, name))
+    assert loaded.settings == COATED and loaded.settings.coat == COAT
+
+
+def test_coat_lengths_fill_the_whole_stack_where_the_thesis_fills_half(coated):
+    thesis = generate_typeset(3, FURRY, settings=SMALL)
+    hair_per_shell = lambda t: (t.shells[1:, ..., 2] > 0).mean(axis=(1, 2))  # noqa: E731 - shell 0 is covered by skin_cover
+    assert hair_per_shell(thesis)[-2:].max() == 0.0  # U[0, 0.5]: the shells above half the stack empty
+    assert hair_per_shell(coated)[-1] > 0.0  # lengths up to 0.95 reach the top shell
+
+
+def test_undercoat_fills_the_low_shells_beneath_the_guard_hairs(coated):
+    no_under = generate_typeset(3, FURRY, settings=_dataclasses.replace(SMALL, coat=_dataclasses.replace(COAT, undercoat_density=0.0)))
+    low = slice(1, 3)  # above shell 0 (skin cover), below the undercoat's tips
+    assert (coated.shells[low, ..., 2] > 0).mean() > (no_under.shells[low, ..., 2] > 0).mean() + 0.05
+    # A guard hair owns every texel it covers: where the guard hairs alone have hair, the
+    # colours are the same with or without the undercoat.
+    guard = no_under.shells[low, ..., 2] > 0
+    np.testing.assert_array_equal(coated.colours[low][guard], no_under.colours[low][guard])
+    assert np.all(coated.shells[0, ..., 2] == 255)  # skin_cover 1: no bare skin
+
+
+def test_colour_layers_follow_root_to_tip_with_the_band_and_the_brightness():
+    coat = Coat(length_mean=0.5, length_spread=0.0, root_colour=(0.2, 0.2, 0.2), tip_colour=(1.0, 1.0, 1.0), band_colour=(1.0, 0.0, 0.0),
+                band_position=0.5, band_width=0.0, brightness_spread=0.0, skin_cover=1.0)  # fmt: skip
+    typeset = generate_typeset(3, FurParams(0.5, 0.9, 0.0), settings=_dataclasses.replace(SMALL, coat=coat))
+    # Straight hairs of length 0.5 over 6 shells: shell l at relative height (l/6)/0.5.
+    for level in range(3):
+        expected = np.floor((0.2 + 0.8 * (level / 6) / 0.5) * 255.0)
+        hair = typeset.shells[level, ..., 2] > 0
+        np.testing.assert_allclose(typeset.colours[level][hair].astype(float), expected, atol=1.0)
+    assert np.all(typeset.shells[0, ..., 2] == 255)  # skin_cover 1: the bottom layer is opaque
+    # The band, by hand: at its centre the band colour, half a width away none of it.
+    rgb = np.asarray(hair_colour(_dataclasses.replace(coat, band_width=0.2), jnp.array([0.5, 0.6, 0.7]), jnp.ones(3)))
+    np.testing.assert_allclose(rgb[0], [1.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(rgb[2], [0.76, 0.76, 0.76], atol=1e-6)
+    dimmer = np.asarray(hair_colour(coat, jnp.array(0.0), jnp.array(0.6)))
+    np.testing.assert_allclose(dimmer, [0.12, 0.12, 0.12], atol=1e-6)
+
+
+def test_hair_colour_under_jit_vmap_and_against_finite_differences():
+    coat = _dataclasses.replace(COAT, band_position=0.5)
+    r = jnp.linspace(0.05, 0.95, 7)
+    np.testing.assert_allclose(jax.jit(hair_colour)(coat, r, jnp.ones(7)), hair_colour(coat, r, jnp.ones(7)), atol=1e-7)
+    np.testing.assert_allclose(jax.vmap(lambda x: hair_colour(coat, x, 1.0))(r), hair_colour(coat, r, jnp.ones(7)), atol=1e-7)
+
+    def total(position, width, root):
+        c = Coat(band_position=position, band_width=width, root_colour=root, tip_colour=COAT.tip_colour, band_colour=COAT.band_colour)
+        return jnp.sum(hair_colour(c, r, jnp.ones(7)) * jnp.arange(1.0, 4.0))
+
+    args = (jnp.float32(0.5), jnp.float32(0.3), jnp.asarray(COAT.root_colour, jnp.float32))
+    grads = jax.grad(total, argnums=(0, 1, 2))(*args)
+    eps = 1e-3
+    for index, grad in enumerate(grads):
+        for k in range(np.size(grad)):
+            step = [np.zeros_like(np.asarray(a)) for a in args]
+            step[index].flat[k] = eps
+            plus = total(*(a + s for a, s in zip(args, step)))
+            minus = total(*(a - s for a, s in zip(args, step)))
+            np.testing.assert_allclose(np.ravel(grad)[k], (plus - minus) / (2 * eps), rtol=2e-2, atol=2e-3)
+
+
+@pytest.mark.parametrize(
+    ("fields", "named"),
+    [
+        ({"length_mean": 1.5}, "length_mean"),
+        ({"length_mean": 0.0, "length_spread": 0.0}, "length_mean"),
+        ({"length_mean": 0.7, "length_spread": 0.5}, "length_spread"),
+        ({"undercoat_length": 0.8}, "undercoat_length"),
+        ({"undercoat_density": 0.5}, "undercoat_hairs"),
+        ({"undercoat_hairs": -1}, "undercoat_hairs"),
+        ({"root_colour": (0.5, 1.2, 0.1)}, "root_colour g"),
+        ({"tip_colour": (0.5, 0.5)}, "tip_colour"),
+        ({"band_width": float("nan")}, "band_width"),
+        ({"skin_cover": -0.1}, "skin_cover"),
+        ({"brightness_spread": 2.0}, "brightness_spread"),
+    ],
+)
+def test_coat_values_are_range_checked_with_one_line_errors(fields, named):
+    with pytest.raises(InvalidInput, match=named) as error:
+        Coat(**fields)
+    assert "\n" not in str(error.value)
+
+
+def test_a_coat_in_settings_is_hashable_and_survives_json():
+    settings = _dataclasses.replace(SMALL, coat=Coat(root_colour=jnp.array([0.1, 0.2, 0.3])))
+    assert hash(settings) == hash(_dataclasses.replace(SMALL, coat=Coat(root_colour=(0.1, 0.2, 0.3))))
+    assert _settings_from_json(json.loads(json.dumps(settings.as_dict()))) == settings
+    with pytest.raises(InvalidInput, match="unknown coat fields"):
+        GeneratorSettings(coat={"fur": 1})

@@ -110,7 +110,7 @@ def test_bytes_do_not_depend_on_the_path(typeset, tmp_path):
         (lambda p: p.write_bytes(b"not a zip at all"), CorruptFile, "not a readable .fts zip"),
         (lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2]), CorruptFile, "not a readable .fts zip"),
         (lambda p: p.write_bytes(p.read_bytes()[:-30]), CorruptFile, "not a readable .fts zip"),
-        (lambda p: with_manifest(p, version=2), UnsupportedVersion, "format version 2 is not supported"),
+        (lambda p: with_manifest(p, version=3), UnsupportedVersion, "format version 3 is not supported"),
         (lambda p: with_manifest(p, format="something-else"), CorruptFile, "does not describe"),
         (lambda p: with_manifest(p, hairs_placed=10**6), CorruptFile, "inconsistent hair counts"),
         (lambda p: with_manifest(p, weight=3.0), CorruptFile, "'weight'"),

@@ -42,7 +42,46 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--no-fill", action="store_true", help="skip the 'complete' fill of empty texels (the thesis's fast texturing)")
     parser.add_argument("--thin-hairs", action="store_true", help="keep sub-texel hairs (antialiased) instead of truncating radii (beyond the thesis)")
     parser.add_argument("--clumping", type=number(0.0, 1.0), default=0.0, metavar="K", help="gather hairs around guide paths, 0..1 (beyond the thesis; default 0)")
+    coat = parser.add_argument_group("coat (beyond the thesis; any of these makes a version-2 type set with colour layers)")
+    for flag, metavar, text in COAT_FLAGS:
+        coat.add_argument(f"--{flag}", metavar=metavar, default=None, type=str if metavar == "R,G,B" else float, help=text)
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.fts", help="the type set file to write")
+
+
+#: ``furfit generate``'s coat flags: (flag, metavar, help); flag ``a-b`` sets Coat.a_b.
+COAT_FLAGS = (
+    ("length-mean", "L", "mean hair length, fraction of the stack (thesis 0.25)"),
+    ("length-spread", "S", "hair lengths U[mean - S, mean + S] (thesis 0.25)"),
+    ("undercoat-density", "D", "undercoat: share of 2 x --max-hairs fine short hairs beneath the guard hairs (default 0)"),
+    ("undercoat-length", "L", "undercoat hair length, fraction of the stack, <= 0.5 (default 0.25)"),
+    ("undercoat-thickness", "T", "undercoat hair thickness in [0, 1] (default 0.25)"),
+    ("root-colour", "R,G,B", "hair colour at the root, each in [0, 1] (default 0.35,0.25,0.2)"),
+    ("tip-colour", "R,G,B", "hair colour at the tip (default 0.85,0.7,0.55)"),
+    ("band-colour", "R,G,B", "agouti band colour (default 0.95,0.85,0.6)"),
+    ("band-position", "P", "band centre, relative height along the hair (default 0.75)"),
+    ("band-width", "W", "band width, relative height (default 0: no band)"),
+    ("brightness-spread", "B", "per-hair brightness 1 - B*U (default 0)"),
+    ("skin-cover", "C", "opacity of the bottom layer where no hair covers the skin (default 1: no bare skin)"),
+)
+
+
+def _coat(args):
+    """The :class:`~furfit.model.Coat` of the coat flags, or None if none is given."""
+    from ..model._params import Coat
+
+    given = {flag.replace("-", "_"): getattr(args, flag.replace("-", "_"), None) for flag, _, _ in COAT_FLAGS}
+    given = {name: value for name, value in given.items() if value is not None}
+    if not given:
+        return None
+    for name in Coat.COLOURS:
+        if name in given:
+            try:
+                given[name] = tuple(float(part) for part in given[name].split(","))
+            except ValueError:
+                raise InvalidInput(f"--{name.replace('_', '-')} must be three numbers R,G,B, got {given[name]!r}") from None
+    if given.get("undercoat_density", 0.0) > 0.0:
+        given["undercoat_hairs"] = 2 * args.max_hairs
+    return Coat(**given)
 
 
 def _add_size_arguments(parser) -> None:
@@ -94,6 +133,7 @@ def run(args) -> dict:
         fill=not args.no_fill,
         thin_hairs=args.thin_hairs,
         clumping=args.clumping,
+        coat=_coat(args),
     )
     _check_output(args.output)  # before the work, so that bad paths cost nothing
 

@@ -6,6 +6,7 @@ Public names are re-exported here from the private modules.
 from ._bend import THESIS_BEND, BendCoefficients, bend_offset, local_bend
 from ._params import (
     PRESETS,
+    Coat,
     FurParams,
     GeneratorSettings,
     Hairs,

@@ -14,6 +14,13 @@ Pipeline (equation numbers from EQUATIONS.md):
    texturing: each empty texel takes the variance, dominance and normal of its nearest
    hair texel (exact toroidal Euclidean distance transform, linear time).
 
+With ``settings.coat`` (beyond the thesis, :class:`~furfit.model.Coat`) the guard hairs'
+lengths come from the coat, an undercoat population is rasterised beneath them (a guard
+hair owns every texel it covers; undercoat hairs own the rest they cover; no collision
+rejection among them), every level gets a colour layer (each texel the colour of its
+owning hair at that height, filled like the variance) and shell 0's alpha is raised by
+``skin_cover``. Without a coat nothing here changes: the same bytes as before coats.
+
 Quantisation (thesis default, ``thin_hairs=False``): as fig. 4.4 stores ``int`` shell
 positions and radii, a hair's centre on a shell is the lattice point
 ``floor(root) + trunc(offset)`` and its radius ``floor(R(h)·t·max_radius)`` (eq. 3.6);
@@ -48,8 +55,20 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from .._errors import check_limit
-from ._params import FurParams, GeneratorSettings, dominance, sample_hairs, shell_heights, shellify
-from ._typeset import CHANNELS, FORMAT, VERSION, TypeSet, layer_names
+from ._params import (
+    FurParams,
+    GeneratorSettings,
+    dominance,
+    hair_brightness,
+    hair_colour,
+    sample_hairs,
+    sample_undercoat,
+    shell_heights,
+    shellify,
+    undercoat_colour,
+    undercoat_count,
+)
+from ._typeset import CHANNELS, COAT_CHANNELS, FORMAT, THESIS_VERSION, VERSION, TypeSet, layer_names
 
 PLACEMENT_SEMANTICS = "batched-greedy-1"
 
@@ -98,7 +117,7 @@ def _jax_settings(settings: GeneratorSettings) -> GeneratorSettings:
     ``thin_hairs`` do not cause a recompile. The JAX draw's variance is table 4.1's
     uniform itself (range [0, 1]); :func:`hair_variance` scales it to the settings' range
     in numpy, so a fit that varies the range does not recompile either."""
-    return dataclasses.replace(settings, fill=True, thin_hairs=False, variance_range=(0.0, 1.0))
+    return dataclasses.replace(settings.thesis, fill=True, thin_hairs=False, variance_range=(0.0, 1.0))
 
 
 def hair_variance(uniform: np.ndarray, variance_range: tuple[float, float]) -> np.ndarray:
@@ -116,8 +135,19 @@ class _Kernels:
         self.attempts = settings.retries + 1
 
         @jax.jit
-        def draw(key, density, thickness, curliness):
-            return sample_hairs(key, FurParams(density, thickness, curliness), settings=settings, attempts=self.attempts)
+        def draw(key, density, thickness, curliness, coat):
+            return sample_hairs(key, FurParams(density, thickness, curliness), settings=settings, attempts=self.attempts, coat=coat)
+
+        @jax.jit
+        def draw_coat(key, density, thickness, curliness, coat):
+            """Guard-hair brightness (max_hairs,), undercoat hairs with a leading axis of
+            one (so that ``paths`` indexes them like attempt 0) and their brightness."""
+            under = sample_undercoat(key, FurParams(density, thickness, curliness), coat, settings=settings)
+            return (
+                hair_brightness(key, coat, settings.max_hairs),
+                jax.tree.map(lambda field: field[None], under),
+                hair_brightness(key, coat, coat.undercoat_hairs, undercoat=True),
+            )
 
         @jax.jit
         def paths(hairs, flat, heights):
@@ -126,6 +156,7 @@ class _Kernels:
             return {name: getattr(picked, name) for name in ("root", "length", "variance")}, centre, radius
 
         self.draw = draw
+        self.draw_coat = draw_coat
         self._paths = paths
         self.shell_heights = shell_heights(settings.shells)
         self.fin_heights = jnp.arange(settings.fin_height, dtype=jnp.float32) / settings.fin_height
@@ -153,7 +184,7 @@ def _kernels(settings: GeneratorSettings) -> _Kernels:
 def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings):
     kernels = _kernels(_jax_settings(settings))
     as_scalar = functools.partial(jnp.asarray, dtype=jnp.float32)
-    hairs = kernels.draw(key, as_scalar(params.density), as_scalar(params.thickness), as_scalar(params.curliness))
+    hairs = kernels.draw(key, as_scalar(params.density), as_scalar(params.thickness), as_scalar(params.curliness), settings.coat)
     return kernels, hairs
 
 
@@ -523,12 +554,12 @@ def _channels(owner: np.ndarray, alpha: np.ndarray, variance: np.ndarray, domina
     return maps
 
 
-def _normal_map(owner: np.ndarray, encoded: np.ndarray) -> np.ndarray:
-    """Normal bytes from a per-texel owner map whose first axis is the level (shell or
-    fin row); ``encoded`` is (hair, level, 3)."""
+def _normal_map(owner: np.ndarray, encoded: np.ndarray, empty: np.ndarray = _EMPTY_NORMAL) -> np.ndarray:
+    """Normal (or colour) bytes from a per-texel owner map whose first axis is the level
+    (shell or fin row); ``encoded`` is (hair, level, 3), ``empty`` the bytes of owner −1."""
     levels = encoded.shape[1]
     # Rows 0 … levels−1 serve owner −1, so the index needs no branch.
-    table = np.concatenate([np.broadcast_to(_EMPTY_NORMAL, (levels, 3)), encoded.reshape(-1, 3)])
+    table = np.concatenate([np.broadcast_to(empty, (levels, 3)), encoded.reshape(-1, 3)])
     level = np.arange(owner.shape[0], dtype=owner.dtype).reshape((-1,) + (1,) * (owner.ndim - 1))
     return np.take(table, (owner + 1) * levels + level, axis=0)
 
@@ -552,8 +583,43 @@ def fur_weight(lengths: np.ndarray, params: FurParams, settings: GeneratorSettin
     return min(1.0, volume / settings.size**2)
 
 
-def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: GeneratorSettings, timings: dict):
+def _coat_colours(coat, heights, lengths, brightness) -> np.ndarray:
+    """(hair, level, 3) colour bytes of guard hairs at ``heights`` (fractions of the stack)."""
+    relative = np.asarray(heights, np.float32)[None, :] / np.maximum(np.asarray(lengths, np.float32)[:, None], np.float32(1e-6))
+    return _byte(np.asarray(hair_colour(coat, relative, np.asarray(brightness, np.float32)[:, None])))
+
+
+class _Undercoat:
+    """The coat's undercoat on the shells: the present hairs' wrapped positions, integer
+    (or thin) radii, centres, per-hair variance/dominance bytes and per-level colours."""
+
+    def __init__(self, kernels: _Kernels, key, params: FurParams, settings: GeneratorSettings):
+        coat = settings.coat
+        count = int(math.floor(float(undercoat_count(coat)) + 1e-9))
+        as_scalar = functools.partial(jnp.asarray, dtype=jnp.float32)
+        _, under, brightness = kernels.draw_coat(key, *(as_scalar(getattr(params, name)) for name in FurParams.NAMES), coat)
+        values, self.centre, radius = kernels.paths(under, np.arange(count, dtype=np.int32), kernels.shell_heights)
+        self.position, self.radius = _quantise(values["root"], self.centre, radius, settings)
+        self.variance = _byte(hair_variance(values["variance"], settings.variance_range))
+        self.dominance = np.full(count, 255, np.uint8)  # eq. 3.5: an undercoat texel always exists
+        colour = _byte(np.asarray(undercoat_colour(coat, np.asarray(brightness)[:count])))
+        self.colours = np.broadcast_to(colour[:, None, :], (count, settings.shells, 3))
+
+
+def _owners(position, qradius, settings: GeneratorSettings):
+    """Per shell texel: the owning entry and alpha of one population's discs (fig. 4.4)."""
+    S, size = settings.shells, settings.size
+    hair, level = np.nonzero(qradius > 0)
+    entry, x, y, cover = _disc_cover(position[hair, level], qradius[hair, level], settings.thin_hairs)
+    entry = entry.astype(np.int64)
+    texel = (level[entry] * size + y.astype(np.int64) % size) * size + x.astype(np.int64) % size
+    owner, alpha = _composite(texel, hair[entry], cover, S * size * size)
+    return owner.reshape(S, size, size), alpha
+
+
+def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: GeneratorSettings, timings: dict, key=None, params=None):
     S, size, N = settings.shells, settings.size, settings.max_hairs
+    coat = settings.coat
     placed = placement.hairs  # ascending, so local order = generation order
     flat = (placement.attempt[placed].astype(np.int64) * N + placed).astype(np.int32)
     clock = time.perf_counter()
@@ -564,32 +630,48 @@ def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: Generat
     timings["paths"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    hair, level = np.nonzero(qradius > 0)
-    entry, x, y, cover = _disc_cover(position[hair, level], qradius[hair, level], settings.thin_hairs)
-    entry = entry.astype(np.int64)
-    texel = (level[entry] * size + y.astype(np.int64) % size) * size + x.astype(np.int64) % size
-    owner, alpha = _composite(texel, hair[entry], cover, S * size * size)
-    owner = owner.reshape(S, size, size)
+    owner, alpha = _owners(position, qradius, settings)
     encoded = encode_direction(_directions(centre, settings.stack_height / S))
+    colours = brightness = None
+    if coat is not None:
+        brightness = np.asarray(kernels.draw_coat(key, *(jnp.asarray(getattr(params, name), jnp.float32) for name in FurParams.NAMES), coat)[0])[placed]
+        colours = _coat_colours(coat, kernels.shell_heights, values["length"], brightness)
+        if coat.undercoat_hairs:
+            under = _Undercoat(kernels, key, params, settings)
+            under_owner, under_alpha = _owners(under.position, under.radius, settings)
+            # A guard hair owns every texel it covers; the undercoat the rest of its own.
+            owner = np.where(owner >= 0, owner, np.where(under_owner >= 0, under_owner + len(placed), -1)).astype(np.int32)
+            alpha = np.minimum(alpha + under_alpha, 1.0)
+            encoded = np.concatenate([encoded, encode_direction(_directions(under.centre, settings.stack_height / S))])
+            variance = np.concatenate([variance, under.variance])
+            dominance_bytes = np.concatenate([dominance_bytes, under.dominance])
+            colours = np.concatenate([colours, under.colours])
+        bottom = alpha[: size * size]  # shell 0: the bottom layer covers the skin by skin_cover
+        alpha[: size * size] = 1.0 - (1.0 - bottom) * (1.0 - coat.skin_cover)
     timings["shells"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
     source = _fill(owner) if settings.fill else owner
     shells = _channels(source, alpha, variance, dominance_bytes)
     normals = _normal_map(source, encoded)
+    maps = {"shells": shells, "normals": normals}
+    if coat is not None:
+        maps["colours"] = _normal_map(source, colours, _byte(np.asarray(coat.root_colour)))
     timings["fill"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    fin, fin_normals = _fin_maps(kernels, hairs, flat, values["root"], variance, dominance_bytes, settings)
+    maps.update(_fin_maps(kernels, hairs, flat, values["root"], variance, dominance_bytes, settings, brightness))
     timings["fin"] = time.perf_counter() - clock
-    return shells, normals, fin, fin_normals, values["length"]
+    return maps, values["length"]
 
 
-def _fin_maps(kernels, hairs, flat, root, variance, dominance_bytes, settings: GeneratorSettings):
+def _fin_maps(kernels, hairs, flat, root, variance, dominance_bytes, settings: GeneratorSettings, brightness=None) -> dict:
     """Fig. 4.6: the hairs rooted in the central ``fin_strip`` of x, swept over
     ``fin_height`` planes; fin column = the hair's y path, radius as on the shells
     (r·R(h), eq. 3.6 — fig. 4.6 tapers the already tapered root radius again, which we
-    take for a slip). Later hairs overwrite earlier ones, as in the figure."""
+    take for a slip). Later hairs overwrite earlier ones, as in the figure. With a coat,
+    also ``fin_colours``: the guard hairs' colours at each fin row's height (``brightness``
+    per placed hair); the undercoat is not in the fin map."""
     size, FH = settings.size, settings.fin_height
     half = 0.5 * settings.fin_strip * size
     strip = np.flatnonzero(np.abs(root[:, 0] - 0.5 * size) < half) if len(root) else np.zeros(0, np.int64)
@@ -602,7 +684,11 @@ def _fin_maps(kernels, hairs, flat, root, variance, dominance_bytes, settings: G
     owner, alpha = _composite(texel, hair[entry], cover, FH * size)
     owner = owner.reshape(FH, size)
     fin = _channels(owner, alpha, variance[strip], dominance_bytes[strip])
-    return fin, _normal_map(owner, encode_direction(_directions(centre, settings.stack_height / FH)))
+    maps = {"fin": fin, "fin_normals": _normal_map(owner, encode_direction(_directions(centre, settings.stack_height / FH)))}
+    if settings.coat is not None:
+        colours = _coat_colours(settings.coat, kernels.fin_heights, values["length"], brightness[strip])
+        maps["fin_colours"] = _normal_map(owner, colours, _byte(np.asarray(settings.coat.root_colour)))
+    return maps
 
 
 # ----------------------------------------------------------------------------------------
@@ -649,16 +735,18 @@ def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: 
         placement = _placement(kernels, hairs, params, settings)
         timings["place"] = time.perf_counter() - clock
         bar.update()
-        shells, normals, fin, fin_normals, lengths = _rasterise(kernels, hairs, placement, settings, timings)
+        maps, lengths = _rasterise(kernels, hairs, placement, settings, timings, key, params)
         bar.update()
+    shells = maps["shells"]
     manifest = {
         "format": FORMAT,
-        "version": VERSION,
+        # A thesis type set keeps the version (and so the bytes) it had before coats.
+        "version": THESIS_VERSION if settings.coat is None else VERSION,
         "furfit_version": __version__,
         "params": params.as_dict(),
         "seed": seed,
         "key_data": np.asarray(jax.random.key_data(key)).ravel().tolist(),
-        "settings": dataclasses.asdict(settings),
+        "settings": settings.as_dict(),
         "hairs_requested": placement.requested,
         "hairs_placed": placement.placed,
         "hairs_dropped": placement.dropped,
@@ -666,9 +754,9 @@ def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: 
         "weight": fur_weight(lengths, params, settings),
         "coverage": float(np.count_nonzero(shells[0, ..., 2]) / shells[0, ..., 2].size),
         "placement": PLACEMENT_SEMANTICS,
-        "layers": layer_names(settings.shells),
-        "channels": CHANNELS,
+        "layers": layer_names(settings.shells, colours=settings.coat is not None),
+        "channels": CHANNELS if settings.coat is None else CHANNELS | COAT_CHANNELS,
     }
     # Through JSON once, so that a loaded manifest compares equal (tuples become lists).
     manifest = json.loads(json.dumps(manifest))
-    return TypeSet(shells=shells, normals=normals, fin=fin, fin_normals=fin_normals, manifest=manifest)
+    return TypeSet(**maps, manifest=manifest)

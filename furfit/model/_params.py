@@ -2,7 +2,9 @@
 discrete generator and the soft (differentiable) generator.
 
 Equation numbers refer to EQUATIONS.md (the thesis restated): eq. 4.1 (hair count),
-eq. 3.6 (taper), table 4.1 (per-hair values) and fig. 4.4 (``shellify``).
+eq. 3.6 (taper), table 4.1 (per-hair values) and fig. 4.4 (``shellify``). :class:`Coat`
+(beyond the thesis) adds lengths over the whole stack, an undercoat and per-hair colour;
+without it every draw is the thesis's, bit for bit.
 """
 
 from __future__ import annotations
@@ -61,6 +63,110 @@ def preset(name: str) -> FurParams:
         raise InvalidInput(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None
 
 
+class Coat(eqx.Module):
+    """A coat beyond the thesis (``GeneratorSettings(coat=Coat(...))``); the thesis's draw
+    is the special case ``coat=None``. Fields are (possibly traced) scalars or RGB triples,
+    so that the soft twin differentiates through every one; concrete values are
+    range-checked on construction (one-line errors naming the field).
+
+    * **Lengths over the whole stack** (fractions of it): each guard hair's length is
+      ``length_mean + length_spread·(2U − 1)``, U table 4.1's uniform length draw (the
+      thesis's U[0, 0.5] is mean 0.25, spread 0.25); ``length_mean + length_spread ≤ 1``.
+    * **Undercoat**: a second population of up to ``undercoat_hairs`` (static) hairs, the
+      first ``undercoat_density · undercoat_hairs`` of them drawn, each
+      ``undercoat_length · (½ + ½U)`` long (≤ half the stack), of radius
+      ``undercoat_thickness · max_radius`` (before eq. 3.6's taper), curled like the guard
+      hairs; beneath the guard hairs (a guard hair owns every texel it covers) and without
+      collision rejection.
+    * **Per-hair colour** at relative height r along the hair (0 root, 1 tip): the
+      gradient ``root_colour → tip_colour``, a band (agouti) of ``band_colour`` centred at
+      ``band_position`` with full width ``band_width`` (profile max(0, 1 − (2(r − p)/w)²);
+      width 0: no band), times the hair's brightness ``1 − brightness_spread·U``; undercoat
+      hairs take the root colour times their brightness. Stored in the type set's colour
+      layers, read by both renderers in place of the variance multiplier.
+    * **No bare skin**: shell 0's alpha is ``1 − (1 − α)(1 − skin_cover)``, so where the
+      coat is dense (``skin_cover`` 1) the bottom layer is opaque, in the nearest hair's
+      root colour (the 1-NN fill).
+    """
+
+    length_mean: Float[Array, ""] | float = 0.25
+    length_spread: Float[Array, ""] | float = 0.25
+    undercoat_density: Float[Array, ""] | float = 0.0
+    undercoat_length: Float[Array, ""] | float = 0.25
+    undercoat_thickness: Float[Array, ""] | float = 0.25
+    root_colour: Float[Array, "3"] | tuple[float, float, float] = (0.35, 0.25, 0.20)
+    tip_colour: Float[Array, "3"] | tuple[float, float, float] = (0.85, 0.70, 0.55)
+    band_colour: Float[Array, "3"] | tuple[float, float, float] = (0.95, 0.85, 0.60)
+    band_position: Float[Array, ""] | float = 0.75
+    band_width: Float[Array, ""] | float = 0.0
+    brightness_spread: Float[Array, ""] | float = 0.0
+    skin_cover: Float[Array, ""] | float = 1.0
+    undercoat_hairs: int = eqx.field(static=True, default=0)
+
+    SCALARS: ClassVar[tuple[str, ...]] = (
+        "length_mean", "length_spread", "undercoat_density", "undercoat_length", "undercoat_thickness",
+        "band_position", "band_width", "brightness_spread", "skin_cover",
+    )  # fmt: skip
+    COLOURS: ClassVar[tuple[str, ...]] = ("root_colour", "tip_colour", "band_colour")
+    #: Closed ranges of the scalars (``length_mean`` must also be > 0).
+    RANGES: ClassVar[dict[str, tuple[float, float]]] = {
+        "length_mean": (0.0, 1.0), "length_spread": (0.0, 1.0), "undercoat_density": (0.0, 1.0),
+        "undercoat_length": (0.0, 0.5), "undercoat_thickness": (0.0, 1.0), "band_position": (0.0, 1.0),
+        "band_width": (0.0, 1.0), "brightness_spread": (0.0, 1.0), "skin_cover": (0.0, 1.0),
+    }  # fmt: skip
+
+    def __check_init__(self):
+        if not isinstance(self.undercoat_hairs, int) or isinstance(self.undercoat_hairs, bool) or not 0 <= self.undercoat_hairs <= 100_000:
+            raise InvalidInput(f"undercoat_hairs must be an integer in [0, 100000], got {self.undercoat_hairs!r}")
+        concrete = {}
+        for name in self.SCALARS:
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer):
+                continue
+            if np.ndim(value) != 0:
+                raise InvalidInput(f"{name} must be a number, got shape {np.shape(value)}")
+            low, high = self.RANGES[name]
+            concrete[name] = check_range(name, float(value), low, high)
+        for name in self.COLOURS:
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer):
+                continue
+            if np.shape(value) != (3,):
+                raise InvalidInput(f"{name} must be an RGB triple, got shape {np.shape(value)}")
+            for channel, component in zip("rgb", np.asarray(value, np.float64)):
+                check_range(f"{name} {channel}", float(component), 0.0, 1.0)
+        if concrete.get("length_mean", 1.0) <= 0.0:
+            raise InvalidInput(f"length_mean must be > 0, got {concrete['length_mean']!r}")
+        if "length_mean" in concrete and "length_spread" in concrete:
+            mean, spread = concrete["length_mean"], concrete["length_spread"]
+            if spread > mean + 1e-9 or mean + spread > 1.0 + 1e-9:
+                raise InvalidInput(f"length_spread must be <= length_mean and length_mean + length_spread <= 1, got mean {mean!r}, spread {spread!r}")
+        if concrete.get("undercoat_density", 0.0) > 0.0 and self.undercoat_hairs == 0:
+            raise InvalidInput("undercoat_density > 0 needs undercoat_hairs > 0 (the undercoat's largest hair count)")
+
+    def concrete(self) -> Coat:
+        """This coat with Python floats (hashable: a static part of ``GeneratorSettings``)."""
+        values = {name: float(getattr(self, name)) for name in self.SCALARS}
+        values |= {name: tuple(float(x) for x in np.asarray(getattr(self, name), np.float64)) for name in self.COLOURS}
+        return Coat(**values, undercoat_hairs=self.undercoat_hairs)
+
+    def as_dict(self) -> dict:
+        """JSON form (the type set manifest's ``settings['coat']``)."""
+        values = self.concrete()
+        return {name: (list(getattr(values, name)) if name in self.COLOURS else getattr(values, name)) for name in (*self.SCALARS, *self.COLOURS)} | {"undercoat_hairs": self.undercoat_hairs}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Coat:
+        """The inverse of :meth:`as_dict`; unknown keys are an error."""
+        if not isinstance(data, dict):
+            raise InvalidInput(f"coat must be a mapping of its fields, got {type(data).__name__}")
+        names = {*cls.SCALARS, *cls.COLOURS, "undercoat_hairs"}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise InvalidInput(f"unknown coat fields {unknown}")
+        return cls(**{name: tuple(value) if isinstance(value, list) else value for name, value in data.items()})
+
+
 @dataclasses.dataclass(frozen=True)
 class GeneratorSettings:
     """Static settings of the type-set generator, defaulting to the thesis's (ch. 4.2,
@@ -86,6 +192,7 @@ class GeneratorSettings:
     clumping: float = 0.0  # 0 = independent hairs (thesis); 1 = hairs follow guide paths
     clump_guides: int = 12  # number of guide paths when clumping > 0
     stack_height: float = 40.0  # texels; the shell-stack height the normal maps assume (PatchView.fur_length's default)
+    coat: Coat | None = None  # beyond the thesis (see Coat); None = the thesis's coat, bit for bit
 
     def __post_init__(self):
         def need(condition: bool, message: str):
@@ -105,6 +212,26 @@ class GeneratorSettings:
         need(0.0 <= self.clumping <= 1.0, f"clumping must be in [0, 1], got {self.clumping!r}")
         need(isinstance(self.clump_guides, int) and self.clump_guides >= 1, f"clump_guides must be an integer >= 1, got {self.clump_guides!r}")
         need(0.0 < self.stack_height <= 1e4, f"stack_height must be in (0, 10000] texels, got {self.stack_height!r}")
+        if isinstance(self.coat, dict):  # from a manifest's JSON
+            object.__setattr__(self, "coat", Coat.from_dict(self.coat))
+        need(self.coat is None or isinstance(self.coat, Coat), f"coat must be a Coat or None, got {type(self.coat).__name__}")
+        if self.coat is not None:
+            object.__setattr__(self, "coat", self.coat.concrete())  # floats: hashable, a static argument
+
+    @property
+    def thesis(self) -> GeneratorSettings:
+        """These settings without the coat (what the jitted draws are compiled for; the
+        coat's values travel as traced arguments)."""
+        return dataclasses.replace(self, coat=None) if self.coat is not None else self
+
+    def as_dict(self) -> dict:
+        """JSON form (a type set manifest's ``settings``); no ``coat`` key for the thesis's
+        coat, so thesis type sets keep their exact manifest."""
+        data = dataclasses.asdict(dataclasses.replace(self, coat=None))
+        data.pop("coat")
+        if self.coat is not None:
+            data["coat"] = self.coat.as_dict()
+        return data
 
 
 def hair_count(params: FurParams, max_hairs: int = 1500) -> Float[Array, ""]:
@@ -144,7 +271,7 @@ def _uniform(key, shape, bounds):
     return low + (high - low) * jax.random.uniform(key, shape)
 
 
-def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSettings = GeneratorSettings(), attempts: int = 1) -> Hairs:
+def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSettings = GeneratorSettings(), attempts: int = 1, coat: Coat | None = None) -> Hairs:
     """Draw ``attempts`` candidate sets of ``settings.max_hairs`` hairs (table 4.1).
 
     Candidate ``[j, i]`` is attempt ``j`` of hair ``i``: the discrete generator tries
@@ -159,23 +286,36 @@ def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSet
     root (toroidal offset scaled by 1 − k/2) and its phases and magnitudes are blended
     towards the guide's ((1 − k)·own + k·guide), so the hairs of a clump curl together.
     ``clumping = 0`` leaves the draw exactly as above.
+
+    ``coat`` (default ``settings.coat``; pass it explicitly to trace its values) changes
+    only the lengths: ``length_mean + length_spread·(2U − 1)`` from the same uniform U.
     """
-    hairs = _draw(key, params, settings, (attempts, settings.max_hairs))
+    coat = settings.coat if coat is None else coat
+    hairs = _draw(key, params, settings, (attempts, settings.max_hairs), coat=coat)
     if settings.clumping > 0.0:
         hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings)
     return hairs
 
 
-def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings, shape: tuple[int, ...]) -> Hairs:
-    """Table 4.1's independent draw of hairs of the given leading ``shape``."""
+def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings, shape: tuple[int, ...], *, coat: Coat | None = None, undercoat: bool = False) -> Hairs:
+    """Table 4.1's independent draw of hairs of the given leading ``shape`` (with a
+    ``coat``: its guard-hair lengths, or with ``undercoat`` its undercoat's lengths and
+    radius)."""
     keys = jax.random.split(key, 8)
-    radius = params.thickness * settings.max_radius * jnp.ones(shape)
+    thickness = coat.undercoat_thickness if undercoat else params.thickness
+    radius = thickness * settings.max_radius * jnp.ones(shape)
+    if coat is None:
+        length = _uniform(keys[1], shape, settings.length_range)
+    elif undercoat:
+        length = coat.undercoat_length * (0.5 + 0.5 * jax.random.uniform(keys[1], shape))
+    else:
+        length = coat.length_mean + coat.length_spread * (2.0 * jax.random.uniform(keys[1], shape) - 1.0)
     curl = params.curliness * radius
     sign1 = jnp.where(jax.random.bernoulli(keys[6], 0.5, shape + (2,)), 1.0, -1.0)
     sign2 = jnp.where(jax.random.bernoulli(keys[7], 0.5, shape + (2,)), 1.0, -1.0)
     hairs = Hairs(
         root=settings.size * jax.random.uniform(keys[0], shape + (2,)),
-        length=_uniform(keys[1], shape, settings.length_range),
+        length=length,
         radius=radius,
         variance=_uniform(keys[2], shape, settings.variance_range),
         phase1=_uniform(keys[3], shape + (2,), settings.phase1_range),
@@ -210,6 +350,45 @@ def _clump(key: PRNGKeyArray, params: FurParams, hairs: Hairs, settings: Generat
             blend(hairs.magnitude2, guides.magnitude2),
         ),
     )
+
+
+def sample_undercoat(key: PRNGKeyArray, params: FurParams, coat: Coat, *, settings: GeneratorSettings = GeneratorSettings()) -> Hairs:
+    """The coat's ``coat.undercoat_hairs`` undercoat hairs (see :class:`Coat`), drawn
+    from ``fold_in(key, 2)`` as table 4.1 draws hairs (roots, phases, curl by
+    ``params.curliness``), the first ``undercoat_count`` of them present."""
+    return _draw(jax.random.fold_in(key, 2), params, settings, (coat.undercoat_hairs,), coat=coat, undercoat=True)
+
+
+def undercoat_count(coat: Coat) -> Float[Array, ""]:
+    """How many undercoat hairs are present, as a real number: ``undercoat_density ·
+    undercoat_hairs`` (the discrete generator takes its floor, as for eq. 4.1)."""
+    return coat.undercoat_density * coat.undercoat_hairs
+
+
+def hair_brightness(key: PRNGKeyArray, coat: Coat, n: int, *, undercoat: bool = False) -> Float[Array, "n"]:
+    """Per-hair brightness 1 − ``brightness_spread``·U of ``n`` guard hairs (from
+    ``fold_in(key, 3)``; the same for every attempt of a hair) or undercoat hairs
+    (``fold_in(key, 4)``)."""
+    uniform = jax.random.uniform(jax.random.fold_in(key, 4 if undercoat else 3), (n,))
+    return 1.0 - coat.brightness_spread * uniform
+
+
+def hair_colour(coat: Coat, relative_height: Float[Array, "..."], brightness: Float[Array, "..."]) -> Float[Array, "... 3"]:
+    """A guard hair's colour (RGB in [0, 1], before lighting) at ``relative_height`` r
+    along it (0 root, 1 tip; clipped): the root → tip gradient with the agouti band of
+    :class:`Coat`, times the hair's ``brightness``."""
+    r = jnp.clip(jnp.asarray(relative_height), 0.0, 1.0)[..., None]
+    root, tip, band = (jnp.asarray(getattr(coat, name)) for name in Coat.COLOURS)
+    base = root + (tip - root) * r
+    width = jnp.asarray(coat.band_width)
+    profile = jnp.maximum(1.0 - (2.0 * (r - coat.band_position) / jnp.maximum(width, 1e-6)) ** 2, 0.0)
+    weight = jnp.where(width > 0.0, profile, 0.0)
+    return (base + (band - base) * weight) * jnp.asarray(brightness)[..., None]
+
+
+def undercoat_colour(coat: Coat, brightness: Float[Array, "..."]) -> Float[Array, "... 3"]:
+    """An undercoat hair's colour: the root colour times its ``brightness``."""
+    return jnp.asarray(coat.root_colour) * jnp.asarray(brightness)[..., None]
 
 
 def dominance(count: Float[Array, ""] | float, n: int, bounds: tuple[float, float] = (0.2, 1.0)) -> Float[Array, "n"]:

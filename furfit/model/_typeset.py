@@ -27,7 +27,13 @@ from .._io import read_bytes, write_bytes_atomic
 from ._params import FurParams, GeneratorSettings
 
 FORMAT = "furfit-typeset"
-VERSION = 1
+#: The current format version: 2 adds the coat's colour layers (``colours/NN.png``,
+#: ``fin_colours.png``) and ``settings['coat']``.
+VERSION = 2
+#: A type set without a coat (the thesis's) is written as version 1, byte for byte as
+#: before coats existed, so older furfit reads it; both versions load.
+THESIS_VERSION = 1
+SUPPORTED_VERSIONS = (THESIS_VERSION, VERSION)
 
 #: Bounds a file must respect before furfit decodes it (zip-bomb and memory guards; the
 #: whole file is bounded by furfit._io's ``file_bytes`` limit).
@@ -63,16 +69,25 @@ CHANNELS = {
     "normals": "hair direction n encoded round((n + 1) / 2 * 255); x along u, y along v, z away from the skin",
     "fin_normals": "as normals, in the shells' frame (x along shell u, y along shell v, z away from the skin)",
 }
+#: The channels a coat (version 2) adds.
+COAT_CHANNELS = {
+    "colours": "hair colour RGB (before lighting) of the texel's hair at the shell's height; replaces the variance multiplier",
+    "fin_colours": "as colours, for the fin map's rows",
+}
 
 
-def layer_names(shells: int) -> dict[str, list[str] | str]:
-    """The zip member of every layer of a type set with ``shells`` shells."""
-    return {
+def layer_names(shells: int, *, colours: bool = False) -> dict[str, list[str] | str]:
+    """The zip member of every layer of a type set with ``shells`` shells (and, with
+    ``colours``, a coat's colour layers)."""
+    names = {
         "shells": [f"shells/{index:02d}.png" for index in range(shells)],
         "normals": [f"normals/{index:02d}.png" for index in range(shells)],
         "fin": "fin.png",
         "fin_normals": "fin_normals.png",
     }
+    if colours:
+        names |= {"colours": [f"colours/{index:02d}.png" for index in range(shells)], "fin_colours": "fin_colours.png"}
+    return names
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -82,6 +97,8 @@ class TypeSet:
     ``shells`` and ``fin`` channels are (variance, dominance, alpha); row y of a shell is
     texel v, row 0 of the fin is at the skin. ``normals`` / ``fin_normals`` hold the hair
     direction n as round((n + 1)/2·255), x along u, y along v, z away from the skin.
+    ``colours`` / ``fin_colours`` (a coat's, else None): the RGB hair colour of each
+    texel before lighting, which the renderers use instead of the variance multiplier.
     """
 
     shells: UInt8[np.ndarray, "S H W 3"]
@@ -89,6 +106,8 @@ class TypeSet:
     fin: UInt8[np.ndarray, "FH W 3"]
     fin_normals: UInt8[np.ndarray, "FH W 3"]
     manifest: dict
+    colours: UInt8[np.ndarray, "S H W 3"] | None = None
+    fin_colours: UInt8[np.ndarray, "FH W 3"] | None = None
 
     @property
     def params(self) -> FurParams:
@@ -117,7 +136,7 @@ def _settings_from_json(data: dict) -> GeneratorSettings:
     if unknown:
         raise InvalidInput(f"unknown generator settings {sorted(unknown)}")
     values = {name: tuple(value) if isinstance(value, list) else value for name, value in data.items()}
-    return GeneratorSettings(**values)
+    return GeneratorSettings(**values)  # a "coat" dict becomes a Coat there
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
@@ -131,14 +150,14 @@ def _png_bytes(image: np.ndarray) -> bytes:
 def typeset_bytes(typeset: TypeSet) -> bytes:
     """The ``.fts`` file of ``typeset`` as bytes (deterministic)."""
     _check_arrays(typeset, "type set")
-    names = layer_names(typeset.shells.shape[0])
+    names = layer_names(typeset.shells.shape[0], colours=typeset.colours is not None)
     members = {"manifest.json": json.dumps(typeset.manifest, sort_keys=True, indent=1).encode() + b"\n"}
-    for index, name in enumerate(names["shells"]):
-        members[name] = _png_bytes(typeset.shells[index])
-    for index, name in enumerate(names["normals"]):
-        members[name] = _png_bytes(typeset.normals[index])
-    members[names["fin"]] = _png_bytes(typeset.fin)
-    members[names["fin_normals"]] = _png_bytes(typeset.fin_normals)
+    for layers in ("shells", "normals", "colours"):
+        for index, name in enumerate(names.get(layers, ())):
+            members[name] = _png_bytes(getattr(typeset, layers)[index])
+    for layer in ("fin", "fin_normals", "fin_colours"):
+        if layer in names:
+            members[names[layer]] = _png_bytes(getattr(typeset, layer))
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w") as archive:
         for name in sorted(members):
@@ -162,6 +181,10 @@ def _check_arrays(typeset: TypeSet, where: str) -> None:
         raise InvalidInput(f"{where}: shells must have shape (S, H, W, 3), got {shells.shape}")
     S, H, W, _ = shells.shape
     expected = {"shells": (S, H, W, 3), "normals": (S, H, W, 3), "fin": (typeset.fin.shape[0], W, 3), "fin_normals": typeset.fin.shape}
+    if (typeset.colours is None) != (typeset.fin_colours is None):
+        raise InvalidInput(f"{where}: colours and fin_colours must be given together")
+    if typeset.colours is not None:
+        expected |= {"colours": (S, H, W, 3), "fin_colours": typeset.fin.shape}
     for name, shape in expected.items():
         array = getattr(typeset, name)
         if not isinstance(array, np.ndarray) or array.dtype != np.uint8 or array.shape != tuple(shape):
@@ -202,10 +225,11 @@ def _parse(raw: bytes, path: Path) -> TypeSet:
     settings = _settings_from_json(manifest["settings"])
     # Before decoding a pixel: a small file of all-zero PNGs can claim gigabytes of maps.
     check_limit("typeset_texels", settings.shells * settings.size**2, what=f"{path} ({settings.shells} shells of {settings.size}x{settings.size})")
-    names = layer_names(settings.shells)
+    coated = settings.coat is not None
+    names = layer_names(settings.shells, colours=coated)
     if manifest["layers"] != names:
         raise corrupt("manifest layers do not match its settings")
-    expected = {"manifest.json", names["fin"], names["fin_normals"], *names["shells"], *names["normals"]}
+    expected = {"manifest.json", *(name for value in names.values() for name in ([value] if isinstance(value, str) else value))}
     missing, extra = sorted(expected - set(infos)), sorted(set(infos) - expected)
     if missing:
         raise corrupt(f"missing member {missing[0]}" + (f" and {len(missing) - 1} more" if len(missing) > 1 else ""))
@@ -224,6 +248,8 @@ def _parse(raw: bytes, path: Path) -> TypeSet:
         fin=layer(names["fin"], fin_height),
         fin_normals=layer(names["fin_normals"], fin_height),
         manifest=manifest,
+        colours=np.stack([layer(name, size) for name in names["colours"]]) if coated else None,
+        fin_colours=layer(names["fin_colours"], fin_height) if coated else None,
     )
     _check_ranges(typeset, corrupt)
     return typeset
@@ -250,8 +276,8 @@ def _parse_manifest(data: bytes, path: Path, corrupt) -> dict:
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise corrupt(f"manifest.json does not describe a {FORMAT!r} file")
     version = manifest.get("version")
-    if version != VERSION:
-        raise UnsupportedVersion(f"{path}: format version {version!r} is not supported (this furfit reads version {VERSION})")
+    if version not in SUPPORTED_VERSIONS or isinstance(version, bool):
+        raise UnsupportedVersion(f"{path}: format version {version!r} is not supported (this furfit reads versions {', '.join(map(str, SUPPORTED_VERSIONS))})")
     for key, kind in _MANIFEST_KEYS.items():
         if key not in manifest:
             raise corrupt(f"manifest.json lacks {key!r}")
@@ -268,6 +294,8 @@ def _parse_manifest(data: bytes, path: Path, corrupt) -> dict:
         FurParams(**manifest["params"])
     except (InvalidInput, TypeError) as error:
         raise corrupt(f"manifest.json has invalid settings or params ({error})") from None
+    if (parsed.coat is not None) != (version == VERSION):
+        raise corrupt(f"format version {version} {'needs' if version == VERSION else 'cannot have'} settings['coat']")
     if parsed.shells > MAX_SHELLS or parsed.size > MAX_SIZE or parsed.fin_height > MAX_FIN_HEIGHT:
         raise corrupt(f"implausible sizes (shells {parsed.shells}, size {parsed.size}, fin_height {parsed.fin_height})")
     requested, placed, dropped = (manifest[key] for key in ("hairs_requested", "hairs_placed", "hairs_dropped"))
@@ -305,8 +333,11 @@ def _check_ranges(typeset: TypeSet, corrupt) -> None:
             raise corrupt(f"{name} has a direction pointing into the skin (z channel {int(z.min())} < 128)")
     settings = typeset.settings
     if not settings.thin_hairs:
-        # Without thin hairs every texel is either hair (255) or empty (0).
+        # Without thin hairs every texel is either hair (255) or empty (0) — but for a
+        # coat's shell 0, whose skin cover is a fraction.
         for name in ("shells", "fin"):
             alpha = getattr(typeset, name)[..., 2]
+            if name == "shells" and settings.coat is not None:
+                alpha = alpha[1:]
             if np.any((alpha != 0) & (alpha != 255)):
                 raise corrupt(f"{name} alpha has values other than 0 and 255")
