@@ -173,3 +173,22 @@ def test_gradients_match_central_differences_float64():
         fd = np.array([(loss(theta.at[i].add(eps)) - loss(theta.at[i].add(-eps))) / (2 * eps) for i in range(theta.size)])
         np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-5, atol=1e-7)
         assert np.all(np.abs(fd) > 0)  # every weight, density and both bend factors reach the light
+
+
+def test_root_occlusion_by_hand_and_in_fur_light():
+    """Beyond the thesis: 1 − strength·(1 − h), clipped h; strength 0 leaves fur_light's
+    bytes as they were (a multiply by exactly 1)."""
+    close(sh.root_occlusion(jnp.array([0.0, 0.25, 1.0, 1.5, -1.0]), 0.4), [0.6, 0.7, 1.0, 1.0, 0.6])
+    w = sh.LightingWeights(exponent=2.0)
+    plain = sh.fur_light(X, L, UP, 0.35, 0.8, w)
+    assert np.array_equal(np.asarray(plain), np.asarray(sh.fur_light(X, L, UP, 0.35, 0.8, sh.LightingWeights(exponent=2.0, occlusion=0.0))))
+    close(sh.fur_light(X, L, UP, 0.35, 0.8, sh.LightingWeights(exponent=2.0, occlusion=0.5)), np.asarray(plain) * (1 - 0.5 * 0.65), tol=1e-6)
+    h = jnp.linspace(0.0, 1.0, 9)
+    close(jax.jit(sh.root_occlusion)(h, 0.3), sh.root_occlusion(h, 0.3))
+    close(jax.vmap(sh.root_occlusion, in_axes=(0, None))(h, 0.3), sh.root_occlusion(h, 0.3))
+    with jax.enable_x64(True):
+        hh = jnp.linspace(0.05, 0.95, 7, dtype=jnp.float64)
+        grad = jax.grad(lambda s: jnp.sum(sh.root_occlusion(hh, s) ** 2))(jnp.float64(0.3))
+        eps = 1e-6
+        fd = (jnp.sum(sh.root_occlusion(hh, 0.3 + eps) ** 2) - jnp.sum(sh.root_occlusion(hh, 0.3 - eps) ** 2)) / (2 * eps)
+        np.testing.assert_allclose(float(grad), float(fd), rtol=1e-6)

@@ -48,7 +48,8 @@ void main() {
     else if (which == 5) result = vec4(bent_hair_direction(T, L, h, 0.3 + d, 1.0 - d), 0.0);
     else if (which == 6) result = vec4(hair_tangent(V, L, cross(T, L), T), 0.0);
     else if (which == 7) result = vec4(decode_normal(V * 0.5 + 0.5), 0.0);
-    else result = vec4(bend_offset(T, 1.5 * L, h, 10.0 * d, coefficients), 0.0);
+    else if (which == 8) result = vec4(bend_offset(T, 1.5 * L, h, 10.0 * d, coefficients), 0.0);
+    else result = vec4(root_occlusion(2.0 * h - 0.5, d), root_occlusion(h, weights.occlusion), 0.0, 0.0);
 }
 """
 
@@ -69,7 +70,7 @@ def cases():
     return T.astype(np.float32), L.astype(np.float32), V.astype(np.float32), h.astype(np.float32), d.astype(np.float32)
 
 
-WEIGHTS = sh.LightingWeights(ambient=0.15, diffuse=0.4, lambert=0.1, specular=0.3, exponent=12.0, shell_shadow_offset=0.45, fin_shadow_offset=0.65, pore_darkening=0.3)
+WEIGHTS = sh.LightingWeights(ambient=0.15, diffuse=0.4, lambert=0.1, specular=0.3, exponent=12.0, shell_shadow_offset=0.45, fin_shadow_offset=0.65, pore_darkening=0.3, occlusion=0.35)
 COEFFICIENTS = BendCoefficients(a=0.8, b=0.2, c=0.05, d=0.3)
 
 
@@ -84,7 +85,7 @@ def _evaluate_glsl(ctx, cases, which):
         textures.append(texture)
     for unit, name in enumerate(("input_a", "input_b", "input_c")):
         prog[name].value = unit
-    for field in ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening"):
+    for field in ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening", "occlusion"):
         if f"weights.{field}" in prog:
             prog[f"weights.{field}"].value = float(getattr(WEIGHTS, field))
     if "coefficients" in prog:
@@ -127,10 +128,12 @@ def _reference(cases, which):
         return sh.hair_tangent(V, L, jnp.cross(T, L), T)
     if which == 7:
         return sh.decode_normal(V * 0.5 + 0.5)
-    return bend_offset(T, 1.5 * L, h, 10.0 * d, COEFFICIENTS)
+    if which == 8:
+        return bend_offset(T, 1.5 * L, h, 10.0 * d, COEFFICIENTS)
+    return jnp.stack([sh.root_occlusion(2.0 * h - 0.5, d), sh.root_occlusion(h, WEIGHTS.occlusion)], -1)
 
 
-NAMES = ["fur_light", "fur_light_fin", "skin_light", "kajiya_terms", "shadows_existence", "bent_hair_direction", "hair_tangent", "decode_normal", "bend_offset"]
+NAMES = ["fur_light", "fur_light_fin", "skin_light", "kajiya_terms", "shadows_existence", "bent_hair_direction", "hair_tangent", "decode_normal", "bend_offset", "root_occlusion"]
 
 
 @pytest.mark.parametrize("which", range(len(NAMES)), ids=NAMES)

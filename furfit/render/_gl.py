@@ -143,7 +143,7 @@ def set_uniform(prog, name: str, value) -> None:
 
 def set_weights(prog, weights: LightingWeights) -> None:
     """The ``LightingWeights`` struct uniform of ``shading.glsl``."""
-    for field in ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening"):
+    for field in ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening", "occlusion"):
         set_uniform(prog, f"weights.{field}", float(getattr(weights, field)))
 
 
@@ -221,8 +221,13 @@ class TypeSetTextures:
     map's highest row) with any alpha every layer is empty, and drawing it would change no
     pixel (FurMak's hairs reach at most half the stack, table 4.1); ``layers`` is the
     larger, the instance count of a type's draw. ``root_alpha`` (H, W) is shell 0's alpha,
-    the skin's pores.
+    the skin's pores. ``colours``: a coat's colour layers (and the fin's) as a third such
+    array, or None for a thesis type set (the shaders then use the variance).
     """
+
+    #: Texture units of the three arrays (``bind``); the model renderer keeps 1, 2, 4 for
+    #: its colour map, forces and pores.
+    SHELL_UNIT, NORMAL_UNIT, COLOUR_UNIT = 0, 3, 5
 
     def __init__(self, ctx, typeset, *, mipmaps: bool = False):
         self.ctx = ctx
@@ -243,6 +248,26 @@ class TypeSetTextures:
         make_current(ctx)
         self.shells = self._array(ctx, shells, fin, mipmaps)
         self.normals = self._array(ctx, normals, fin_normals, mipmaps)
+        colours = getattr(typeset, "colours", None)
+        self.colours = None
+        if colours is not None:
+            colours = _check_maps("colours", colours, 4)
+            fin_colours = _check_maps("fin_colours", getattr(typeset, "fin_colours", None), 3)
+            if colours.shape != shells.shape or fin_colours.shape != fin.shape:
+                raise InvalidInput(f"type set colours {colours.shape} / fin_colours {fin_colours.shape} do not match shells {shells.shape} / fin {fin.shape}")
+            self.colours = self._array(ctx, colours, fin_colours, mipmaps)
+
+    def bind(self, prog) -> None:
+        """Bind the arrays to their units and set the fur program's samplers and
+        ``hair_colours`` (a thesis type set leaves the colour unit unbound, unread)."""
+        self.shells.use(self.SHELL_UNIT)
+        self.normals.use(self.NORMAL_UNIT)
+        set_uniform(prog, "shell_maps", self.SHELL_UNIT)
+        set_uniform(prog, "normal_maps", self.NORMAL_UNIT)
+        set_uniform(prog, "hair_colours", self.colours is not None)
+        if self.colours is not None:
+            self.colours.use(self.COLOUR_UNIT)
+            set_uniform(prog, "colour_layers", self.COLOUR_UNIT)
 
     @staticmethod
     def _array(ctx, layers: np.ndarray, fin: np.ndarray, mipmaps: bool):
@@ -265,6 +290,8 @@ class TypeSetTextures:
         make_current(self.ctx)
         self.shells.release()
         self.normals.release()
+        if self.colours is not None:
+            self.colours.release()
 
 
 def solid_texture(ctx, rgb=(1.0, 1.0, 1.0)):
@@ -347,6 +374,7 @@ def render_patch_gl(
     weights: LightingWeights = LightingWeights(),
     bend: BendCoefficients = THESIS_BEND,
     ctx=None,
+    subshells: int = 1,
 ) -> np.ndarray:
     """A flat fur patch drawn by the GL pipeline (the image the fitter compares with photos).
 
@@ -380,12 +408,18 @@ def render_patch_gl(
       always true on a patch, e = 1), else the fragment is discarded (identical to
       blending with alpha 0).
     * No fins: a flat patch has no silhouette edges (eq. 3.1).
+    * Beyond the thesis: a coat's colour layers (``typeset.colours``) take the variance's
+      place in the colour; ``subshells`` m > 1 draws m geometric shells per texture layer
+      (sub-shell k at u = k/(S·m), reading layer ⌊k/m⌋), as ``render_patch_soft``.
 
     Returns (H, W, 3) float32 in [0, 1]. ``ctx`` defaults to one shared headless context.
     """
     import moderngl
 
     check_bend(bend)
+    from ._soft import check_subshells
+
+    subshells = check_subshells(subshells)
     ctx = default_context() if ctx is None else ctx
     make_current(ctx)
     textures = TypeSetTextures(ctx, typeset)
@@ -425,10 +459,8 @@ def render_patch_gl(
         ctx.depth_func = "<="
         ctx.depth_mask = True
 
-        textures.shells.use(0)
         white.use(1)
         forces.use(2)
-        textures.normals.use(3)
         roots.use(4)
         for prog in (skin_prog, fur_prog):
             set_uniform(prog, "view_projection", matrix)
@@ -441,10 +473,10 @@ def render_patch_gl(
         set_uniform(skin_prog, "skin_colour", np.asarray(view.skin_colour))
         skin_vao.render(moderngl.TRIANGLES)
 
-        set_uniform(fur_prog, "shell_maps", 0)
+        textures.bind(fur_prog)
         set_uniform(fur_prog, "colour_map", 1)
         set_uniform(fur_prog, "forces", 2)
-        set_uniform(fur_prog, "normal_maps", 3)
+        set_uniform(fur_prog, "subshells", subshells)
         set_uniform(fur_prog, "eye", eye)
         set_uniform(fur_prog, "bend", np.asarray(bend.as_tuple()))
         set_uniform(fur_prog, "shells", S)
@@ -458,7 +490,7 @@ def render_patch_gl(
         set_uniform(fur_prog, "shell_layers", textures.shell_layers)
         set_uniform(fur_prog, "fin_layers", 0)
         if textures.shell_layers:
-            fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers)
+            fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers * subshells)
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
         return read_rgb(fbo)

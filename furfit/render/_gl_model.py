@@ -537,6 +537,7 @@ class ModelRenderer:
         self.dynamics = bool(dynamics) and _dynamics_available()
         self.floor = False
         self.per_pixel_lighting = bool(per_pixel_lighting)
+        self.subshells = 1  # geometric shells per texture layer (beyond the thesis; see render_patch_gl)
         self.last_fin_count = 0
         self._colour_map = _colour_map(ctx, colour_map)
         self._roots = roots_texture(ctx, [t.root_alpha for t in self.textures])
@@ -692,11 +693,8 @@ class ModelRenderer:
             vao = self._vao("fur", k)
             prog = vao.program
             self._common_uniforms(prog, view_projection, eye)
-            textures.shells.use(0)
-            textures.normals.use(3)
+            textures.bind(prog)
             self._colour_map.use(1)
-            set_uniform(prog, "shell_maps", 0)
-            set_uniform(prog, "normal_maps", 3)
             set_uniform(prog, "colour_map", 1)
             set_uniform(prog, "shells", self.shell_count)
             set_uniform(prog, "fur_type", float(k + 1))
@@ -705,7 +703,8 @@ class ModelRenderer:
             set_uniform(prog, "density", textures.density)
             set_uniform(prog, "shell_layers", textures.shell_layers)
             set_uniform(prog, "fin_layers", textures.fin_layers)
-            vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=textures.layers)
+            set_uniform(prog, "subshells", self.subshells)
+            vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=textures.layers * self.subshells)
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
 

@@ -22,7 +22,8 @@ class LightingWeights(eqx.Module):
     object-over-fur shadow offsets 0.5 (shells) and 0.6 (fins) of eq. 5.1.
 
     ``pore_darkening`` (not in the thesis's equations) darkens the skin under the lowest
-    shell's hairs (ch. 5.2.3).
+    shell's hairs (ch. 5.2.3). ``occlusion`` (beyond the thesis, default 0 = none) darkens
+    the fur from tip to root, see :func:`root_occlusion`.
     """
 
     ambient: Float[Array, ""] | float = 0.2
@@ -33,6 +34,7 @@ class LightingWeights(eqx.Module):
     shell_shadow_offset: Float[Array, ""] | float = 0.5  # eq. 5.1, shells
     fin_shadow_offset: Float[Array, ""] | float = 0.6  # eq. 5.1, fins
     pore_darkening: Float[Array, ""] | float = 0.5
+    occlusion: Float[Array, ""] | float = 0.0  # root-to-tip occlusion, root_occlusion
 
 
 #: The weights given in fig. 5.9 of the text (the listing's are the defaults).
@@ -96,6 +98,14 @@ def object_over_fur_shadow(T: Vec, L: Vec, offset: Scalar) -> Scalar:
     return jnp.clip(_dot(L, T) + offset, 0.0, 1.0)
 
 
+def root_occlusion(height: Scalar, strength: Scalar) -> Scalar:
+    """Root-to-tip occlusion (beyond the thesis; shell renderers' ambient occlusion of the
+    coat, e.g. lerp(1 − occ, 1, layer)): 1 − strength·(1 − h) at layer fraction ``h`` ∈
+    [0, 1] — the light reaching a hair at the root is cut by ``strength``, at the top of
+    the stack not at all; strength 0 is exactly 1 (the thesis)."""
+    return 1.0 - strength * (1.0 - jnp.clip(height, 0.0, 1.0))
+
+
 def fur_light(
     T: Vec,
     L: Vec,
@@ -108,7 +118,8 @@ def fur_light(
     fin: bool = False,
 ) -> Vec:
     """The listing's light of a fur fragment (RGB, before the colour map and variance):
-    ambient + (w_d·D + w_l·Lambert + w_s·S)·lightColour·min(eq. 3.4, eq. 5.1)."""
+    ambient + (w_d·D + w_l·Lambert + w_s·S)·lightColour·min(eq. 3.4, eq. 5.1), all times
+    :func:`root_occlusion` (1 with the default ``occlusion`` 0)."""
     D = kajiya_diffuse(T, L)
     S = kajiya_specular(T, half_vector(L, V), weights.exponent)
     shadow = jnp.minimum(
@@ -116,7 +127,8 @@ def fur_light(
         object_over_fur_shadow(T, L, weights.fin_shadow_offset if fin else weights.shell_shadow_offset),
     )
     direct = weights.diffuse * D + weights.lambert * lambert(T, L) + weights.specular * S
-    return weights.ambient + (direct * shadow)[..., None] * light_colour
+    lit = weights.ambient + (direct * shadow)[..., None] * light_colour
+    return lit * root_occlusion(height, weights.occlusion)[..., None]
 
 
 def skin_light(N: Vec, L: Vec, root_alpha: Scalar, weights: LightingWeights = LightingWeights(), light_colour: Vec = jnp.ones(3)) -> Vec:

@@ -53,12 +53,22 @@ copies moved by a lattice step. XLA:CPU fuses cheap-looking producers into every
 and into its serial scatter loop; the code materialises intermediates at those points
 (``_materialise``), which made it several times faster.
 
+**Coat** (``settings.coat`` or the ``coat`` argument, :class:`~furfit.model.Coat`, beyond
+the thesis): the twin follows the generator's coat step by step, differentiably in every
+coat value — the coat's guard-hair lengths (every shell is then drawn, each visiting every
+hair), the undercoat (its own hairs with the smooth count ``undercoat_density ·
+undercoat_hairs``, splatted with fill weights 10⁻³ of a guard hair's, so that a guard hair
+owns the texels it covers as in the generator), per-texel colour (the owning hair's
+``hair_colour`` at the shell's height, quantised to bytes straight-through) and shell 0's
+``skin_cover``.
+
 ``mode="straight_through"``: the forward pass is the discrete rule (σ → 0, hard count), the
 backward pass that of ``"soft"`` — the maps then equal the discrete generator's for the
 same hairs.
 
 **2. Render** — :func:`render_patch_soft` draws :class:`SoftMaps` exactly as
-``render_patch_gl`` draws a type set (the scene of :mod:`furfit.render._patch`).
+``render_patch_gl`` draws a type set (the scene of :mod:`furfit.render._patch`), with the
+same ``subshells`` (geometric shells between texture layers, for lying hair).
 """
 
 from __future__ import annotations
@@ -75,7 +85,21 @@ from jaxtyping import Array, Float, Int, PRNGKeyArray
 
 from .._errors import InvalidInput
 from ..model._bend import THESIS_BEND, BendCoefficients, local_bend
-from ..model._params import FurParams, GeneratorSettings, dominance, hair_count, sample_hairs, shell_heights, shellify
+from ..model._params import (
+    Coat,
+    FurParams,
+    GeneratorSettings,
+    dominance,
+    hair_brightness,
+    hair_colour,
+    hair_count,
+    sample_hairs,
+    sample_undercoat,
+    shell_heights,
+    shellify,
+    undercoat_colour,
+    undercoat_count,
+)
 from ._patch import PatchView
 from ._shading import LightingWeights, bent_hair_direction, decode_normal, fur_light, hair_tangent, normalize, skin_light
 
@@ -95,7 +119,9 @@ class SoftMaps(eqx.Module):
     ``alpha``, ``variance``, ``dominance``: (S, H, W) in [0, 1], row y = texel v;
     ``normals``: (S, H, W, 3), the hair direction encoded (n + 1)/2 (x along u, y along v,
     z along the hair); ``density``: eq. 3.4's d (the type set's ``manifest['density']``);
-    ``drawn_shells`` (static): shells from this one up hold no hair and are not drawn.
+    ``drawn_shells`` (static): shells from this one up hold no hair and are not drawn;
+    ``colours`` (S, H, W, 3) in [0, 1]: a coat's hair colour layers (None: the thesis's
+    variance multiplier).
     """
 
     alpha: Float[Array, "shells size size"]
@@ -104,6 +130,7 @@ class SoftMaps(eqx.Module):
     normals: Float[Array, "shells size size 3"]
     density: Float[Array, ""]
     drawn_shells: int = eqx.field(static=True)
+    colours: Float[Array, "shells size size 3"] | None = None
 
     @classmethod
     def from_typeset(cls, typeset) -> SoftMaps:
@@ -118,6 +145,7 @@ class SoftMaps(eqx.Module):
         if "density" not in manifest:
             raise InvalidInput("type set manifest has no 'density'")
         maps = jnp.asarray(shells, jnp.float32) / 255.0
+        colours = getattr(typeset, "colours", None)
         return cls(
             alpha=maps[..., 2],
             variance=maps[..., 0],
@@ -125,6 +153,7 @@ class SoftMaps(eqx.Module):
             normals=jnp.asarray(normals, jnp.float32) / 255.0,
             density=jnp.asarray(float(manifest["density"]), jnp.float32),
             drawn_shells=shells.shape[0],
+            colours=None if colours is None else jnp.asarray(colours, jnp.float32) / 255.0,
         )
 
 
@@ -139,10 +168,17 @@ def _check_options(settings, sigma, mode: str, count_width) -> None:
         raise InvalidInput(f"count_width must be a number in (0, 1000] hairs, got {count_width!r}")
 
 
-def drawn_shell_count(settings: GeneratorSettings) -> int:
-    """Shells l with l/S ≤ the longest hair (``length_range[1]``), at least 2; the others
-    hold no hair."""
+def drawn_shell_count(settings: GeneratorSettings, *, coat: bool = False) -> int:
+    """Shells l with l/S ≤ the longest hair (``length_range[1]``; with a ``coat``, whose
+    lengths may reach the top: every shell), at least 2; the others hold no hair."""
+    if coat:
+        return settings.shells
     return max(2, int(np.sum(np.arange(settings.shells) / settings.shells <= settings.length_range[1])))
+
+
+def _undercoat_shells(settings: GeneratorSettings) -> int:
+    """Shells an undercoat hair (at most half the stack long) can reach: l/S ≤ ½."""
+    return int(np.sum(np.arange(settings.shells) / settings.shells <= 0.5))
 
 
 def _largest_disc(settings: GeneratorSettings, sigma: float) -> int:
@@ -217,6 +253,7 @@ def soft_shell_maps(
     mode: str = "soft",
     placement=None,
     count_width: float = DEFAULT_COUNT_WIDTH,
+    coat: Coat | None = None,
 ) -> SoftMaps:
     """Soft shell maps of the fur ``params`` drawn from ``key`` (see the module docstring).
 
@@ -225,22 +262,27 @@ def soft_shell_maps(
     ``place_hairs(key, params, settings=settings)`` (or its ``attempt`` array, (max_hairs,)
     int, −1 = not placed), treated as a constant; ``None`` uses every hair's first
     attempt. ``count_width``: jitter width of eq. 4.1's count in hairs (static).
-    Returns maps of shape (S, size, size).
+    ``coat``: the coat, possibly traced (default ``settings.coat``; its
+    ``undercoat_hairs`` is static). Returns maps of shape (S, size, size).
     """
     _check_options(settings, sigma, mode, count_width)
+    coat = settings.coat if coat is None else coat
+    if coat is not None and not isinstance(coat, Coat):
+        raise InvalidInput(f"coat must be a Coat or None, got {type(coat).__name__}")
     attempt = None
     if placement is not None:
         attempt = jnp.asarray(getattr(placement, "attempt", placement), jnp.int32)
         if attempt.shape != (settings.max_hairs,):
             raise InvalidInput(f"placement must give one attempt per hair ({settings.max_hairs},), got shape {attempt.shape}")
-    return _soft_shell_maps(key, params, attempt, settings=settings, sigma=float(sigma), mode=mode, count_width=float(count_width))
+    return _soft_shell_maps(key, params, attempt, coat, settings=settings.thesis, sigma=float(sigma), mode=mode, count_width=float(count_width))
 
 
 @functools.partial(jax.jit, static_argnames=("settings", "sigma", "mode", "count_width"))
-def _soft_shell_maps(key, params: FurParams, attempt, *, settings: GeneratorSettings, sigma: float, mode: str, count_width: float) -> SoftMaps:
-    """:func:`soft_shell_maps` after its checks (jitted once per settings and options)."""
+def _soft_shell_maps(key, params: FurParams, attempt, coat, *, settings: GeneratorSettings, sigma: float, mode: str, count_width: float) -> SoftMaps:
+    """:func:`soft_shell_maps` after its checks (jitted once per settings and options;
+    ``settings`` without the coat, whose values ``coat`` carries)."""
     S, N, M = settings.shells, settings.size, settings.max_hairs
-    drawn = drawn_shell_count(settings)
+    drawn = drawn_shell_count(settings, coat=coat is not None)
     K = window_size(settings, sigma)
     soft = mode == "soft"
 
@@ -248,11 +290,11 @@ def _soft_shell_maps(key, params: FurParams, attempt, *, settings: GeneratorSett
     hard_count = jnp.floor(lax.stop_gradient(count) + 1e-3)  # the generator's floor(eq. 4.1), float32-safe
     index = jnp.arange(M, dtype=count.dtype)
     if attempt is None:
-        hairs = jax.tree.map(lambda a: a[0], sample_hairs(key, params, settings=settings, attempts=1))
+        hairs = jax.tree.map(lambda a: a[0], sample_hairs(key, params, settings=settings, attempts=1, coat=coat))
         present = jnp.ones(M, bool)
     else:
         attempt = lax.stop_gradient(attempt)
-        hairs = _select_attempts(sample_hairs(key, params, settings=settings, attempts=settings.retries + 1), jnp.maximum(attempt, 0))
+        hairs = _select_attempts(sample_hairs(key, params, settings=settings, attempts=settings.retries + 1, coat=coat), jnp.maximum(attempt, 0))
         # −1 below the count: dropped by collision; above it: never requested (its first
         # attempt stands in, so the soft count can still reach it).
         present = (attempt >= 0) | (index >= hard_count)
@@ -268,21 +310,38 @@ def _soft_shell_maps(key, params: FurParams, attempt, *, settings: GeneratorSett
     # The (hair, shell) entries that can hold a disc: shell l only reaches hairs at least
     # l/S long, a key-only (parameter-free) subset — the longest first, up to a static
     # capacity (see _entry_capacities).
+    capacities = _entry_capacities(settings) if coat is None else (M,) * drawn
     by_length = jnp.argsort(-hairs.length, stable=True)
-    hair_of = jnp.concatenate([by_length[:cap] for cap in _entry_capacities(settings)])
-    shell_of = jnp.concatenate([jnp.full(cap, l, jnp.int32) for l, cap in enumerate(_entry_capacities(settings))])
-    # Materialised, or XLA:CPU fuses the draw (threefry, sines) into every per-texel
-    # consumer below and recomputes it there.
-    centre, radius, direction, root = (_materialise(a) for a in (centre[hair_of, shell_of], radius[hair_of, shell_of, None], direction[hair_of, shell_of], hairs.root[hair_of]))
-    radius = radius[:, 0]
-
+    hair_of = jnp.concatenate([by_length[:cap] for cap in capacities])
+    shell_of = jnp.concatenate([jnp.full(cap, l, jnp.int32) for l, cap in enumerate(capacities)])
     # Per entry, the values the fill spreads: variance and dominance as the generator
-    # stores them, (int)(value · 255), and the encoded hair direction's x and y.
+    # stores them, (int)(value · 255), and the encoded hair direction's x and y (with a
+    # coat, then the colour).
     variance = jnp.floor(hairs.variance * 255.0) / 255.0
     hair_dominance = dominance(count, M, settings.dominance_range).astype(count.dtype)
     hair_dominance = hair_dominance + lax.stop_gradient(jnp.floor(hair_dominance * 255.0) / 255.0 - hair_dominance)
-    values = _materialise(jnp.stack([variance[hair_of], hair_dominance[hair_of], 0.5 * (direction[:, 0] + 1.0), 0.5 * (direction[:, 1] + 1.0)], axis=-1))
-    presence = presence[hair_of, None, None]
+    entries = {"centre": centre[hair_of, shell_of], "radius": radius[hair_of, shell_of, None], "direction": direction[hair_of, shell_of], "root": hairs.root[hair_of]}
+    entries |= {"presence": presence[hair_of], "variance": variance[hair_of], "dominance": hair_dominance[hair_of]}
+    fill_scale = None
+    if coat is not None:
+        relative = heights[shell_of] / jnp.maximum(hairs.length[hair_of], 1e-6)
+        entries["colour"] = hair_colour(coat, relative, hair_brightness(key, coat, M)[hair_of])
+        if coat.undercoat_hairs:
+            under = _undercoat_entries(key, params, coat, settings, soft, count_width, heights)
+            entries = {name: jnp.concatenate([entries[name], under[name]]) for name in entries}
+            shell_of = jnp.concatenate([shell_of, under["shell_of"]])
+            # A guard hair owns the texels it covers; the undercoat the rest of its own.
+            fill_scale = jnp.concatenate([jnp.ones(len(hair_of)), jnp.full(len(under["shell_of"]), _UNDERCOAT_FILL)])[:, None, None]
+    # Materialised, or XLA:CPU fuses the draw (threefry, sines) into every per-texel
+    # consumer below and recomputes it there.
+    centre, radius, direction, root = (_materialise(entries[name]) for name in ("centre", "radius", "direction", "root"))
+    radius = radius[:, 0]
+    columns = [entries["variance"], entries["dominance"], 0.5 * (direction[:, 0] + 1.0), 0.5 * (direction[:, 1] + 1.0)]
+    if coat is not None:  # colour bytes as the generator stores them, (int)(value · 255)
+        colour = entries["colour"] + lax.stop_gradient(jnp.floor(entries["colour"] * 255.0) / 255.0 - entries["colour"])
+        columns += [colour[:, c] for c in range(3)]
+    values = _materialise(jnp.stack(columns, axis=-1))
+    presence = entries["presence"][:, None, None]
 
     if settings.thin_hairs:
         cover, fill, start = _thin_windows(centre, radius, K)
@@ -293,17 +352,21 @@ def _soft_shell_maps(key, params: FurParams, attempt, *, settings: GeneratorSett
     # One single-channel scatter per map, each of a materialised window array: XLA:CPU's
     # scatter is a serial loop that would otherwise recompute its fused producers per
     # element (and a multi-channel window scatters slowly).
-    alpha_term, fill = _materialise(alpha_term), _materialise(presence * fill)
+    fill = presence * fill if fill_scale is None else presence * fill * fill_scale
+    alpha_term, fill = _materialise(alpha_term), _materialise(fill)
     channels = [alpha_term, fill] + [fill * values[:, c, None, None] for c in range(values.shape[-1])]
     total = jnp.stack([_fold(_scatter(jnp.zeros((drawn, N + K, N + K), cover.dtype), shell_of, start, channel, N), N) for channel in channels], axis=1)
     alpha = jnp.minimum(total[:, 0], 1.0) if settings.thin_hairs else 1.0 - jnp.exp(total[:, 0])
     weight = total[:, 1]
     owned = weight > 0
-    filled = jnp.where(owned[:, None], total[:, 2:] / jnp.where(owned, weight, 1.0)[:, None], jnp.asarray((0.0, 0.0, 0.5, 0.5), cover.dtype)[:, None, None])
+    empty = (0.0, 0.0, 0.5, 0.5) if coat is None else jnp.concatenate([jnp.asarray((0.0, 0.0, 0.5, 0.5)), jnp.floor(jnp.asarray(coat.root_colour, cover.dtype) * 255.0) / 255.0])
+    filled = jnp.where(owned[:, None], total[:, 2:] / jnp.where(owned, weight, 1.0)[:, None], jnp.asarray(empty, cover.dtype)[:, None, None])
+    if coat is not None:  # the bottom layer covers the skin by skin_cover
+        alpha = alpha.at[0].set(1.0 - (1.0 - alpha[0]) * (1.0 - coat.skin_cover))
     # The normal's z from x and y: the fill blends unit vectors only between equidistant hairs.
-    lean = 2.0 * filled[:, 2:] - 1.0
+    lean = 2.0 * filled[:, 2:4] - 1.0
     up = jnp.sqrt(jnp.maximum(1.0 - jnp.sum(lean**2, axis=1, keepdims=True), 0.0))
-    normals = jnp.moveaxis(jnp.concatenate([filled[:, 2:], 0.5 * (up + 1.0)], axis=1), 1, -1)
+    normals = jnp.moveaxis(jnp.concatenate([filled[:, 2:4], 0.5 * (up + 1.0)], axis=1), 1, -1)
     empty_normal = jnp.asarray(_EMPTY_NORMAL, cover.dtype)
     return SoftMaps(
         alpha=_pad_shells(alpha, S, 0.0),
@@ -312,7 +375,43 @@ def _soft_shell_maps(key, params: FurParams, attempt, *, settings: GeneratorSett
         normals=_pad_shells(normals, S, empty_normal),
         density=jnp.asarray(params.density, count.dtype),
         drawn_shells=drawn,
+        colours=None if coat is None else _pad_shells(jnp.moveaxis(filled[:, 4:], 1, -1), S, 0.0),
     )
+
+
+#: The undercoat's fill weight relative to a guard hair's: below a guard disc (1), above
+#: its first ring (10⁻⁵), as the generator's ownership rule orders them.
+_UNDERCOAT_FILL = 1e-3
+
+
+def _undercoat_entries(key, params, coat: Coat, settings: GeneratorSettings, soft: bool, count_width: float, heights) -> dict:
+    """The undercoat's (hair, shell) entries for the splat: every hair on every shell it
+    can reach (:func:`_undercoat_shells`), with its smooth presence (the count
+    ``undercoat_count`` jittered like eq. 4.1's; hard forwards unless ``soft``) and the
+    values the fill spreads (variance, dominance 1, hair direction, colour)."""
+    U = coat.undercoat_hairs
+    under = sample_undercoat(key, params, coat, settings=settings)
+    shells = _undercoat_shells(settings)
+    centre, radius = shellify(under, heights[:shells])
+    direction = hair_directions(centre, settings.stack_height / settings.shells)
+    count = undercoat_count(coat)
+    index = jnp.arange(U, dtype=jnp.float32)
+    soft_present = _step(count - index - 1.0, count_width)
+    hard_present = (index < jnp.floor(lax.stop_gradient(count) + 1e-3)).astype(jnp.float32)
+    presence = soft_present if soft else soft_present + lax.stop_gradient(hard_present - soft_present)
+    hair_of = jnp.tile(jnp.arange(U), shells)
+    shell_of = jnp.repeat(jnp.arange(shells, dtype=jnp.int32), U)
+    return {
+        "centre": centre[hair_of, shell_of],
+        "radius": radius[hair_of, shell_of, None],
+        "direction": direction[hair_of, shell_of],
+        "root": under.root[hair_of],
+        "presence": presence[hair_of],
+        "variance": jnp.floor(under.variance * 255.0)[hair_of] / 255.0,
+        "dominance": jnp.ones(U * shells),
+        "colour": undercoat_colour(coat, hair_brightness(key, coat, U, undercoat=True))[hair_of],
+        "shell_of": shell_of,
+    }
 
 
 def _entry_capacities(settings: GeneratorSettings) -> tuple[int, ...]:
@@ -467,7 +566,13 @@ def sample_wrapped(maps: Float[Array, "shells n n c"], coords: Float[Array, "she
     return top * (1.0 - fy) + bottom * fy
 
 
-@jax.jit
+def check_subshells(subshells) -> int:
+    """Geometric shells per texture layer: an integer in [1, 16]."""
+    if not isinstance(subshells, (int, np.integer)) or isinstance(subshells, bool) or not 1 <= subshells <= 16:
+        raise InvalidInput(f"subshells must be an integer in [1, 16], got {subshells!r}")
+    return int(subshells)
+
+
 def render_patch_soft(
     maps: SoftMaps,
     view: PatchView,
@@ -475,6 +580,7 @@ def render_patch_soft(
     weights: LightingWeights = LightingWeights(),
     bend: BendCoefficients = THESIS_BEND,
     density: Float[Array, ""] | float | None = None,
+    subshells: int = 1,
 ) -> Float[Array, "h w 3"]:
     """The flat fur patch of ``view`` drawn from ``maps`` exactly as ``render_patch_gl``
     draws a type set (see its docstring and :mod:`furfit.render._patch`):
@@ -485,13 +591,34 @@ def render_patch_soft(
     = ``hair_tangent(decode_normal(normal), (1,0,0), (0,1,0), bent_hair_direction(T, b, u,
     Wx, Hx))``. ``density`` (eq. 3.4) defaults to ``maps.density``. Returns (H, W, 3) in
     [0, 1] (float compositing, clipped at the end as the GL read-back does).
+
+    With ``maps.colours`` (a coat) the bilinear colour layer takes the variance's place:
+    ``fur_colour · fur_light(…) · colour · exposure``. ``subshells`` m (static, beyond the
+    thesis): m geometric shells per texture layer, sub-shell k at u = k/(S·m) translated
+    by the bend offset at u and reading layer ⌊k/m⌋ — a lying hair's disc is drawn m
+    times along its slab, a streak instead of S separate cross-sections; m = 1 is the
+    thesis's drawing.
     """
+    return _render_patch_soft(maps, view, weights=weights, bend=bend, density=density, subshells=check_subshells(subshells))
+
+
+@functools.partial(jax.jit, static_argnames=("subshells",))
+def _render_patch_soft(maps: SoftMaps, view: PatchView, *, weights, bend, density, subshells: int):
     S = maps.alpha.shape[0]
     drawn = maps.drawn_shells
     density = maps.density if density is None else density
-    offsets = view.shell_offsets(S, bend)
-    coords = view.shell_texel_coordinates(offsets[:drawn])  # (drawn, h, w, 2)
-    stack = jnp.concatenate([maps.alpha[:drawn, ..., None], maps.variance[:drawn, ..., None], maps.normals[:drawn]], axis=-1)
+    layers = [maps.alpha[:drawn, ..., None], maps.variance[:drawn, ..., None], maps.normals[:drawn]]
+    if maps.colours is not None:
+        layers.append(maps.colours[:drawn])
+    stack = jnp.concatenate(layers, axis=-1)
+    if subshells == 1:
+        offsets = view.shell_offsets(S, bend)
+        u = jnp.arange(drawn, dtype=stack.dtype) / S
+    else:
+        offsets = view.shell_offsets(S * subshells, bend)
+        u = jnp.arange(drawn * subshells, dtype=stack.dtype) / (S * subshells)
+        stack = jnp.repeat(stack, subshells, axis=0)
+    coords = view.shell_texel_coordinates(offsets[: len(u)])  # (drawn·m, h, w, 2)
     texels = sample_wrapped(stack, coords)
     alpha, variance = texels[..., 0], texels[..., 1]
 
@@ -500,13 +627,15 @@ def render_patch_soft(
     T = view.hair_direction()
     b, force = local_bend(jnp.asarray(view.wind), T)
     wind_end, hair_end = bend.end_point(force)
-    u = jnp.arange(drawn, dtype=alpha.dtype) / S
-    bent = bent_hair_direction(T[None], b[None], u, wind_end, hair_end)  # (drawn, 3)
+    bent = bent_hair_direction(T[None], b[None], u, wind_end, hair_end)  # (drawn·m, 3)
     tangent_u = jnp.array([1.0, 0.0, 0.0], alpha.dtype)
     tangent_v = jnp.array([0.0, 1.0, 0.0], alpha.dtype)
     T_pixel = hair_tangent(decode_normal(texels[..., 2:5]), tangent_u, tangent_v, bent[:, None, None, :])
     light = fur_light(T_pixel, L, V, u[:, None, None], density, weights)
-    fur = jnp.asarray(view.fur_colour) * light * (variance * view.exposure)[..., None]
+    if maps.colours is None:
+        fur = jnp.asarray(view.fur_colour) * light * (variance * view.exposure)[..., None]
+    else:
+        fur = jnp.asarray(view.fur_colour) * light * texels[..., 5:8] * view.exposure
 
     # Shell 0 lies on the skin (u = 0), so its texel coordinates are the skin's.
     skin = jnp.asarray(view.skin_colour) * skin_light(jnp.array([0.0, 0.0, 1.0], alpha.dtype), L, alpha[0], weights) * view.exposure
@@ -537,6 +666,8 @@ def soft_render_patch(
     mode: str = "soft",
     sigma: float = DEFAULT_SIGMA,
     placement="generator",
+    subshells: int = 1,
+    coat: Coat | None = None,
 ) -> Float[Array, "h w 3"]:
     """:func:`soft_shell_maps` then :func:`render_patch_soft`: the soft twin of
     ``render_patch_gl(generate_typeset(key, params, settings=settings), view)``.
@@ -546,7 +677,8 @@ def soft_render_patch(
     values only, as it is numpy work on the host (under ``jit``/``vmap`` pass its
     ``attempt`` array, computed outside, instead); an attempt array uses that one;
     ``None`` leaves collisions out (cheaper, biased for dense fur: see
-    ``docs/soft-renderer.md``)."""
+    ``docs/soft-renderer.md``). ``coat`` (default ``settings.coat``) may be traced;
+    ``subshells`` as :func:`render_patch_soft`."""
     if isinstance(placement, str):
         if placement != "generator":
             raise InvalidInput(f"placement must be 'generator', an attempt array or None, got {placement!r}")
@@ -558,5 +690,5 @@ def soft_render_patch(
         from ..model._generator import place_hairs
 
         placement = jnp.asarray(place_hairs(key, params, settings=settings).attempt)
-    maps = soft_shell_maps(key, params, settings=settings, sigma=sigma, mode=mode, placement=placement)
-    return render_patch_soft(maps, view, weights=weights, bend=bend)
+    maps = soft_shell_maps(key, params, settings=settings, sigma=sigma, mode=mode, placement=placement, coat=coat)
+    return render_patch_soft(maps, view, weights=weights, bend=bend, subshells=subshells)

@@ -5,9 +5,13 @@
 //   from one fetch of the packed (variance, dominance, alpha) shell map;
 // * PER_PIXEL: colour map * fur_light(T_pixel) * variance * exposure, T_pixel from the
 //   normal map (read only where the texel exists).
+// With hair_colours (a coat's type set, beyond the thesis) the colour layer's RGB takes the
+// variance's place in either.
 #include "shading.glsl"
 
 uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
+uniform sampler2DArray colour_layers; // RGBA8 hair colour of a coat (layer S: the fin's), read when hair_colours
+uniform bool hair_colours;
 #ifdef PER_PIXEL
 uniform sampler2DArray normal_maps;  // RGBA8 encoded tangent-space hair direction
 uniform vec3 light_colour;
@@ -36,13 +40,14 @@ void main() {
     vec4 texel = texture(shell_maps, tex);
     float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
     if (alpha <= 0.0) discard;
+    vec3 hair = hair_colours ? texture(colour_layers, tex).rgb : vec3(texel.r);
 #ifdef PER_PIXEL
     // hair_tangent normalises its result, so decode_normal's own normalisation would change nothing.
     vec3 n = (texture(normal_maps, tex).rgb - 0.5) * 2.0;
     vec3 T = hair_tangent(n, v_tangent_u, v_tangent_v, v_hair);
     vec3 lit = fur_light(T, v_to_light, v_to_eye, v_state.y, density, weights, light_colour, v_fin > 0.5);
-    frag_colour = vec4(v_colour * lit * texel.r * exposure, alpha);
+    frag_colour = vec4(v_colour * lit * hair * exposure, alpha);
 #else
-    frag_colour = vec4(v_colour * texel.r, alpha);
+    frag_colour = vec4(v_colour * hair, alpha);
 #endif
 }

@@ -20,6 +20,7 @@ uniform vec4 eye;        // w = 1: eye position; w = 0: unit direction to an ort
 uniform vec4 light;      // w = 1: light position; w = 0: unit direction to the light
 uniform vec4 bend;       // (a, b, c, d): Wx = a f - b f^2, Hx = 1 - c f - d f^2
 uniform int shells;      // S, the number of shell layers
+uniform int subshells;   // geometric shells per texture layer (beyond the thesis; unset = 1)
 uniform int shell_layers; // shells 0 .. shell_layers - 1 have hair
 uniform int fin_layers;   // sub-fins 1 .. fin_layers - 1 have hair
 uniform float fur_type;  // the type drawn by this pass, 1..3
@@ -63,13 +64,15 @@ void main() {
     int width = textureSize(forces, 0).x;
     vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
     bool fin = in_kind > 0.5;
-    int layer = gl_InstanceID;
+    // Sub-shell k of m per layer: layer k / m at u = k / (S m); fins once per layer.
+    int m = max(subshells, 1);
+    int layer = gl_InstanceID / m;
     // A sub-fin drawn with layer l spans [(l - 1)/S, l/S]: the fin below shell l (ch. 3.4.3).
-    float u = max(float(layer) - (in_kind > 1.5 ? 1.0 : 0.0), 0.0) / float(shells);
+    float u = fin ? max(float(layer) - (in_kind > 1.5 ? 1.0 : 0.0), 0.0) / float(shells) : float(gl_InstanceID) / float(shells * m);
     vec3 p = in_position + bend_offset(in_direction, wind, u, in_length, bend);
     gl_Position = view_projection * vec4(p, 1.0);
     gl_Position.z -= depth_bias * gl_Position.w;
-    if (fin ? layer < 1 || layer >= fin_layers : layer >= shell_layers)
+    if (fin ? layer < 1 || layer >= fin_layers || gl_InstanceID % m != 0 : layer >= shell_layers)
         gl_Position = vec4(2.0, 2.0, 2.0, 1.0);  // every corner outside: the triangle is clipped away
 
     vec3 b; float f;

@@ -11,6 +11,7 @@ struct LightingWeights {
     float shell_shadow_offset;  // eq. 5.1, shells
     float fin_shadow_offset;    // eq. 5.1, fins
     float pore_darkening;
+    float occlusion;            // root-to-tip occlusion (beyond the thesis), root_occlusion
 };
 
 // v / sqrt(max(|v|^2, 1e-12)), written with inversesqrt: one multiply per component, not three divisions.
@@ -38,13 +39,16 @@ float fur_over_fur_shadow(float h, float density, float F, bool fin) {
 // Eq. 5.1 (listing form)
 float object_over_fur_shadow(vec3 T, vec3 L, float offset) { return clamp(dot(L, T) + offset, 0.0, 1.0); }
 
+// Root-to-tip occlusion (beyond the thesis): 1 - strength (1 - h); strength 0 gives exactly 1
+float root_occlusion(float h, float strength) { return 1.0 - strength * (1.0 - clamp(h, 0.0, 1.0)); }
+
 vec3 fur_light(vec3 T, vec3 L, vec3 V, float h, float density, LightingWeights w, vec3 light_colour, bool fin) {
     float D = kajiya_diffuse(T, L);
     float S = kajiya_specular(T, half_vector(L, V), w.exponent);
     float shadow = min(fur_over_fur_shadow(h, density, light_factor(T, L), fin),
                        object_over_fur_shadow(T, L, fin ? w.fin_shadow_offset : w.shell_shadow_offset));
     float direct = w.diffuse * D + w.lambert * lambert_term(T, L) + w.specular * S;
-    return vec3(w.ambient) + direct * shadow * light_colour;
+    return (vec3(w.ambient) + direct * shadow * light_colour) * root_occlusion(h, w.occlusion);
 }
 
 vec3 skin_light(vec3 N, vec3 L, float root_alpha, LightingWeights w, vec3 light_colour) {
