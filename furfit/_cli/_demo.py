@@ -100,7 +100,7 @@ def run(args) -> dict:
     from .._images import load_image
     from .._io import atomic_directory, write_bytes_atomic, write_text_atomic
     from ..model import demo_creature, generate_typeset, save_fo, save_typeset
-    from ..render import ModelRenderer, create_context, render_patch_gl
+    from ..render import create_context, render_patch_gl
     from ._render import _encode
 
     start = time.perf_counter()
@@ -119,13 +119,18 @@ def run(args) -> dict:
 
     clock = time.perf_counter()
     type_params = (body, *variant_params(body))
-    typesets = [generate_typeset(args.seed + index, params) for index, params in enumerate(progress(type_params, desc="type sets"))]
+    # The body wears the fitted coat (fitted generator settings; colours, length, comb,
+    # lighting and exposure applied by apply_fitted); tail and ears are its variants.
+    typesets = [generate_typeset(args.seed + index, params, settings=result.settings) for index, params in enumerate(progress(type_params, desc="type sets"))]
     timings["type_sets"] = time.perf_counter() - clock
 
-    model = demo_creature()
+    from ..render._fitted import apply_fitted, fitted_from_summary
+
+    fitted = fitted_from_summary(json.loads(json.dumps(result.as_dict(), default=float)), typesets[0], where="the demo's fit")
+    scene = apply_fitted(demo_creature(), fitted, typesets=typesets)
+    model = scene.model
     fur_colour = np.clip(np.asarray(result.values["fur_colour"], dtype=np.float64), 0.0, 1.0)
-    renderer = ModelRenderer(ctx, model, typesets, wind=(0.4, 0.0, 0.2))
-    renderer.exposure = float(result.values.get("exposure", 1.0))
+    renderer = scene.renderer(ctx, wind=(0.4, 0.0, 0.2))
     written = {}
     with atomic_directory(args.out) as folder:
         write_text_atomic(folder / "fitted.json", json.dumps(result.as_dict(), indent=2, default=float))
@@ -168,7 +173,7 @@ def run(args) -> dict:
         from ..render._viewer import run_viewer
 
         _step("opening the viewer (drag to rotate; see docs/viewer.md for the keys)")
-        run_viewer(model, typesets, name="demo creature", save_path=args.out / "creature.fo", wind=(0.4, 0.0, 0.2))
+        run_viewer(model, typesets, name="demo creature", save_path=args.out / "creature.fo", wind=(0.4, 0.0, 0.2), configure=scene.configure)
     return summary
 
 

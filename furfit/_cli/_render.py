@@ -46,6 +46,7 @@ def add_parser(subparsers) -> None:
     )  # fmt: skip
     parser.add_argument("model", nargs="?", type=Path, help="a .fo furry model (omit with --patch)")
     parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets for the model's fur types 1..3")
+    parser.add_argument("--fit", type=Path, metavar="DIR", help="model: wear the coat `furfit fit -o DIR` fitted (type set, colours, length, comb, lighting, exposure) instead of --types")
     parser.add_argument("--patch", type=Path, metavar="FTS", help="render a flat patch of this type set instead of a model")
     parser.add_argument("--size", type=_size, metavar="WxH", help="image size in pixels (patch: PX or WxH, default 256; model: default 640x480)")
     parser.add_argument("--view", type=_vector3, metavar="X,Y,Z", help="patch: direction to the eye (z > 0 up from the skin); default elevation 0.6 rad")
@@ -192,7 +193,9 @@ def _run_model(args) -> dict:
 
     if args.model is None:
         raise InvalidInput("give a MODEL.fo to render (or --patch A.fts for a flat patch)")
-    if not args.types or len(args.types) > 3:
+    if getattr(args, "fit", None) is not None and args.types:
+        raise InvalidInput("give either --fit DIR or --types, not both")
+    if getattr(args, "fit", None) is None and (not args.types or len(args.types) > 3):
         raise InvalidInput("--types needs one to three .fts type sets (fur types 1, 2, 3)")
     for name in ("view", "comb", "length", "scale"):
         if getattr(args, name) is not None:
@@ -202,11 +205,21 @@ def _run_model(args) -> dict:
     if args.gif is not None and args.gif.suffix.lower() != ".gif":
         raise InvalidInput(f"--gif must name a .gif file, got {args.gif}")
     model = load_model(args.model)
-    typesets = [load_typeset(path) for path in args.types]
+    scene = None
+    if getattr(args, "fit", None) is not None:
+        from ..render._fitted import apply_fitted, load_fitted
+
+        scene = apply_fitted(model, load_fitted(args.fit))
+        model, typesets = scene.model, scene.typesets
+    else:
+        typesets = [load_typeset(path) for path in args.types]
     width, height = args.size or (640, 480)
     ctx = create_context()
     start = time.perf_counter()
-    renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0), per_pixel_lighting=args.per_pixel)
+    if scene is not None:
+        renderer = scene.renderer(ctx, wind=args.wind or (0.0, 0.0, 0.0))
+    else:
+        renderer = ModelRenderer(ctx, model, typesets, wind=args.wind or (0.0, 0.0, 0.0), per_pixel_lighting=args.per_pixel)
     try:
         geometry = renderer.geometry
         yaw, pitch, distance = args.camera or (30.0, 20.0, 3.0)
@@ -215,7 +228,7 @@ def _run_model(args) -> dict:
         renderer.camera = OrbitCamera.framing(geometry.center, geometry.radius, yaw=math.radians(yaw), pitch=math.radians(pitch), distance=distance)
         if args.light is not None:
             renderer.light = np.array([*(geometry.center + np.asarray(args.light) * geometry.radius), 1.0])
-        renderer.exposure = args.exposure
+        renderer.exposure = args.exposure * (scene.exposure if scene is not None else 1.0)
         renderer.show_fins = not args.no_fins
         frames, dt = [], 1.0 / args.fps
         render_seconds = 0.0

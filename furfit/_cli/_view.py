@@ -38,6 +38,7 @@ def add_parser(subparsers) -> None:
     )  # fmt: skip
     parser.add_argument("model", type=Path, help="a .fo furry model")
     parser.add_argument("--types", nargs="+", type=Path, metavar="FTS", help="one to three .fts type sets for the model's fur types 1..3")
+    parser.add_argument("--fit", type=Path, metavar="DIR", help="wear the coat `furfit fit -o DIR` fitted (type set, colours, length, comb, lighting, exposure) instead of --types")
     parser.add_argument("--save", type=Path, metavar="OUT.fo", help="where Ctrl+S writes the edited model (default: MODEL.fo itself)")
     parser.add_argument("--size", type=_size, default=(1024, 768), metavar="WxH", help="window size in pixels (default 1024x768)")
     parser.add_argument("--wind", type=_vector3, metavar="X,Y,Z", help="initial world wind force (default none; arrow keys change it)")
@@ -50,7 +51,13 @@ def run(args) -> dict:
     from .._display import display_problem
 
     types = args.types or []
-    if not 1 <= len(types) <= 3:
+    if getattr(args, "fit", None) is not None:
+        if types:
+            raise InvalidInput("give either --fit DIR or --types, not both")
+        from ..render._fitted import load_fitted
+
+        fitted = load_fitted(args.fit)  # before the window: a bad folder fails at once (exit 2)
+    elif not 1 <= len(types) <= 3:
         raise InvalidInput("--types needs one to three .fts type sets (fur types 1, 2, 3)")
     for option, path, suffix in (("--save", args.save, ".fo"), ("--screenshot", args.screenshot, ".png")):
         if path is not None and path.suffix.lower() != suffix:
@@ -59,7 +66,8 @@ def run(args) -> dict:
         if not path.is_file():
             raise InvalidInput(f"{path}: no such file")
     stem = args.model.with_suffix("")
-    hint = f"render headless instead: furfit render {args.model} --types {' '.join(map(str, types))} --frames 60 --gif {stem}.gif -o {stem}.png"
+    coat = f"--fit {args.fit}" if getattr(args, "fit", None) is not None else f"--types {' '.join(map(str, types))}"
+    hint = f"render headless instead: furfit render {args.model} {coat} --frames 60 --gif {stem}.gif -o {stem}.png"
     problem = display_problem()  # before JAX and the model load: fail in a moment
     if problem is not None:
         raise NoGLContext(problem, hint=hint)
@@ -67,9 +75,16 @@ def run(args) -> dict:
     from ._render import load_model, load_typeset
 
     model = load_model(args.model)
-    typesets = [load_typeset(path) for path in types]
+    configure = None
+    if getattr(args, "fit", None) is not None:
+        from ..render._fitted import apply_fitted
+
+        scene = apply_fitted(model, fitted)
+        model, typesets, configure = scene.model, scene.typesets, scene.configure
+    else:
+        typesets = [load_typeset(path) for path in types]
     result = run_viewer(model, typesets, name=args.model.name, save_path=args.save or args.model, size=args.size, vsync=args.vsync,
-                        wind=args.wind, frames=args.frames, screenshot=args.screenshot, hint=hint)  # fmt: skip
+                        wind=args.wind, frames=args.frames, screenshot=args.screenshot, hint=hint, configure=configure)  # fmt: skip
     return {"model": str(args.model), "types": [str(path) for path in types], **result}
 
 

@@ -19,6 +19,7 @@ from ._shading import (
     light_factor,
     object_over_fur_shadow,
     project_to_normal_plane,
+    root_occlusion,
     skin_light,
 )
 
@@ -29,3 +30,5 @@ from ._soft_sphere import SphereView, render_sphere_soft
 from ._gl import TypeSetTextures, render_patch_gl
 from ._gl_model import ModelGeometry, ModelRenderer, OrbitCamera, Whiskers, select_fins
 from ._viewer import ViewerApp, ViewerControls, pick_ray, pick_vertex, ray_sphere_discriminant, run_viewer
+# --- the fitted-fur bundle (issue 18) ---
+from ._fitted import FittedFur, FittedScene, apply_fitted, fitted_from_summary, load_fitted, world_per_texel

@@ -753,7 +753,7 @@ def _connect(window, app: ViewerApp) -> None:
 
 def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | None = None, size=(1024, 768),
                vsync: bool = False, wind=None, frames: int | None = None, screenshot: Path | None = None,
-               hint: str | None = None) -> dict:  # fmt: skip
+               hint: str | None = None, configure=None) -> dict:  # fmt: skip
     """Open the window and run until it is closed (or for ``frames`` frames); returns a
     summary. ``screenshot``: write the last frame's window content as PNG. Raises
     :class:`NoGLContext` (with ``hint``) when no window can be opened."""
@@ -761,6 +761,8 @@ def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | N
     app = None
     try:
         app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind)
+        if configure is not None:  # e.g. a fitted coat's colours and lighting (FittedScene.configure)
+            configure(app.renderer)
         _connect(window, app)
         renderer_name = window.ctx.info["GL_RENDERER"]
         start = last = time.perf_counter()
