@@ -1,0 +1,53 @@
+"""The soft twin's bias with a coat (issue 18): ``measure_bias`` (furfit/render/_soft_bias.py,
+as ``furfit bench soft`` runs it) on a grid that includes the coat's values — two coats
+(long lying guard hairs with and without an undercoat, banding and brightness spread) at
+the corners of (density, thickness) — against the targets max |z| <= 2, mean |z| <= 0.5.
+
+    python bench/coat_soft_bias.py [--seeds N] [--json OUT.json]
+
+Small maps (64 x 64, 300 hairs, 16 shells) so that it runs on a shared CPU in minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax.numpy as jnp
+
+from furfit.model import Coat, GeneratorSettings
+from furfit.render import PatchView
+from furfit.render._soft_bias import bias_report, measure_bias
+
+COATS = {
+    "long-banded": Coat(length_mean=0.6, length_spread=0.35, root_colour=(0.5, 0.35, 0.25), tip_colour=(0.9, 0.8, 0.6),
+                        band_colour=(0.3, 0.2, 0.12), band_position=0.65, band_width=0.3, brightness_spread=0.3, skin_cover=1.0),
+    "undercoat": Coat(length_mean=0.45, length_spread=0.3, undercoat_density=0.6, undercoat_hairs=600, undercoat_thickness=0.3,
+                      undercoat_length=0.3, root_colour=(0.4, 0.3, 0.25), tip_colour=(0.8, 0.7, 0.55), brightness_spread=0.2, skin_cover=0.6),
+}  # fmt: skip
+POINTS = ((0.4, 0.4, 0.3), (0.9, 0.4, 0.6), (0.4, 0.8, 0.6), (0.9, 0.8, 0.3))
+VIEW = PatchView(height=64, width=64, fur_length=30.0, comb_tilt=1.1, fur_colour=jnp.ones(3))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=6)
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    out = {"seeds": args.seeds, "points": POINTS, "coats": {}}
+    for name, coat in COATS.items():
+        settings = GeneratorSettings(shells=16, size=64, max_hairs=300, coat=coat)
+        start = time.perf_counter()
+        rows, names = measure_bias(POINTS, seeds=args.seeds, settings=settings, view=VIEW)
+        report = bias_report(rows, names)
+        out["coats"][name] = {"coat": coat.as_dict(), "bias_max_z": report["bias_max_z"], "bias_mean_z": report["bias_mean_z"],
+                              "table": report["table"], "worst_statistics": report["worst_statistics"], "seconds": time.perf_counter() - start}  # fmt: skip
+        print(f"{name}: max |z| {report['bias_max_z']:.2f}, mean |z| {report['bias_mean_z']:.2f} ({time.perf_counter() - start:.0f} s)", flush=True)
+    if args.json:
+        with open(args.json, "w") as handle:
+            json.dump(out, handle, indent=1)
+
+
+if __name__ == "__main__":
+    main()
