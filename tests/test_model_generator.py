@@ -552,16 +552,18 @@ def test_hair_colour_under_jit_vmap_and_against_finite_differences():
         c = Coat(band_position=position, band_width=width, root_colour=root, tip_colour=COAT.tip_colour, band_colour=COAT.band_colour)
         return jnp.sum(hair_colour(c, r, jnp.ones(7)) * jnp.arange(1.0, 4.0))
 
-    args = (jnp.float32(0.5), jnp.float32(0.3), jnp.asarray(COAT.root_colour, jnp.float32))
-    grads = jax.grad(total, argnums=(0, 1, 2))(*args)
-    eps = 1e-3
-    for index, grad in enumerate(grads):
-        for k in range(np.size(grad)):
-            step = [np.zeros_like(np.asarray(a)) for a in args]
-            step[index].flat[k] = eps
-            plus = total(*(a + s for a, s in zip(args, step)))
-            minus = total(*(a - s for a, s in zip(args, step)))
-            np.testing.assert_allclose(np.ravel(grad)[k], (plus - minus) / (2 * eps), rtol=2e-2, atol=2e-3)
+    with jax.enable_x64(True):  # band edges (the profile's kinks) away from the sampled heights
+        args = (jnp.float64(0.52), jnp.float64(0.37), jnp.asarray(COAT.root_colour, jnp.float64))
+        grads = jax.grad(total, argnums=(0, 1, 2))(*args)
+        eps = 1e-6
+        for index, grad in enumerate(grads):
+            for k in range(np.size(grad)):
+                step = [np.zeros_like(np.asarray(a)) for a in args]
+                step[index].flat[k] = eps
+                plus = total(*(a + s for a, s in zip(args, step)))
+                minus = total(*(a - s for a, s in zip(args, step)))
+                np.testing.assert_allclose(np.ravel(grad)[k], (plus - minus) / (2 * eps), rtol=1e-5, atol=1e-8)
+                assert abs(float(np.ravel(grad)[k])) > 1e-3  # every value moves the colour
 
 
 @pytest.mark.parametrize(
@@ -587,7 +589,7 @@ def test_coat_values_are_range_checked_with_one_line_errors(fields, named):
 
 
 def test_a_coat_in_settings_is_hashable_and_survives_json():
-    settings = _dataclasses.replace(SMALL, coat=Coat(root_colour=jnp.array([0.1, 0.2, 0.3])))
+    settings = _dataclasses.replace(SMALL, coat=Coat(root_colour=np.array([0.1, 0.2, 0.3])))
     assert hash(settings) == hash(_dataclasses.replace(SMALL, coat=Coat(root_colour=(0.1, 0.2, 0.3))))
     assert _settings_from_json(json.loads(json.dumps(settings.as_dict()))) == settings
     with pytest.raises(InvalidInput, match="unknown coat fields"):

@@ -40,12 +40,19 @@ def test_straight_through_coat_maps_equal_the_discrete_generators(discrete):
     alpha = typeset.shells[..., 2] / 255.0
     assert maps.drawn_shells == SETTINGS.shells and alpha[-1].any()  # the coat's lengths reach the top shell
     np.testing.assert_allclose(np.asarray(maps.alpha), alpha, atol=3e-3)  # shell 0's skin cover is a rounded byte
-    colours = typeset.colours / 255.0
-    soft = np.asarray(maps.colours)
-    # Where a guard and an undercoat hair both cover a texel the twin mixes them 1000 : 1.
+    # Hair texels (shell 0: those a hair covers, not only the skin cover); as for the
+    # variance, the fill of texels far from every hair is the generator's alone.
+    covered = alpha > 0
+    covered[0] = typeset.shells[0, ..., 2] == 255
+    assert covered.sum() > 500
+    colours = typeset.colours[covered] / 255.0
+    soft = np.asarray(maps.colours)[covered]
+    # Where a guard and an undercoat hair both cover a texel the twin mixes them 1000 : 1;
+    # where two undercoat hairs overlap (they are not collision-rejected) it takes their
+    # mean colour, the generator the later hair's (3 % of the hair texels here).
     close = np.abs(soft - colours).max(axis=-1) <= 1.5 / 255
-    assert close.mean() > 0.995
-    assert np.abs(soft - colours).mean() < 1e-3
+    assert close.mean() > 0.95, close.mean()
+    assert np.abs(soft - colours).mean() < 3e-3, np.abs(soft - colours).mean()
 
 
 def test_soft_render_of_a_coat_matches_gl_on_the_same_maps(discrete, gl_ctx):
@@ -106,7 +113,8 @@ def test_subshells_draw_a_lying_hair_as_one_stroke(gl_ctx):
     pieces = []
     for subshells in (1, 4):
         image = render_patch_gl(typeset, view, ctx=gl_ctx, subshells=subshells)
-        pieces.append(ndimage.label(image.mean(axis=-1) > 0.05)[1])
+        luminance = image.mean(axis=-1)
+        pieces.append(ndimage.label(luminance > 0.5 * np.percentile(luminance, 99))[1])
     # 80° from the normal a 24-texel hair moves 2.9 texels a shell, more than its width:
     # separate dots with one geometric shell a layer, strokes with four.
     assert pieces[1] * 2 < pieces[0], pieces

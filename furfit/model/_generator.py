@@ -19,7 +19,8 @@ lengths come from the coat, an undercoat population is rasterised beneath them (
 hair owns every texel it covers; undercoat hairs own the rest they cover; no collision
 rejection among them), every level gets a colour layer (each texel the colour of its
 owning hair at that height, filled like the variance) and shell 0's alpha is raised by
-``skin_cover``. Without a coat nothing here changes: the same bytes as before coats.
+``skin_cover`` (where no hair covers shell 0 it holds the root colour at the mean
+brightness, :func:`~furfit.model._params.bottom_colour`, and points straight up). Without a coat nothing here changes: the same bytes as before coats.
 
 Quantisation (thesis default, ``thin_hairs=False``): as fig. 4.4 stores ``int`` shell
 positions and radii, a hair's centre on a shell is the lattice point
@@ -65,6 +66,7 @@ from ._params import (
     sample_undercoat,
     shell_heights,
     shellify,
+    bottom_colour,
     undercoat_colour,
     undercoat_count,
 )
@@ -646,8 +648,8 @@ def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: Generat
             variance = np.concatenate([variance, under.variance])
             dominance_bytes = np.concatenate([dominance_bytes, under.dominance])
             colours = np.concatenate([colours, under.colours])
-        bottom = alpha[: size * size]  # shell 0: the bottom layer covers the skin by skin_cover
-        alpha[: size * size] = 1.0 - (1.0 - bottom) * (1.0 - coat.skin_cover)
+        bare = alpha[: size * size].reshape(size, size) == 0  # shell 0 texels no hair covers
+        alpha[: size * size] = 1.0 - (1.0 - alpha[: size * size]) * (1.0 - coat.skin_cover)  # the bottom layer covers the skin
     timings["shells"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -657,6 +659,9 @@ def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: Generat
     maps = {"shells": shells, "normals": normals}
     if coat is not None:
         maps["colours"] = _normal_map(source, colours, _byte(np.asarray(coat.root_colour)))
+        # The bottom layer between the hairs: the root colour at the mean brightness, straight up.
+        maps["colours"][0][bare] = _byte(np.asarray(bottom_colour(coat)))
+        normals[0][bare] = _EMPTY_NORMAL
     timings["fill"] = time.perf_counter() - clock
 
     clock = time.perf_counter()

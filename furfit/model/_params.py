@@ -85,8 +85,8 @@ class Coat(eqx.Module):
       hairs take the root colour times their brightness. Stored in the type set's colour
       layers, read by both renderers in place of the variance multiplier.
     * **No bare skin**: shell 0's alpha is ``1 − (1 − α)(1 − skin_cover)``, so where the
-      coat is dense (``skin_cover`` 1) the bottom layer is opaque, in the nearest hair's
-      root colour (the 1-NN fill).
+      coat is dense (``skin_cover`` 1) the bottom layer is opaque: under a hair its
+      colour, between hairs the root colour at the mean brightness (:func:`bottom_colour`).
     """
 
     length_mean: Float[Array, ""] | float = 0.25
@@ -384,6 +384,12 @@ def hair_colour(coat: Coat, relative_height: Float[Array, "..."], brightness: Fl
     profile = jnp.maximum(1.0 - (2.0 * (r - coat.band_position) / jnp.maximum(width, 1e-6)) ** 2, 0.0)
     weight = jnp.where(width > 0.0, profile, 0.0)
     return (base + (band - base) * weight) * jnp.asarray(brightness)[..., None]
+
+
+def bottom_colour(coat: Coat) -> Float[Array, "3"]:
+    """The bottom layer's colour between the hairs: the root colour at the mean
+    brightness, ``root_colour · (1 − brightness_spread/2)``."""
+    return jnp.asarray(coat.root_colour) * (1.0 - 0.5 * jnp.asarray(coat.brightness_spread))
 
 
 def undercoat_colour(coat: Coat, brightness: Float[Array, "..."]) -> Float[Array, "... 3"]:

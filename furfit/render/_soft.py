@@ -59,7 +59,7 @@ coat value — the coat's guard-hair lengths (every shell is then drawn, each vi
 hair), the undercoat (its own hairs with the smooth count ``undercoat_density ·
 undercoat_hairs``, splatted with fill weights 10⁻³ of a guard hair's, so that a guard hair
 owns the texels it covers as in the generator), per-texel colour (the owning hair's
-``hair_colour`` at the shell's height, quantised to bytes straight-through) and shell 0's
+``hair_colour`` at the shell's height; its bytes as their expectation c − ½/255, or straight-through) and shell 0's
 ``skin_cover``.
 
 ``mode="straight_through"``: the forward pass is the discrete rule (σ → 0, hard count), the
@@ -87,6 +87,7 @@ from .._errors import InvalidInput
 from ..model._bend import THESIS_BEND, BendCoefficients, local_bend
 from ..model._params import (
     Coat,
+    bottom_colour,
     FurParams,
     GeneratorSettings,
     dominance,
@@ -337,8 +338,12 @@ def _soft_shell_maps(key, params: FurParams, attempt, coat, *, settings: Generat
     centre, radius, direction, root = (_materialise(entries[name]) for name in ("centre", "radius", "direction", "root"))
     radius = radius[:, 0]
     columns = [entries["variance"], entries["dominance"], 0.5 * (direction[:, 0] + 1.0), 0.5 * (direction[:, 1] + 1.0)]
-    if coat is not None:  # colour bytes as the generator stores them, (int)(value · 255)
-        colour = entries["colour"] + lax.stop_gradient(jnp.floor(entries["colour"] * 255.0) / 255.0 - entries["colour"])
+    if coat is not None:
+        # The generator stores (int)(colour · 255): its expectation under a jitter of one
+        # byte, colour − ½/255, softly; the bytes themselves straight-through.
+        colour = entries["colour"]
+        hard = jnp.floor(colour * 255.0) / 255.0
+        colour = jnp.maximum(colour - 0.5 / 255.0, 0.0) if soft else colour + lax.stop_gradient(hard - colour)
         columns += [colour[:, c] for c in range(3)]
     values = _materialise(jnp.stack(columns, axis=-1))
     presence = entries["presence"][:, None, None]
@@ -361,7 +366,15 @@ def _soft_shell_maps(key, params: FurParams, attempt, coat, *, settings: Generat
     owned = weight > 0
     empty = (0.0, 0.0, 0.5, 0.5) if coat is None else jnp.concatenate([jnp.asarray((0.0, 0.0, 0.5, 0.5)), jnp.floor(jnp.asarray(coat.root_colour, cover.dtype) * 255.0) / 255.0])
     filled = jnp.where(owned[:, None], total[:, 2:] / jnp.where(owned, weight, 1.0)[:, None], jnp.asarray(empty, cover.dtype)[:, None, None])
-    if coat is not None:  # the bottom layer covers the skin by skin_cover
+    if coat is not None:
+        # The bottom layer: between the hairs the root colour at the mean brightness,
+        # pointing straight up (as the generator), blended by the hairs' coverage; and it
+        # covers the skin by skin_cover.
+        base = bottom_colour(coat).astype(cover.dtype)
+        base = jnp.maximum(base - 0.5 / 255.0, 0.0) if soft else base + lax.stop_gradient(jnp.floor(base * 255.0) / 255.0 - base)
+        base = jnp.concatenate([jnp.asarray((0.5, 0.5), cover.dtype), base])[:, None, None]
+        hair = alpha[0][None]
+        filled = filled.at[0, 2:].set(hair * filled[0, 2:] + (1.0 - hair) * base)
         alpha = alpha.at[0].set(1.0 - (1.0 - alpha[0]) * (1.0 - coat.skin_cover))
     # The normal's z from x and y: the fill blends unit vectors only between equidistant hairs.
     lean = 2.0 * filled[:, 2:4] - 1.0
