@@ -594,3 +594,29 @@ def test_a_coat_in_settings_is_hashable_and_survives_json():
     assert _settings_from_json(json.loads(json.dumps(settings.as_dict()))) == settings
     with pytest.raises(InvalidInput, match="unknown coat fields"):
         GeneratorSettings(coat={"fur": 1})
+
+
+def _generate_cli(argv):
+    from furfit._cli import _generate
+    from furfit._cli._common import FurfitArgumentParser, run_command
+
+    parser = FurfitArgumentParser(prog="furfit")
+    _generate.add_parser(parser.add_subparsers(dest="command", parser_class=FurfitArgumentParser))
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_info:
+        return exit_info.code
+    return run_command(args)
+
+
+def test_generate_coat_flags_make_a_version_2_file_and_bad_ones_exit_2(tmp_path, capsys):
+    small = ["--preset", "forearm", "--shells", "6", "--size", "64", "--fin-height", "16", "--max-hairs", "300"]
+    out = tmp_path / "coat.fts"
+    assert _generate_cli(["generate", *small, "--length-mean", "0.6", "--length-spread", "0.3", "--undercoat-density", "0.2", "--root-colour", "0.5,0.4,0.3", "-o", str(out)]) == 0
+    typeset = load_typeset(out)
+    assert typeset.manifest["version"] == 2 and typeset.settings.coat.undercoat_hairs == 600 and typeset.settings.coat.root_colour == (0.5, 0.4, 0.3)
+    for flags, named in ((["--root-colour", "0.5,1.4,0.3"], "root_colour g"), (["--tip-colour", "red"], "--tip-colour"), (["--length-mean", "0.9", "--length-spread", "0.3"], "length_spread")):
+        bad = tmp_path / "bad.fts"
+        assert _generate_cli(["generate", *small, *flags, "-o", str(bad)]) == 2
+        error = capsys.readouterr().err.strip()
+        assert named in error and len(error.splitlines()) == 1 and not bad.exists()

@@ -370,8 +370,11 @@ def _soft_shell_maps(key, params: FurParams, attempt, coat, *, settings: Generat
         # The bottom layer: between the hairs the root colour at the mean brightness,
         # pointing straight up (as the generator), blended by the hairs' coverage; and it
         # covers the skin by skin_cover.
+        # One colour for every such texel: its byte's rounding does not average out over
+        # hairs as theirs does, so softly too it is the generator's byte (a staircase, no
+        # gradient; the root colour reaches the image through the hairs' roots).
         base = bottom_colour(coat).astype(cover.dtype)
-        base = jnp.maximum(base - 0.5 / 255.0, 0.0) if soft else base + lax.stop_gradient(jnp.floor(base * 255.0) / 255.0 - base)
+        base = jnp.floor(base * 255.0) / 255.0 if soft else base + lax.stop_gradient(jnp.floor(base * 255.0) / 255.0 - base)
         base = jnp.concatenate([jnp.asarray((0.5, 0.5), cover.dtype), base])[:, None, None]
         hair = alpha[0][None]
         filled = filled.at[0, 2:].set(hair * filled[0, 2:] + (1.0 - hair) * base)
