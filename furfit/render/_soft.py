@@ -59,7 +59,7 @@ coat value — the coat's guard-hair lengths (every shell is then drawn, each vi
 hair), the undercoat (its own hairs with the smooth count ``undercoat_density ·
 undercoat_hairs``, splatted with fill weights 10⁻³ of a guard hair's, so that a guard hair
 owns the texels it covers as in the generator), per-texel colour (the owning hair's
-``hair_colour`` at the shell's height; its bytes as their expectation c − ½/255, or straight-through) and shell 0's
+``hair_colour`` at the shell's height; its bytes as their expectation c − ½/255, or straight-through; the bottom layer's one colour between hairs as the generator's byte) and shell 0's
 ``skin_cover``.
 
 ``mode="straight_through"``: the forward pass is the discrete rule (σ → 0, hard count), the
