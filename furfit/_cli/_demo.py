@@ -104,15 +104,14 @@ def _turntable(renderer, geometry, frames: int, size: tuple[int, int]):
     return images
 
 
-def _write_turntable(ctx, model, typesets, exposure: float, folder: Path, args) -> dict:
-    """Write ``still.png`` and ``turntable.gif`` of the creature into ``folder``; their paths."""
+def _write_turntable(make_renderer, folder: Path, args) -> dict:
+    """Write ``still.png`` and ``turntable.gif`` of the creature drawn by ``make_renderer()``
+    into ``folder``; their paths."""
     from .._io import write_bytes_atomic
-    from ..render import ModelRenderer
     from ._render import encode_images
     from ._view import gust_function
 
-    renderer = ModelRenderer(ctx, model, typesets, wind=DEMO_WIND)
-    renderer.exposure = exposure
+    renderer = make_renderer()
     renderer.gust = gust_function(DEMO_GUST, args.seed)
     try:
         frames = _turntable(renderer, renderer.geometry, args.frames, args.size)
@@ -130,8 +129,8 @@ def run(args) -> dict:
     from .._errors import NoGLContext
     from .._io import atomic_directory, check_output_folder, write_bytes_atomic, write_text_atomic
     from ..model import demo_creature, generate_typeset, preset, save_fo, save_typeset
-    from ..render import create_context, render_patch_gl
-    from ._fit import checked_photo
+    from ..render import ModelRenderer, apply_fitted, create_context, fitted_from_summary, render_patch_gl
+    from ._fit import checked_photo, labelled_panels
     from ._render import encode_images
 
     check_output_folder(args.out, force=args.force)  # before anything slow
@@ -158,11 +157,24 @@ def run(args) -> dict:
 
     clock = time.perf_counter()
     type_params = (body, *variant_params(body))
-    typesets = [generate_typeset(args.seed + index, params) for index, params in enumerate(progress(type_params, desc="type sets"))]
+    # The body wears the fitted coat (the fit's generator settings; colours, length, comb,
+    # lighting and exposure applied by apply_fitted); tail and ears are its variants.
+    settings = {} if result is None else {"settings": result.settings}
+    typesets = [generate_typeset(args.seed + index, params, **settings) for index, params in enumerate(progress(type_params, desc="type sets"))]
     timings["type_sets"] = time.perf_counter() - clock
 
-    model = demo_creature()
-    exposure = 1.0 if result is None else float(result.values.get("exposure", 1.0))
+    if result is None:
+        scene, model = None, demo_creature()
+
+        def make_renderer():
+            return ModelRenderer(ctx, model, typesets, wind=DEMO_WIND)
+    else:
+        fitted = fitted_from_summary(json.loads(json.dumps(result.as_dict(), default=float)), typesets[0], where="the demo's fit")
+        scene = apply_fitted(demo_creature(), fitted, typesets=typesets)
+        model = scene.model
+
+        def make_renderer():
+            return scene.renderer(ctx, wind=DEMO_WIND)
     written = {}
     with atomic_directory(args.out, force=args.force) as folder:
         if result is not None:
@@ -173,10 +185,10 @@ def run(args) -> dict:
         if result is not None:
             target = photo if photo is not None else _bundled_image()
             gl_patch = render_patch_gl(typesets[0], result.view(*target.shape[:2]))
-            write_bytes_atomic(folder / "compare.png", encode_images([np.concatenate([target, gl_patch], axis=1)]))
+            write_bytes_atomic(folder / "compare.png", encode_images([labelled_panels([target, gl_patch], ["photo", "fitted GL"])]))
         if no_window:
             clock = time.perf_counter()
-            written = _write_turntable(ctx, model, typesets, exposure, folder, args)
+            written = _write_turntable(make_renderer, folder, args)
             timings["turntable"] = time.perf_counter() - clock
     summary = {
         "out": str(args.out),
@@ -197,10 +209,11 @@ def run(args) -> dict:
         _step("opening the viewer (drag to rotate; see docs/viewer.md for the keys)")
         try:
             summary["viewer"] = run_viewer(model, typesets, name="demo creature", save_path=args.out / "creature.fo", wind=DEMO_WIND,
-                                           gust=gust_function(DEMO_GUST, args.seed), frames=args.view_frames)  # fmt: skip
+                                           gust=gust_function(DEMO_GUST, args.seed), frames=args.view_frames,
+                                           configure=None if scene is None else scene.configure)  # fmt: skip
         except NoGLContext as error:  # the check passed, the window did not: still show the fur
             no_window = str(error)
-            written = _write_turntable(ctx, model, typesets, exposure, args.out, args)
+            written = _write_turntable(make_renderer, args.out, args)
     if no_window:
         _step(f"no window ({no_window}): wrote {written['gif']} and {written['png']}")
     summary.update(written, window=not no_window, no_window_reason=no_window or None)

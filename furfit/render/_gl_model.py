@@ -633,6 +633,7 @@ class ModelRenderer:
         self.msaa = int(msaa)
         self._resolve_fbo = None
         self.last_lod = [0.0] * MAX_TYPES
+        self.subshells = 1  # geometric shells per texture layer (beyond the thesis; see render_patch_gl)
         self._colour_map = _colour_map(ctx, colour_map)
         self._roots = roots_texture(ctx, [t.root_alpha for t in self.textures])
         self._forces = None
@@ -787,12 +788,10 @@ class ModelRenderer:
         """The uniforms of fur type ``k``'s program (textures bound to their units)."""
         textures = self.textures[k]
         self._common_uniforms(prog, view_projection, eye)
-        textures.shells.use(0)
-        textures.normals.use(3)
+        textures.bind(prog)
         self._colour_map.use(1)
-        set_uniform(prog, "shell_maps", 0)
-        set_uniform(prog, "normal_maps", 3)
         set_uniform(prog, "colour_map", 1)
+        set_uniform(prog, "subshells", self.subshells)
         set_uniform(prog, "shells", self.shell_count)
         set_uniform(prog, "fur_type", float(k + 1))
         set_uniform(prog, "depth_bias", FUR_DEPTH_BIAS)
@@ -839,7 +838,7 @@ class ModelRenderer:
                     if coverage > 0.0 and layer < textures.shell_layers and count:
                         set_uniform(prog, "first_layer", layer)
                         set_uniform(prog, "coverage_extra", coverage - 1.0)
-                        vao.render(moderngl.TRIANGLES, vertices=count)
+                        vao.render(moderngl.TRIANGLES, vertices=count, instances=self.subshells)
 
     def _common_uniforms(self, prog, view_projection, eye) -> None:
         set_uniform(prog, "view_projection", view_projection)
@@ -964,7 +963,7 @@ class ModelRenderer:
                 set_uniform(prog, "first_layer", layer)
                 if coverage > 0.0 and layer < textures.shell_layers and shell_counts[layer]:
                     set_uniform(prog, "coverage_extra", coverage - 1.0)
-                    vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room)
+                    vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room, instances=self.subshells)
                     self.last_triangles += int(shell_counts[layer]) // 3
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)

@@ -767,7 +767,7 @@ def _connect(window, app: ViewerApp) -> None:
 
 def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | None = None, size=(1024, 768),
                vsync: bool = False, wind=None, gust=None, frames: int | None = None, screenshot: Path | None = None,
-               hint: str | None = None, renderer_options: dict | None = None) -> dict:  # fmt: skip
+               hint: str | None = None, renderer_options: dict | None = None, configure=None) -> dict:  # fmt: skip
     """Open the window and run until it is closed (or for ``frames`` frames); returns a
     summary. ``gust``: seconds -> (3,) wind added to the steady one (``gust_wind``).
     ``screenshot``: write the last frame's window content as PNG. Raises
@@ -779,6 +779,8 @@ def run_viewer(model, typesets: Sequence, *, name: str = "", save_path: Path | N
     app = None
     try:
         app = ViewerApp(window.ctx, model, typesets, save_path=save_path, wind=wind, gust=gust, renderer_options=options)
+        if configure is not None:  # e.g. a fitted coat's colours and lighting (FittedScene.configure)
+            configure(app.renderer)
         _connect(window, app)
         renderer_name = window.ctx.info["GL_RENDERER"]
         start = last = time.perf_counter()

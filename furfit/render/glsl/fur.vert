@@ -26,6 +26,7 @@ uniform vec4 bend;       // (a, b, c, d): Wx = a f - b f^2, Hx = 1 - c f - d f^2
 uniform int shells;      // S, the number of shell layers
 uniform int first_layer; // layer of instance 0 (the model draws one layer per call, the patch all at once)
 uniform int fin_span;    // level of detail: a sub-fin spans this many layers (0 or 1: one)
+uniform int subshells;   // geometric shells per texture layer (beyond the thesis; unset = 1)
 uniform int shell_layers; // shells 0 .. shell_layers - 1 have hair
 uniform int fin_layers;   // sub-fins 1 .. fin_layers - 1 have hair
 uniform float fur_type;  // the type drawn by this pass, 1..3
@@ -69,14 +70,18 @@ void main() {
     int width = textureSize(forces, 0).x;
     vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
     bool fin = in_kind > 0.5;
-    int layer = first_layer + gl_InstanceID;
+    // Sub-shell k of m per layer: instance first_layer m + k is layer first_layer + k / m at
+    // u = instance / (S m); fins once per layer.
+    int m = max(subshells, 1);
+    int instance = first_layer * m + gl_InstanceID;
+    int layer = instance / m;
     // A sub-fin drawn with layer l spans [(l - span)/S, l/S]: the fin below shell l (ch. 3.4.3).
     int span = max(fin_span, 1);
-    float u = max(float(layer - (in_kind > 1.5 ? span : 0)), 0.0) / float(shells);
+    float u = fin ? max(float(layer - (in_kind > 1.5 ? span : 0)), 0.0) / float(shells) : float(instance) / float(shells * m);
     vec3 p = in_position + bend_offset(in_direction, wind, u, in_length, bend);
     gl_Position = view_projection * vec4(p, 1.0);
     gl_Position.z -= depth_bias * gl_Position.w;
-    if (fin ? layer < 1 || layer - span >= fin_layers - 1 : layer >= shell_layers)
+    if (fin ? layer < 1 || layer - span >= fin_layers - 1 || instance % m != 0 : layer >= shell_layers)
         gl_Position = vec4(2.0, 2.0, 2.0, 1.0);  // every corner outside: the triangle is clipped away
 
     vec3 b; float f;
