@@ -5,7 +5,7 @@ corrupt photo and a worker killed mid-photo, its table checked against single
 
 The fits use the tiny generator and options of tests/test_fit_photo.py; the workers
 compile once each, through a persistent compilation cache (a temporary folder unless
-``FURFIT_JAX_CACHE`` names one) that the restarted worker loads."""
+``JAX_COMPILATION_CACHE_DIR`` names one) that the restarted worker loads."""
 
 from __future__ import annotations
 
@@ -134,22 +134,22 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, monkeypatch):
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """Two single-threaded worker processes (with nannies, which restart a killed one),
-    sharing a persistent compilation cache (``FURFIT_JAX_CACHE``, else a temporary
+    sharing a persistent compilation cache (``JAX_COMPILATION_CACHE_DIR``, else a temporary
     folder)."""
     from distributed import Client, LocalCluster
 
-    previous = os.environ.get("FURFIT_JAX_CACHE")
+    previous = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     if previous in (None, ""):  # a cache the caller names is used as is (e.g. a warm one)
-        os.environ["FURFIT_JAX_CACHE"] = str(tmp_path_factory.mktemp("jax-cache"))  # the worker processes inherit it
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax-cache"))  # the worker processes inherit it
     try:
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40) as local:
             with Client(local, set_as_default=False) as client:
                 yield client
     finally:
         if previous is None:
-            os.environ.pop("FURFIT_JAX_CACHE", None)
+            os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
         else:
-            os.environ["FURFIT_JAX_CACHE"] = previous
+            os.environ["JAX_COMPILATION_CACHE_DIR"] = previous
 
 
 @pytest.fixture(scope="module")

@@ -107,7 +107,7 @@ def _noise_png(path, height, width):
 @pytest.fixture
 def no_fitting(monkeypatch):
     """fit_photos replaced by a recorder: what reaches the fitter, with no fitting."""
-    from furfit.fit import _photo
+    import furfit.fit as _photo  # the CLI calls furfit.fit.fit_photos
 
     seen = []
 
@@ -141,7 +141,7 @@ def test_one_bad_photo_of_several_is_skipped_and_the_others_written(tmp_path, mo
     from types import SimpleNamespace
 
     from furfit._cli import _fit
-    from furfit.fit import _photo
+    import furfit.fit as _photo  # the CLI calls furfit.fit.fit_photos
 
     photos = tmp_path / "photos"
     photos.mkdir()

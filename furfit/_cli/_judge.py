@@ -32,7 +32,7 @@ def _preset_distances(photo, ctx) -> dict[str, float]:
     import numpy as np
 
     from ..fit import _judge
-    from ..fit._photo import FIT_SETTINGS
+    from ..fit import FIT_SETTINGS
     from ..model import PRESETS, generate_typeset
     from ..render import PatchView
     from ..render._gl import render_patch_gl
@@ -49,7 +49,7 @@ def run_bench(args) -> dict | None:
     import jax
 
     from .._images import load_image
-    from ..fit import _judge, _photo
+    from ..fit import FUR, _judge
     from ..render import create_context
     from ._fit import write_fit
 
@@ -81,7 +81,7 @@ def run_bench(args) -> dict | None:
                         "best_preset": best, "best_preset_distance": presets[best], "colour_delta_e": _judge.colour_delta_e(crop, render),
                         "seconds": seconds, "held_out": entry.held_out, "box": list(entry.box), "neighbour": list(entry.neighbour),
                         "floor_colour_delta_e": _judge.colour_delta_e(crop, neighbour), "preset_distances": presets,
-                        "fitted": {name: float(result.values[name]) for name in _photo.FUR}, "fit_result": result.result,
+                        "fitted": {name: float(result.values[name]) for name in FUR}, "fit_result": result.result,
                     }
                 )  # fmt: skip
                 bar.write(f"{entry.name}: {json.dumps(table['rows'][-1])}", file=sys.stderr)  # a long run's rows survive an interruption

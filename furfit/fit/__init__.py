@@ -15,3 +15,6 @@ from ._solver import RESULT_NAMES, least_squares_starts, rank_starts, result_nam
 from ._space import FIT_SETTINGS, FUR, NAMES, free_parameters
 from ._sphere import SphereLightingFit, fit_sphere_lighting
 from ._stats import flatten_statistics, image_statistics, shading_statistics, statistic_names, statistic_scales, texture_statistics
+# --- a photo library on Dask (issue 20) and the held-out real-photo judge (issue 18) ---
+from ._batch import BatchSummary, PhotoJob, fit_batch, photo_hash, read_table, write_table
+from ._judge import PHOTOS, HeldOutCrop, colour_delta_e, floor, texture_distance

@@ -147,10 +147,9 @@ def _worker_name() -> str:
 def _compilations() -> int | None:
     """How many fit problems this process has compiled (the fitter's compiled-function
     cache), or ``None`` if the fitter no longer exposes it."""
-    from . import _photo
+    from ._problem import compiled_steps
 
-    info = getattr(getattr(_photo, "_compiled", None), "cache_info", None)
-    return None if info is None else info().misses
+    return compiled_steps.cache_info().misses
 
 
 def fit_photo_job(job: PhotoJob) -> dict:
@@ -189,10 +188,11 @@ def _fit(job: PhotoJob):
 
     from .._images import load_image
     from .._io import check_readable
-    from . import _photo
+    from ._fit import fit_photo
+    from ._input import crop_image
 
-    crop = _photo.crop_image(load_image(check_readable(job.path, what="photo"), min_size=16), None)
-    result = _photo.fit_photo(crop, key=jax.random.key(job.seed), settings=job.settings, **job.options)
+    crop = crop_image(load_image(check_readable(job.path, what="photo"), min_size=16), None)
+    result = fit_photo(crop, key=jax.random.key(job.seed), settings=job.settings, **job.options)
     return result, crop
 
 
@@ -225,10 +225,10 @@ def _number(value) -> float | None:
 
 
 def _result_columns(result) -> dict:
-    from . import _photo
+    from ._space import FUR
 
     sd = _standard_deviations(result)
-    names = tuple(dict.fromkeys((*_photo.FUR, *result.free)))
+    names = tuple(dict.fromkeys((*FUR, *result.free)))
     columns = {}
     for name in names:
         columns[name] = _number(result.values[name])
@@ -394,7 +394,7 @@ def fit_batch(
     the rows so far and the interruption re-raised.
     """
     from .._io import check_readable
-    from ._photo import FitOptions
+    from ._fit import FitOptions
 
     FitOptions(**options)  # bad options: one error now, not one per photo
     output = check_output(output)
