@@ -85,7 +85,7 @@ def test_viewer_table_has_fps_and_the_thesis_figures():
     _assert_aligned(lines)
     for row in result["rows"]:
         cells = _row(lines, row["model"], row["size"])
-        assert cells[4] == f"{row['fps']:.3g}" and cells[5] == f"{row['floor_fps']:.3g}"
+        assert cells[9] == f"{row['fps']:.3g}" and cells[10] == f"{row['floor_fps']:.3g}" and cells[11] == f"{row['share']:.3g}"
     assert _row(lines, "stanford bunny", "1280x960")[-1] == "15–25 (6 at worst)"  # the thesis's bunny (ch. 6)
     assert "rows: [" not in "\n".join(lines)
 
@@ -97,11 +97,11 @@ def test_an_unknown_layout_falls_back_to_a_generic_table():
 
 @pytest.mark.parametrize("saved", ["fit-d431ffe.json", "identify-55e148a.json"])
 def test_fit_bench_prints_its_own_tables(saved):
-    """``bench fit`` prints furfit.fit._identify's tables (not the generic summary)."""
-    from furfit.fit import _identify
+    """``bench fit`` prints furfit.validate's tables (not the generic summary)."""
+    from furfit import validate
 
     table = json.loads((FIT_RESULTS / saved).read_text())
-    text = _identify.format_identifiability(table) if saved.startswith("identify") else _identify.format_table(table)
+    text = validate.format_identifiability(table) if saved.startswith("identify") else validate.format_table(table)
     if saved.startswith("fit"):
         assert f"{table['mae']['curliness']:.3f}" in text and f"{table['rows'][0]['loss']:.2f}" in text
     else:
@@ -116,5 +116,5 @@ def test_bench_without_json_prints_its_table(argv, capsys, tmp_path):
     if argv[0] == "prepare":
         assert _row(lines, "knot")[4] == "2,000" and any("table 4.4" in line for line in lines)
     else:
-        cells = _row(lines, "demo creature", "1280x960")
-        assert float(cells[4]) > 0 and cells[-1] == "aim ≥ 30 (1,000 polygons)"
+        cells = _row(lines, "demo creature", "1280x960", "on", "0", "off", "none", "1")
+        assert float(cells[9]) > 0 and cells[-1] == "aim ≥ 30 (1,000 polygons)"

@@ -197,14 +197,14 @@ def test_render_png_and_gif_are_committed_together(fake_model, fake_fts, tmp_pat
     out, gif = tmp_path / "m.png", tmp_path / "m.gif"
     out.write_bytes(b"old png")
     gif.write_bytes(b"old gif")
-    encode = _render._encode
+    encode = _render.encode_images
 
     def interrupted_gif(images, **kwargs):
         if kwargs.get("gif"):
             raise KeyboardInterrupt
         return encode(images, **kwargs)
 
-    monkeypatch.setattr(_render, "_encode", interrupted_gif)
+    monkeypatch.setattr(_render, "encode_images", interrupted_gif)
     assert cli(["render", str(fake_model), "--types", str(fake_fts), "--size", "32x24", "--frames", "2", "--gif", str(gif), "-o", str(out)]) == 130
     assert out.read_bytes() == b"old png" and gif.read_bytes() == b"old gif"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.fts", "m.fo", "m.gif", "m.png"]

@@ -117,13 +117,16 @@ def _soft_table(result: dict) -> list[str]:
 
 
 def _viewer_table(result: dict) -> list[str]:
-    rows = [[r["model"], r["size"], r["faces"], r["fins"], r["fps"], r["floor_fps"], r["floor_share"], r["cpu_ms_per_frame"], thesis_fps(r)] for r in result["rows"]]
-    target = result.get("target", {})
+    rows = [[r["model"], r["size"], r["lod"], r["msaa"], r["shadows"], r["animation"], r.get("distance", 1.0), r["faces"], r["fins"], r["fps"], r["floor_fps"], r["share"],
+             r["cpu_ms_per_frame"], thesis_fps(r)] for r in result["rows"]]  # fmt: skip
+    target, met = result.get("target", {}), result.get("target_met")
+    met = met if isinstance(met, dict) else {}  # results saved before issue 19 have one bool
     return [
-        *text_table(["model", "size", "faces", "fins drawn", "fps", "floor fps", "fps/floor", "CPU ms/frame", "thesis fps"], rows),
+        *text_table(["model", "size", "lod", "msaa", "shadows", "animation", "distance", "faces", "fins drawn", "fps", "floor fps", "share", "CPU ms/frame", "thesis fps"], rows),
         "",
         f"GL renderer {result.get('renderer')}, {result.get('cpu_count')} cores, load {' '.join(f'{x:.2f}' for x in result.get('load_average') or [])}; best of {result.get('rounds')} rounds of {result.get('frames_per_round')} frames",
-        f"target: creature at 1280x960 >= {target.get('creature_1280x960_fps')} fps and >= {target.get('floor_share')} of the floor; met: {_cell(result.get('target_met'))}",
+        f"targets at 1280x960: creature >= {target.get('creature_1280x960_share')} of its floor (met: {_cell(met.get('creature'))}); "
+        f"bunny >= {target.get('bunny_1280x960_fps')} fps and >= {target.get('bunny_1280x960_share')} of its floor (met: {_cell(met.get('bunny'))})",
         "thesis (ch. 6): FurGLe on a Radeon 9600XT GPU; ours is a software rasteriser, so the rows compare the work, not the hardware",
     ]  # fmt: skip
 
