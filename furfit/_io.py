@@ -330,7 +330,8 @@ def check_output_folder(path: str | os.PathLike, *, force: bool = False) -> Path
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InvalidInput(f"cannot write folder {path}: folder {parent} is not writable")
     if existing is not None:
-        if not os.access(target, os.W_OK | os.X_OK) and target.exists():
+        # Asked twice: another process's swap can take the folder away between the calls.
+        if not os.access(target, os.W_OK | os.X_OK) and target.exists() and not os.access(target, os.W_OK | os.X_OK):
             raise InvalidInput(f"cannot replace folder {path}: it is not writable")
         _refuse_foreign(target, path, force)
     return target
@@ -346,6 +347,8 @@ def _refuse_foreign(target: Path, shown, force: bool) -> None:
         return
     except OSError as error:
         raise InvalidInput(f"cannot replace folder {shown}: {error.strerror or error}") from None
+    if MARKER in entries:  # swapped in by another process between the two looks
+        return
     if entries:
         example = ", ".join(repr(name) for name in entries[:2]) + (", …" if len(entries) > 2 else "")
         raise InvalidInput(

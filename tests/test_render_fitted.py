@@ -92,8 +92,17 @@ def _quad(size: int, half: float = 400.0, direction=(0.0, 0.0, 1.0), length=3.0)
 class _PatchCamera:
     """The patch's orthographic camera in the model renderer's camera interface."""
 
+    orthographic = True
+
     def __init__(self, view: PatchView):
         self.view = view
+
+    def rotation(self) -> np.ndarray:
+        """Rows: the screen's axes; row 2 points to the eye (what culling reads)."""
+        back = np.asarray(self.view.eye_direction(), np.float64)
+        side = np.cross((0.0, 1.0, 0.0), back)
+        side /= np.linalg.norm(side)
+        return np.stack([side, np.cross(back, side), back])
 
     def view_projection(self, aspect: float) -> np.ndarray:
         return self.view.view_projection()
@@ -120,7 +129,7 @@ def test_a_quad_wearing_the_bundle_renders_like_the_fitted_patch(tmp_path, gl_ct
     view = _view(fitted)
     direction = np.asarray(view.hair_direction(), np.float64)
     scene = apply_fitted(_quad(32, direction=direction / np.linalg.norm(direction)), fitted)
-    renderer = scene.renderer(gl_ctx, dynamics=False, camera=_PatchCamera(view))
+    renderer = scene.renderer(gl_ctx, dynamics=False, camera=_PatchCamera(view), lod=False)  # every layer, as the patch
     try:
         renderer.show_fins = False
         renderer.background = (0.0, 0.0, 0.0)

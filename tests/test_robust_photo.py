@@ -152,7 +152,7 @@ def test_one_bad_photo_of_several_is_skipped_and_the_others_written(tmp_path, mo
 
     def fake_fit(images, **kwargs):
         fitted.extend(image.shape for image in images)
-        return [SimpleNamespace(index=i) for i in range(len(images))]
+        return [SimpleNamespace(index=i, outcome="the fake fit's outcome", scale={"given": True}) for i in range(len(images))]
 
     def fake_write(folder, result, photo, *, source, **kwargs):
         (folder / "fitted.json").write_text(str(source))
@@ -162,7 +162,9 @@ def test_one_bad_photo_of_several_is_skipped_and_the_others_written(tmp_path, mo
     monkeypatch.setattr(_fit, "write_fit", fake_write)
     code, out, err = _main(["fit", photos, "-o", tmp_path / "out", "--json"])
     assert code == 0, err
-    assert err.count("\n") == 1 and err.startswith(f"furfit fit: skipping {photos / 'b-huge.png'}: ") and "at most 4096" in err, err
+    lines = err.splitlines()  # the skip, then each fitted photo's outcome
+    assert lines[0].startswith(f"furfit fit: skipping {photos / 'b-huge.png'}: ") and "at most 4096" in lines[0], err
+    assert lines[1:] == [f"furfit fit: {photos / name}: the fake fit's outcome" for name in ("a.png", "c.png")], err
     assert fitted == [(24, 24, 3), (24, 24, 3)]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".furfit-output", "a", "c"]
     assert (tmp_path / "out" / "c" / "fitted.json").read_text() == str(photos / "c.png")

@@ -43,8 +43,12 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--thin-hairs", action="store_true", help="keep sub-texel hairs (antialiased) instead of truncating radii (beyond the thesis)")
     parser.add_argument("--clumping", type=number(0.0, 1.0), default=0.0, metavar="K", help="gather hairs around guide paths, 0..1 (beyond the thesis; default 0)")
     coat = parser.add_argument_group("coat (beyond the thesis; any of these makes a version-2 type set with colour layers)")
+    from ..model import Coat
+
     for flag, metavar, text in COAT_FLAGS:
-        coat.add_argument(f"--{flag}", metavar=metavar, default=None, type=str if metavar == "R,G,B" else float, help=text)
+        name = flag.replace("-", "_")
+        kind = str if name in Coat.COLOURS else number(*Coat.RANGES[name])  # NaN and out-of-range refused by argparse
+        coat.add_argument(f"--{flag}", metavar=metavar, default=None, type=kind, help=text)
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="OUT.fts", help="the type set file to write")
 
 

@@ -10,13 +10,18 @@ from .._errors import NoGLContext
 NO_GL_ENV = "FURFIT_NO_GL"
 
 
+def refuse_if_disabled() -> None:
+    """Raise :class:`~furfit.NoGLContext` when ``FURFIT_NO_GL`` is set (simulated no GL)."""
+    if os.environ.get(NO_GL_ENV, "") not in ("", "0"):
+        raise NoGLContext(f"OpenGL is disabled by the environment variable {NO_GL_ENV}")
+
+
 def create_context(*, version: int = 330):
     """A headless (standalone, EGL) ModernGL context of at least GL ``version``.
 
     Raises :class:`~furfit.NoGLContext` naming what to install when none can be made.
     """
-    if os.environ.get(NO_GL_ENV, "") not in ("", "0"):
-        raise NoGLContext(f"OpenGL is disabled by the environment variable {NO_GL_ENV}")
+    refuse_if_disabled()
     try:
         import moderngl
     except ImportError as error:  # pragma: no cover - moderngl is a dependency

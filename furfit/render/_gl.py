@@ -95,9 +95,10 @@ _DEFAULT_CONTEXT = None
 def default_context():
     """One headless context per process, created on first use (raises ``NoGLContext``)."""
     global _DEFAULT_CONTEXT
-    if _DEFAULT_CONTEXT is None:
-        from ._context import create_context
+    from ._context import create_context, refuse_if_disabled
 
+    refuse_if_disabled()  # the switch holds for a context made before it was set too
+    if _DEFAULT_CONTEXT is None:
         _DEFAULT_CONTEXT = create_context()
     return _DEFAULT_CONTEXT
 
