@@ -78,7 +78,7 @@ class Gallery:
 
     def __init__(self, out: Path, work: Path, *, quick: bool, timeout: float):
         self.out, self.work, self.quick, self.timeout = out, work, quick, timeout
-        self.replacements = {str(work): "work", str(out.resolve()): _relative(out), f"{REPO}/": ""}
+        self.replacements = {str(work): "work", str(out.resolve()): _relative(out), f"{REPO}/": "", f"{REPO.parent}/": "../"}  # docs name ../shared/…, never this machine
         self.commands: list[str] = []
         self.made: dict[str, list[str]] = {}
         self.renderer: str | None = None  # reported by the current image's commands
