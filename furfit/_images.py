@@ -214,3 +214,23 @@ def save_png(path: str | os.PathLike, image) -> None:
     :class:`~furfit.InvalidInput`, as do other shapes and dtypes.
     """
     write_bytes_atomic(path, encode_image(image, what=f"image for {path}"))
+
+
+def labelled_panels(images, labels, *, min_size: int = 256, gap: int = 4, strip: int = 22):
+    """Images side by side, each enlarged by a whole factor (pixels kept square and sharp)
+    until its shorter side is at least ``min_size``, under a white ``strip`` naming it."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    factor = max(1, -(-min_size // min(min(image.shape[:2]) for image in images)))
+    panels = [np.repeat(np.repeat(np.clip(np.asarray(image, np.float32), 0, 1), factor, axis=0), factor, axis=1) for image in images]
+    height = max(panel.shape[0] for panel in panels) + strip
+    width = sum(panel.shape[1] for panel in panels) + gap * (len(panels) - 1)
+    canvas = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default(size=strip - 6)
+    x = 0
+    for panel, label in zip(panels, labels):
+        canvas.paste(Image.fromarray(np.round(panel * 255).astype(np.uint8)), (x, strip))
+        draw.text((x + 4, 2), label, fill="black", font=font)
+        x += panel.shape[1] + gap
+    return np.asarray(canvas, np.float32) / 255.0

@@ -167,7 +167,8 @@ def test_bench_fit_help_names_every_knowable_nuisance_value(capsys):
 def test_compare_panels_are_enlarged_and_labelled():
     """compare.png's layout: each panel enlarged by a whole factor to >= 256 pixels (pixels
     kept square), a white strip above with its label drawn in it."""
-    from furfit._cli._fit import COMPARE_LABELS, labelled_panels
+    from furfit._images import labelled_panels
+    from furfit.fit import COMPARE_LABELS
 
     images = [np.full((40, 48, 3), value, np.float32) for value in (0.2, 0.5, 0.8)]
     out = labelled_panels(images, COMPARE_LABELS, strip=22, gap=4)

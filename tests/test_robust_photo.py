@@ -140,7 +140,6 @@ def test_flat_photo_is_named(tmp_path, no_fitting):
 def test_one_bad_photo_of_several_is_skipped_and_the_others_written(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from furfit._cli import _fit
     import furfit.fit as _photo  # the CLI calls furfit.fit.fit_photos
 
     photos = tmp_path / "photos"
@@ -159,7 +158,7 @@ def test_one_bad_photo_of_several_is_skipped_and_the_others_written(tmp_path, mo
         return {"seconds": 0.0, "photo": str(source)}
 
     monkeypatch.setattr(_photo, "fit_photos", fake_fit)
-    monkeypatch.setattr(_fit, "write_fit", fake_write)
+    monkeypatch.setattr(_photo, "write_fit", fake_write)
     code, out, err = _main(["fit", photos, "-o", tmp_path / "out", "--json"])
     assert code == 0, err
     lines = err.splitlines()  # the skip, then each fitted photo's outcome

@@ -130,7 +130,8 @@ def run(args) -> dict:
     from .._io import atomic_directory, check_output_folder, write_bytes_atomic, write_text_atomic
     from ..model import demo_creature, generate_typeset, preset, save_fo, save_typeset
     from ..render import ModelRenderer, apply_fitted, create_context, fitted_from_summary, render_patch_gl
-    from ._fit import checked_photo, labelled_panels
+    from .._images import labelled_panels
+    from ._fit import checked_photo
     from ._render import encode_images
 
     check_output_folder(args.out, force=args.force)  # before anything slow

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import io
 import sys
 import time
 from pathlib import Path
@@ -213,15 +212,6 @@ def _options(args) -> dict:
     return options
 
 
-def _folder_names(paths: list[Path]) -> list[str]:
-    names, seen = [], {}
-    for path in paths:
-        stem = path.stem or "photo"
-        seen[stem] = seen.get(stem, 0) + 1
-        names.append(stem if seen[stem] == 1 else f"{stem}-{seen[stem]}")
-    return names
-
-
 def run(args) -> dict:
     from .._io import atomic_directory, check_output_folder
 
@@ -257,12 +247,12 @@ def run(args) -> dict:
         results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
         bar.report("writing", 0, 1)
         with atomic_directory(args.output, force=args.force) as folder:
-            names = _folder_names(paths)
+            names = fit.folder_names(paths)
             summaries = []
             for path, crop, result, name in zip(paths, crops, results, names):
                 out = folder if len(results) == 1 else folder / name
                 out.mkdir(exist_ok=True)
-                summary = write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
+                summary = fit.write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
                 summaries.append(summary)
     finally:
         bar.close()
@@ -273,100 +263,6 @@ def run(args) -> dict:
     if len(summaries) == 1:
         return {**summaries[0], "output": str(args.output)}
     return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "fits": summaries}
-
-
-def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, crop_box=None) -> dict:
-    """Write ``fitted.json``, ``fitted.fts``, ``render.png``, ``compare.png`` and
-    ``loss.png`` of ``result`` (a :class:`~furfit.fit.FitResult` for ``photo``, the crop
-    it was fitted to) into ``folder``; returns the JSON summary."""
-    import json
-
-    import numpy as np
-
-    from .._images import save_png
-    from .._io import write_bytes_atomic, write_text_atomic
-    from ..fit import gl_render, soft_render
-    from ..model import generate_typeset, save_typeset
-
-    typeset = generate_typeset(seed, result.params, settings=result.settings)
-    save_typeset(typeset, folder / "fitted.fts")
-    gl = gl_render(typeset, result, ctx=ctx)
-    soft = soft_render(result)
-    save_png(folder / "render.png", gl)
-    save_png(folder / "compare.png", labelled_panels([photo, gl, soft], COMPARE_LABELS))
-    write_bytes_atomic(folder / "loss.png", loss_figure(result))
-    summary = result.as_dict()
-    summary.update(photo=None if source is None else str(source), crop=None if crop_box is None else list(crop_box), typeset_seed=seed)
-    write_text_atomic(folder / "fitted.json", json.dumps(summary, indent=2, default=lambda v: np.asarray(v).tolist()))
-    return summary
-
-
-#: The panels of compare.png, left to right.
-COMPARE_LABELS = ("photo", "fitted GL", "fitted soft")
-
-
-def labelled_panels(images, labels, *, min_size: int = 256, gap: int = 4, strip: int = 22):
-    """Images side by side, each enlarged by a whole factor (pixels kept square and sharp)
-    until its shorter side is at least ``min_size``, under a white ``strip`` naming it."""
-    import numpy as np
-    from PIL import Image, ImageDraw, ImageFont
-
-    factor = max(1, -(-min_size // min(min(image.shape[:2]) for image in images)))
-    panels = [np.repeat(np.repeat(np.clip(np.asarray(image, np.float32), 0, 1), factor, axis=0), factor, axis=1) for image in images]
-    height = max(panel.shape[0] for panel in panels) + strip
-    width = sum(panel.shape[1] for panel in panels) + gap * (len(panels) - 1)
-    canvas = Image.new("RGB", (width, height), "white")
-    draw = ImageDraw.Draw(canvas)
-    font = ImageFont.load_default(size=strip - 6)
-    x = 0
-    for panel, label in zip(panels, labels):
-        canvas.paste(Image.fromarray(np.round(panel * 255).astype(np.uint8)), (x, strip))
-        draw.text((x + 4, 2), label, fill="black", font=font)
-        x += panel.shape[1] + gap
-    return np.asarray(canvas, np.float32) / 255.0
-
-
-def loss_figure(result) -> bytes:
-    """PNG bytes: the loss along each fur parameter the solver fitted (1-D slices through
-    the fit, the fit's hair pools and correction held), the curliness regression's
-    leave-one-out predictions of its samples when curliness was regressed,
-    and the residual RMS per group."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ..fit import loss_slices
-
-    slices = loss_slices(result)
-    regression = (result.curl_regression or [None])[-1]
-    groups = result.as_dict()["residual_rms_by_group"]
-    panels = len(slices) + (regression is not None) + 1
-    fig, axes = plt.subplots(1, panels, figsize=(3.2 * panels, 2.8), dpi=100, squeeze=False)
-    axes = axes[0]
-    for ax, (name, (values, losses)) in zip(axes, slices.items()):
-        ax.plot(values, losses, "o-", ms=3)
-        ax.axvline(result.values[name], color="k", lw=0.8, ls="--")
-        ax.set_xlabel(name)
-        ax.set_ylabel("loss (mean r²)")
-    if regression is not None:
-        ax = axes[len(slices)]
-        ax.plot(regression["values"], regression["loo"], "o", ms=3, label="samples (leave-one-out)")
-        ax.plot([0, 1], [0, 1], color="0.6", lw=0.8)
-        ax.axhline(result.values["curliness"], color="k", lw=0.8, ls="--", label="photo")
-        ax.set_xlabel("sample curliness")
-        ax.set_ylabel("regressed curliness")
-        ax.set_title(f"curliness {result.values['curliness']:.2f} ± {regression['sd']:.2f}", fontsize=8)
-        ax.legend(fontsize=7)
-    ax = axes[-1]
-    ax.barh(list(groups), list(groups.values()))
-    ax.set_xlabel("residual RMS")
-    ax.set_title(f"loss {result.loss:.3g}, {result.result}", fontsize=8)
-    fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    plt.close(fig)
-    return buffer.getvalue()
 
 
 # ----------------------------------------------------------------------------- bench fit

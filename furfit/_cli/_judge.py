@@ -51,7 +51,7 @@ def run_bench(args) -> dict | None:
     from .._images import load_image
     from ..fit import FUR, _judge
     from ..render import create_context
-    from ._fit import write_fit
+    from ..fit import write_fit
 
     enable_compilation_cache()
     ctx = create_context()

@@ -14,6 +14,7 @@ from ._renders import gl_render, loss_slices, soft_render
 from ._solver import RESULT_NAMES, least_squares_starts, rank_starts, result_name
 from ._space import FIT_SETTINGS, FUR, NAMES, free_parameters
 from ._sphere import SphereLightingFit, fit_sphere_lighting
+from ._write import COMPARE_LABELS, folder_names, write_fit
 from ._stats import flatten_statistics, image_statistics, shading_statistics, statistic_names, statistic_scales, texture_statistics
 # --- a photo library on Dask (issue 20) and the held-out real-photo judge (issue 18) ---
 from ._batch import BatchSummary, PhotoJob, fit_batch, photo_hash, read_table, write_table

@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from .._errors import CorruptFile, FurfitError, InvalidInput
+from ._write import folder_names, write_fit
 
 #: The table's files in the output folder.
 TABLE_CSV, TABLE_JSONL = "results.csv", "results.jsonl"
@@ -92,14 +93,6 @@ def photo_hash(path: str | os.PathLike) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def folder_names(paths: Sequence[str | os.PathLike]) -> list[str]:
-    """The result folder name of each photo (the file's stem, ``-2``, ``-3`` … for
-    repeats), as ``furfit fit`` names them."""
-    from .._cli._fit import _folder_names  # the lead moves the writer's helpers out of the CLI
-
-    return _folder_names([Path(p) for p in paths])
 
 
 def completed_row(folder: Path, digest: str, fingerprint: dict) -> dict | None:
@@ -197,7 +190,6 @@ def _fit(job: PhotoJob):
 
 
 def _write_result(folder: Path, job: PhotoJob, result, crop, row: dict) -> None:
-    from .._cli._fit import write_fit  # the writer of ``furfit fit`` (the lead moves it out of the CLI)
     from .._io import atomic_directory, write_text_atomic
 
     with atomic_directory(folder) as staging:
