@@ -261,16 +261,14 @@ def add_bench(bench_subparsers) -> None:
 def run_bench(args: argparse.Namespace) -> dict:
     import statistics
 
-    from ..model._generator import _generate
-    from ..model._params import FurParams
-    from ..model._typeset import typeset_bytes
+    from ..model import FurParams, generate_typeset, typeset_bytes
     from ._common import progress
 
     complete = _settings(args)
     modes = {"seconds": complete, "fast_seconds": _settings(args, fill=False), "thin_seconds": _settings(args, thin_hairs=True)}
 
     start = time.perf_counter()
-    _generate(0, FurParams(1.0, 1.0, 1.0), settings=complete, progress=False, timings={})
+    generate_typeset(0, FurParams(1.0, 1.0, 1.0), settings=complete, timings={})
     first_call = time.perf_counter() - start
 
     rows = []
@@ -283,7 +281,7 @@ def run_bench(args: argparse.Namespace) -> dict:
             for _ in range(args.repeats):
                 timings = {}
                 clock, cpu_clock = time.perf_counter(), time.process_time()
-                typeset = _generate(0, params, settings=settings, progress=False, timings=timings)
+                typeset = generate_typeset(0, params, settings=settings, timings=timings)
                 runs.append(time.perf_counter() - clock)
                 cpu.append(time.process_time() - cpu_clock)
                 stages.append(timings)

@@ -22,7 +22,7 @@ from ._params import (
 
 # --- generator (issue 2) ---
 from ._generator import Placement, fur_weight, generate_typeset, place_hairs, requested_hairs
-from ._typeset import TypeSet, load_typeset, save_typeset
+from ._typeset import TypeSet, load_typeset, save_typeset, typeset_bytes
 # --- furry models (issue 3) ---
 from ._creature import demo_creature
 from ._fo import load_fo, read_fo, save_fo
@@ -32,6 +32,7 @@ from ._mesh import (
     ByDistance,
     ByHeight,
     ByRegion,
+    CubeFrame,
     FurModel,
     MeshInput,
     Painted,

@@ -706,6 +706,7 @@ def generate_typeset(
     *,
     settings: GeneratorSettings = GeneratorSettings(),
     progress: bool = False,
+    timings: dict | None = None,
 ) -> TypeSet:
     """Generate a fur type set with FurMak (thesis ch. 4.2): shell, fin and normal maps
     plus the manifest. ``key`` is a ``jax.random`` key or an integer seed S (meaning
@@ -715,8 +716,11 @@ def generate_typeset(
     Manifest floats: ``density`` is the density parameter d itself (what eq. 3.4's
     shadowing takes); ``weight`` is :func:`fur_weight` (hair volume fraction);
     ``coverage`` the fraction of shell-0 texels with alpha > 0.
+
+    ``timings``, when given, receives each stage's wall seconds by name (``furfit bench
+    generate`` reports them).
     """
-    return _generate(key, params, settings=settings, progress=progress, timings={})
+    return _generate(key, params, settings=settings, progress=progress, timings={} if timings is None else timings)
 
 
 def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: bool, timings: dict) -> TypeSet:

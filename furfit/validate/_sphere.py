@@ -37,7 +37,7 @@ def sphere_model(view, size: int):
     import trimesh
 
     from ..model import prepare_mesh, with_fur
-    from ..model._mesh import CubeFrame
+    from ..model import CubeFrame
 
     mesh = trimesh.creation.icosphere(subdivisions=SUBDIVISIONS, radius=1.0)
     texels_per_unit = float(view.radius) / float(view.pixels_per_texel)
