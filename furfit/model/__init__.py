@@ -24,7 +24,7 @@ from ._params import (
 from ._generator import Placement, fur_weight, generate_typeset, place_hairs, requested_hairs
 from ._typeset import TypeSet, load_typeset, save_typeset
 # --- furry models (issue 3) ---
-from ._creature import demo_creature
+from ._creature import animated_creature, demo_creature
 from ._fo import load_fo, read_fo, save_fo
 from ._mesh import (
     BALD,
@@ -45,3 +45,6 @@ from ._mesh import (
 # --- dynamics and summation curves (issue 4) ---
 from ._bend import BendFamily, ControlPointBend, ExactBend, PolynomialBend
 from ._dynamics import DynamicsConstants, DynamicsState, dynamics_step, gust_components, gust_wind, summation_curve, von_karman_spectrum
+# --- skinned, animated models (issue 19) ---
+from ._gltf import GltfMesh, bind_rig, load_gltf, prepare_gltf, skinned_glb
+from ._skin import Animation, Channel, Rig, normalise_weights, skin_vertices

@@ -16,6 +16,17 @@ furfit adds lines that start with ``#`` so that a thesis reader, skipping commen
     #c dx dy dz mass                      one per vertex, in order: combed direction, mass
     #w vertex length                      one per whisker (1-based vertex)
 
+and, for a skinned model (issue 19; an older furfit skips them as comments too)::
+
+    #furfit rig J A K                     joints, animations, animation keys
+    #b parent tx ty tz qx qy qz qw sx sy sz ibm(16, row-major)   one per joint (parent 1-based, 0 root)
+    #bn NAME                              one per joint, in order
+    #br m(16, row-major)                  the world matrix above the root joints
+    #j j1 j2 j3 j4 w1 w2 w3 w4            one per vertex, in order (joints 1-based)
+    #a NAME                               one per animation
+    #k anim joint path interp time x y z w   one per key (path 0 translation, 1 rotation,
+                                          2 scale; interp 0 linear, 1 step)
+
 Any other ``#`` line is a comment. See docs/fo-format.md.
 """
 
@@ -43,7 +54,13 @@ _KINDS = {
     "t": (4, "colour_u colour_v fur_u fur_v"),
     "#c": (4, "dx dy dz mass"),
     "#w": (2, "vertex length"),
+    "#b": (27, "parent tx ty tz qx qy qz qw sx sy sz and 16 inverse-bind numbers"),
+    "#br": (16, "a 4x4 matrix, row-major"),
+    "#j": (8, "j1 j2 j3 j4 w1 w2 w3 w4"),
+    "#k": (9, "animation joint path interpolation time x y z w"),
 }
+#: The rig's line kinds (read only with a '#furfit rig' header line).
+_RIG_TEXT = ("#bn", "#a")
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -124,6 +141,10 @@ def _header(path, value: str, number: int, header: dict) -> None:
         if len(fields) != 5 or not all(_is_integer(field) for field in fields[1:]):
             raise _fail(path, number, "'#furfit counts' needs four integers: vertices, texture coordinates, polygons, whiskers")
         header[key] = tuple(int(field) for field in fields[1:])
+    elif key == "rig":
+        if len(fields) != 4 or not all(_is_integer(field) for field in fields[1:]):
+            raise _fail(path, number, "'#furfit rig' needs three integers: joints, animations, animation keys")
+        header[key] = tuple(int(field) for field in fields[1:])
     elif key == "skin":
         name = value[len("skin"):].strip()
         if not name:
@@ -139,7 +160,7 @@ def read_fo(path: str | os.PathLike, *, load_skin: bool = True) -> tuple[FurMode
     newer than this furfit raises :class:`~furfit.UnsupportedVersion`."""
     text = read_text(path, what=".fo model")
     lines = text.split("\n")
-    groups: dict[str, tuple[list[str], list[int]]] = {kind: ([], []) for kind in ("v", "t", "p", "#c", "#w")}
+    groups: dict[str, tuple[list[str], list[int]]] = {kind: ([], []) for kind in ("v", "t", "p", "#c", "#w", "#b", "#br", "#j", "#k", *_RIG_TEXT)}
     header: dict = {}
     for index, line in enumerate(lines):
         stripped = line.strip()
@@ -217,6 +238,10 @@ def read_fo(path: str | os.PathLike, *, load_skin: bool = True) -> tuple[FurMode
         skin_image = _read_skin(Path(path).parent / skin_name) if (skin_name and load_skin) else None
     except FurfitError as error:  # named from the .fo: the user opened that, not the image
         raise type(error)(f"{path}: its skin image {skin_name!r}: {error}", hint=error.hint) from None
+    stray = [kind for kind in ("#b", "#bn", "#br", "#j", "#a", "#k") if groups[kind][0]]
+    if stray and "rig" not in header:
+        raise _fail(path, groups[stray[0]][1][0], f"a '{stray[0]}' rig line but no '#furfit rig' header line")
+    rig = _read_rig(path, groups, header, V) if "rig" in header else None
     try:
         model = FurModel(
             positions=vertices[:, :3],
@@ -231,10 +256,64 @@ def read_fo(path: str | os.PathLike, *, load_skin: bool = True) -> tuple[FurMode
             whiskers=whiskers,
             skin_texture=skin_name,
             skin_image=skin_image,
+            rig=rig,
         )
     except InvalidInput as error:  # every check above should make this unreachable
         raise CorruptFile(f"{path}: {error}") from None
     return model, header
+
+
+def _read_rig(path, groups: dict, header: dict, V: int):
+    """The :class:`~furfit.model.Rig` of the ``#b``/``#bn``/``#br``/``#j``/``#a``/``#k``
+    lines, checked against the ``#furfit rig`` counts."""
+    from ._skin import INTERPOLATIONS, PATHS, Animation, Channel, Rig
+
+    J, A, K = header["rig"]
+    expected = {"#b": J, "#bn": J, "#br": 1, "#j": V, "#a": A, "#k": K}
+    for kind, count in expected.items():
+        if len(groups[kind][0]) != count:
+            raise CorruptFile(f"{path}: {len(groups[kind][0]):,} '{kind}' lines where the rig needs {count:,} (truncated or edited?)")
+    bones = _numbers(path, *groups["#b"], "#b")
+    names = [line.split(None, 1)[1].strip() if len(line.split()) == 2 else "" for line in groups["#bn"][0]]
+    if "" in names:
+        raise _fail(path, groups["#bn"][1][names.index("")], "'#bn' needs one joint name with no white space")
+    weights = _numbers(path, *groups["#j"], "#j")
+    keys = _numbers(path, *groups["#k"], "#k")
+    animation_names = [line[len("#a"):].strip() for line in groups["#a"][0]]
+    integer_columns = ((bones[:, :1], 0, J, "#b", "parent joint"), (weights[:, :4], 1, J, "#j", "joint"),
+                       (keys[:, :1], 1, A, "#k", "animation"), (keys[:, 1:2], 1, J, "#k", "joint"),
+                       (keys[:, 2:3], 0, len(PATHS) - 1, "#k", "path"), (keys[:, 3:4], 0, len(INTERPOLATIONS) - 1, "#k", "interpolation"))  # fmt: skip
+    for column, low, high, kind, label in integer_columns:
+        wrong = ((column != np.round(column)) | (column < low) | (column > high)).any(axis=1)
+        if wrong.any():
+            raise _fail(path, groups[kind][1][int(np.argmax(wrong))], f"'{kind}' {label} must be an integer {low}..{high}")
+    order = np.lexsort((keys[:, 4], keys[:, 2], keys[:, 1], keys[:, 0])) if K else np.zeros(0, np.int64)
+    channels: list[list] = [[] for _ in range(A)]
+    if K:
+        sorted_keys = keys[order]
+        starts = np.flatnonzero(np.r_[True, (np.diff(sorted_keys[:, :3], axis=0) != 0).any(axis=1)])
+        for start, stop in zip(starts, np.r_[starts[1:], K]):  # one Python step per channel, not per key
+            rows = sorted_keys[start:stop]
+            animation, joint, kind = int(rows[0, 0]) - 1, int(rows[0, 1]) - 1, PATHS[int(rows[0, 2])]
+            if len(np.unique(rows[:, 3])) != 1:
+                raise CorruptFile(f"{path}: animation {animation + 1}, joint {joint + 1}, {kind}: keys mix interpolations")
+            try:
+                channels[animation].append(Channel(joint, kind, rows[:, 4], rows[:, 5 : 9 if kind == "rotation" else 8], INTERPOLATIONS[int(rows[0, 3])]))
+            except InvalidInput as error:
+                raise CorruptFile(f"{path}: animation {animation + 1}: {error}") from None
+    try:
+        return Rig(
+            joints=weights[:, :4].astype(np.int32) - 1,
+            weights=weights[:, 4:],
+            names=tuple(names),
+            parents=bones[:, 0].astype(np.int32) - 1,
+            rest=bones[:, 1:11],
+            inverse_bind=bones[:, 11:].reshape(J, 4, 4),
+            root=_numbers(path, *groups["#br"], "#br").reshape(4, 4),
+            animations=tuple(Animation(name, tuple(found)) for name, found in zip(animation_names, channels)),
+        )
+    except InvalidInput as error:
+        raise CorruptFile(f"{path}: the rig: {error}") from None
 
 
 def _read_skin(path: Path) -> np.ndarray | None:
@@ -269,6 +348,10 @@ def fo_text(model: FurModel, *, skin_texture: str | None = None) -> str:
     out.write(f"#furfit version {FO_VERSION}\n#furfit counts {V} {T} {F} {W}\n")
     if skin:
         out.write(f"#furfit skin {skin}\n")
+    rig = model.rig
+    if rig is not None:
+        keys = _key_rows(rig)
+        out.write(f"#furfit rig {rig.joint_count} {len(rig.animations)} {len(keys)}\n")
     vertex_rows = np.concatenate([model.positions, model.normals, model.length[:, None]], axis=1).astype(np.float64)
     vertex_rows = np.concatenate([vertex_rows, model.fur_type[:, None].astype(np.float64)], axis=1)
     out.write(_rows("v %.9g %.9g %.9g %.9g %.9g %.9g %.9g %d", vertex_rows))
@@ -280,7 +363,29 @@ def fo_text(model: FurModel, *, skin_texture: str | None = None) -> str:
     out.write(_rows("#c %.9g %.9g %.9g %.9g", extra))
     whiskers = np.stack([model.whiskers["vertex"].astype(np.float64) + 1, model.whiskers["length"].astype(np.float64)], axis=1)
     out.write(_rows("#w %d %.9g", whiskers))
+    if rig is not None:
+        bones = np.concatenate([rig.parents[:, None] + 1.0, rig.rest, rig.inverse_bind.reshape(-1, 16)], axis=1).astype(np.float64)
+        out.write(_rows("#b %d" + " %.9g" * 26, bones))
+        out.write("".join(f"#bn {name}\n" for name in rig.names))
+        out.write(_rows("#br" + " %.9g" * 16, rig.root.reshape(1, 16).astype(np.float64)))
+        out.write(_rows("#j %d %d %d %d %.9g %.9g %.9g %.9g", np.concatenate([rig.joints + 1.0, rig.weights], axis=1).astype(np.float64)))
+        out.write("".join(f"#a {animation.name}\n" for animation in rig.animations))
+        out.write(_rows("#k %d %d %d %d %.9g %.9g %.9g %.9g %.9g", keys))
     return out.getvalue()
+
+
+def _key_rows(rig) -> np.ndarray:
+    """(K, 9) float64 ``#k`` rows: every key of every channel of every animation."""
+    from ._skin import INTERPOLATIONS, PATHS
+
+    blocks = []
+    for a, animation in enumerate(rig.animations):
+        for channel in animation.channels:
+            values = np.zeros((len(channel.times), 4))
+            values[:, : channel.values.shape[1]] = channel.values
+            ids = np.array([a + 1, channel.joint + 1, PATHS.index(channel.path), INTERPOLATIONS.index(channel.interpolation)], np.float64)
+            blocks.append(np.concatenate([np.broadcast_to(ids, (len(values), 4)), channel.times[:, None].astype(np.float64), values], axis=1))
+    return np.concatenate(blocks) if blocks else np.zeros((0, 9))
 
 
 def save_fo(model: FurModel, path: str | os.PathLike) -> Path:

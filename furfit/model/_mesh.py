@@ -159,6 +159,7 @@ class FurModel:
     whiskers: np.ndarray | None = None
     skin_texture: str | None = None
     skin_image: np.ndarray | None = None
+    rig: Any = None
 
     def __post_init__(self):
         with np.errstate(over="ignore"):  # beyond float32 becomes inf, refused just below
@@ -212,6 +213,11 @@ class FurModel:
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or 0 in image.shape:
                 raise InvalidInput(f"FurModel.skin_image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
             fields["skin_image"] = image
+        if self.rig is not None:
+            from ._skin import Rig
+
+            if not isinstance(self.rig, Rig) or len(self.rig.joints) != V:
+                raise InvalidInput(f"FurModel.rig must be a Rig bound to the model's {V} vertices")
         for name, value in fields.items():
             object.__setattr__(self, name, _frozen(value) if isinstance(value, np.ndarray) else value)
 
