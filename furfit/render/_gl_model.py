@@ -70,6 +70,7 @@ and the patch the fitter uses agree), the fin below shell l spans [(l − 1)/S, 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import Sequence
@@ -117,6 +118,11 @@ LOD_BLEND = 0.3
 #: Multisampling choices (0: none; else alpha-to-coverage replaces the fur's blending).
 MSAA_SAMPLES = (0, 2, 4)
 GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
+#: Per GL vertex of a skinned model: its four joints and weights (glsl/skinning.glsl).
+SKIN_WEIGHTS = np.dtype([("joints", "i4", 4), ("weights", "f4", 4)])
+SKIN_WEIGHTS_FORMAT = ("4i 4f", "in_joints", "in_weights")
+#: Texture unit of the joint matrices (0-6 are the type set's, colour, forces, roots, shadow).
+JOINT_UNIT = 7
 #: Heights (layer fractions) at which shells are tested for facing the eye.
 _CULL_HEIGHTS = (0.5, 1.0)
 MAX_TYPES = 3
@@ -339,21 +345,49 @@ class ModelGeometry:
         self.type_faces = [np.flatnonzero((corner_types == k).any(axis=1)) for k in range(1, MAX_TYPES + 1)]
         p = self.positions[faces].astype(np.float64)
         face_normals = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
-        flip = np.einsum("fi,fi->f", face_normals, self.normals[faces].sum(axis=1)) < 0
-        face_normals[flip] *= -1.0
-        self.face_normals = face_normals
-        self.triangles[flip] = self.triangles[flip][:, ::-1]  # wind every face counter-clockwise seen from outside
+        self._faces = faces
+        self._flip = np.einsum("fi,fi->f", face_normals, self.normals[faces].sum(axis=1)) < 0
+        self.triangles[self._flip] = self.triangles[self._flip][:, ::-1]  # wind every face counter-clockwise seen from outside
 
         fins, self.fin_indices, self.edges = self._fins(edges, faces, face_tex, tex, shells, inverse.reshape(-1, 3), len(keys))
         self.fur_vertices = np.concatenate([shells, fins])
-        tips = self.positions + self.direction * self.length[:, None]
-        self.edge_tips = 0.5 * (tips[self.edges[:, 0]] + tips[self.edges[:, 1]]).astype(np.float64)
-        f1 = np.where(self.edges[:, 3] >= 0, self.edges[:, 3], self.edges[:, 2])
-        self.edge_normals = (face_normals[self.edges[:, 2]], face_normals[f1])
+        self._pose_fields()
         edge_types = self.fur_type[self.edges[:, :2]]
         self.type_edges = [(edge_types == k).any(axis=1) for k in range(1, MAX_TYPES + 1)]
         self.center = 0.5 * (self.positions.min(axis=0) + self.positions.max(axis=0)).astype(np.float64)
         self.radius = float(np.linalg.norm(self.positions - self.center, axis=1).max() + self.length.max()) or 1.0
+        # A skinned model (issue 19): each GL vertex's joints and weights, for glsl/skinning.glsl.
+        self.rig = getattr(model, "rig", None)
+        self.skin_weights = None
+        if self.rig is not None:
+            model_vertex = self.fur_vertices["vertex"]
+            self.skin_weights = np.zeros(len(model_vertex), SKIN_WEIGHTS)
+            self.skin_weights["joints"], self.skin_weights["weights"] = self.rig.joints[model_vertex], self.rig.weights[model_vertex]
+
+    def _pose_fields(self) -> None:
+        """The per-pose data of eq. 3.1's fin test: face normals (wound as at bind), the
+        edges' tip midpoints and their two faces' normals."""
+        p = self.positions[self._faces].astype(np.float64)
+        face_normals = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+        face_normals[self._flip] *= -1.0
+        self.face_normals = face_normals
+        tips = self.positions + self.direction * self.length[:, None]
+        self.edge_tips = 0.5 * (tips[self.edges[:, 0]] + tips[self.edges[:, 1]]).astype(np.float64)
+        f1 = np.where(self.edges[:, 3] >= 0, self.edges[:, 3], self.edges[:, 2])
+        self.edge_normals = (face_normals[self.edges[:, 2]], face_normals[f1])
+
+    def posed(self, positions: np.ndarray, normals: np.ndarray, direction: np.ndarray) -> "ModelGeometry":
+        """A copy for one frame of an animation: the model vertices at ``positions`` with
+        ``normals`` and hair ``direction`` (V, 3) (CPU-skinned, :func:`furfit.model.skin_vertices`),
+        and what the fins' eq. 3.1 test and the culling read recomputed; the GL arrays stay the
+        bind pose's, which the shaders skin."""
+        posed = copy.copy(self)
+        posed.positions, posed.normals, posed.direction = positions, normals, direction
+        corners = self.fur_vertices["vertex"][: len(self.skin_vertices)]
+        posed.skin_vertices = self.skin_vertices.copy()
+        posed.skin_vertices["position"], posed.skin_vertices["normal"] = positions[corners], normals[corners]
+        posed._pose_fields()
+        return posed
 
     def _fins(self, edges, faces, face_tex, tex, shells, corner_of_face, gl_count):
         """Four fin vertices per usable edge (bottom v0, bottom v1, top v0, top v1) and the
@@ -459,15 +493,19 @@ class FurDynamics:
         self._state_class = DynamicsState
         self.state = None
 
-    def step(self, camera: OrbitCamera, dt: float, wind: np.ndarray) -> np.ndarray:
-        """Advance by ``dt`` seconds under the world-space ``wind``; the world force (V, 3)."""
+    def step(self, camera: OrbitCamera, dt: float, wind: np.ndarray, pose: ModelGeometry | None = None) -> np.ndarray:
+        """Advance by ``dt`` seconds under the world-space ``wind``; the world force (V, 3).
+        ``pose``: this frame's posed geometry of an animation (:meth:`ModelGeometry.posed`),
+        whose vertex motion since the last frame is eq. 3.8's movement and, through it,
+        eqs. 3.9–3.11's momentum."""
         from ..model import dynamics_step
 
+        geometry = self.geometry if pose is None else pose
         R = camera.rotation()
-        positions = (self.geometry.positions - camera.eye_position()) @ R.T
+        positions = (geometry.positions - camera.eye_position()) @ R.T
         if self.state is None:
             self.state = self._state_class.at_rest(positions)
-        self.state = dynamics_step(self.state, positions, self.geometry.normals @ R.T, self.mass, dt, self.constants, wind=R @ wind)
+        self.state = dynamics_step(self.state, positions, geometry.normals @ R.T, self.mass, dt, self.constants, wind=R @ wind)
         return np.asarray(self.state.force, dtype=np.float64) @ R
 
 
@@ -513,6 +551,21 @@ def shell_offsets(direction: np.ndarray, force: np.ndarray, length: np.ndarray, 
 def _shell_offsets(direction, force, length, bend):
     u = jnp.asarray(_CULL_HEIGHTS)[:, None]
     return bend_offset(direction[None], force[None], u, length[None], bend)
+
+
+def joint_texture(ctx, matrices: np.ndarray, texture=None):
+    """Skinning matrices (J, 4, 4), row-major, as the RGBA32F texture glsl/skinning.glsl
+    reads: texel (c, j) is column c of joint j's matrix; reuses ``texture`` of the same size."""
+    matrices = np.asarray(matrices, np.float32)
+    data = np.ascontiguousarray(matrices.transpose(0, 2, 1))
+    size = (4, len(matrices))
+    if texture is None or texture.size != size:
+        if texture is not None:
+            texture.release()
+        texture = ctx.texture(size, 4, dtype="f4")
+        texture.filter = (0x2600, 0x2600)  # GL_NEAREST: fetched exactly
+    texture.write(data.tobytes())
+    return texture
 
 
 def _dynamics_available() -> bool:
@@ -589,6 +642,7 @@ class ModelRenderer:
         banks_shadow: bool = False,
         msaa: int = 0,
         shadows: bool = False,
+        animation: str | None = None,
     ):
         typesets = list(typesets)
         if not 1 <= len(typesets) <= MAX_TYPES:
@@ -642,7 +696,12 @@ class ModelRenderer:
         self._vaos: dict = {}
         self._whiskers_given = whiskers
         self._dynamics = None
+        self.animation = None  # the playing clip (furfit.model.Animation) of the model's rig
+        self.animation_time = 0.0  # seconds into it
+        self.pose = None  # this frame's posed ModelGeometry while an animation plays
+        self._joint_matrices = self._joint_texture = None
         self.set_model(model)
+        self.set_animation(animation)
         self.camera = camera or OrbitCamera.framing(self.geometry.center, self.geometry.radius)
         self.light = np.asarray(light if light is not None else (*(self.geometry.center + 10.0 * self.geometry.radius), 1.0), dtype=np.float64)
 
@@ -684,6 +743,7 @@ class ModelRenderer:
         ground_y = low[1] - 1e-3 * geometry.radius
         corners = [(geometry.center[0] + sx * reach, ground_y, geometry.center[2] + sz * reach) for sx, sz in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
         self._ground_vbo = self._keep(ctx.buffer(np.asarray(corners, np.float32).tobytes()))
+        self._weights_vbo = None if geometry.skin_weights is None else self._keep(ctx.buffer(geometry.skin_weights.tobytes()))
         kinds = geometry.fur_type
         self._type_lengths = [float(geometry.length[kinds == k + 1].max(initial=0.0)) for k in range(MAX_TYPES)]
         self._whisker_vbo = None
@@ -692,17 +752,55 @@ class ModelRenderer:
             thickness = np.zeros(MAX_TYPES + 1)
             thickness[1 : 1 + len(self.type_thickness)] = self.type_thickness
             width = 1.0 + 3.0 * thickness[geometry.fur_type[self.whiskers.vertex]]
+            self._whisker_width = width
             self._whisker_vbo = self._keep(ctx.buffer(self.whiskers.instances(geometry.positions, width).tobytes()))
         previous = self._dynamics
         self._dynamics = FurDynamics(geometry, self.type_weights) if _dynamics_available() else None
         if previous is not None and self._dynamics is not None and previous.state is not None and len(previous.mass) == len(self._dynamics.mass):
             self._dynamics.state = previous.state  # an edit keeps the fur's motion
         self.forces = np.broadcast_to(self.wind, geometry.positions.shape).copy()
+        if self.animation is not None:
+            if geometry.rig is None:
+                self.set_animation(None)
+            else:
+                self.animation = geometry.rig.animation(self.animation.name)
+                self._apply_pose()
+
+    # --- animation (issue 19) ----------------------------------------------------
+    def set_animation(self, name: str | None, time: float = 0.0) -> None:
+        """Play the model rig's clip ``name`` from ``time`` seconds (looped): each
+        :meth:`step` poses the model (the shaders skin skin, shells and fins with the joint
+        matrices; the fins' eq. 3.1 test, the culling and the dynamics use the CPU-skinned
+        vertices) and then advances the clip by ``dt``. ``None``: the bind pose, unskinned.
+        A name the rig lacks raises InvalidInput listing the clips there."""
+        if name is None:
+            self.animation, self.pose, self._joint_matrices = None, None, None
+            return
+        rig = self.geometry.rig
+        if rig is None:
+            raise InvalidInput(f"the model has no skeleton, so no animation {name!r}; prepare a skinned glTF: furfit prepare MODEL.glb -o MODEL.fo")
+        self.animation = rig.animation(name)
+        self.animation_time = float(time)
+        self._apply_pose()
+
+    def _apply_pose(self) -> None:
+        """Pose the model at ``animation_time`` (joint matrices and the CPU-skinned geometry)."""
+        from ..model import skin_vertices
+
+        geometry, rig = self.geometry, self.geometry.rig
+        self._joint_matrices = rig.joint_matrices(self.animation, self.animation_time)
+        positions, normals, direction = skin_vertices(self._joint_matrices, rig.joints, rig.weights, geometry.positions, geometry.normals, geometry.direction)
+        self.pose = geometry.posed(positions, normals, direction)
+
+    @property
+    def frame_geometry(self) -> ModelGeometry:
+        """The geometry of this frame: the pose while an animation plays, else the model's."""
+        return self.geometry if self.pose is None else self.pose
 
     def _drawn_faces(self) -> np.ndarray:
         """(F,) bool: the faces whose skin or shell triangles GL might not cull this frame —
         front-facing (within :data:`CULL_MARGIN`) at the skin, halfway up or at the tips."""
-        geometry = self.geometry
+        geometry = self.frame_geometry
         if not self.cull_hidden:
             return np.ones(geometry.face_count, bool)
         corners = geometry.skin_vertices["position"].astype(np.float64)
@@ -740,19 +838,21 @@ class ModelRenderer:
             defines += ("PER_PIXEL",) * self.per_pixel_lighting + ("BANKS_SHADOW",) * self.banks_shadow
         if kind.endswith("_depth"):  # the shadow pass: depth only (fur keeps its alpha test)
             fragment, defines = ("floor.frag" if kind == "skin_depth" else "fur.frag"), ()
+        skinned = self._joint_matrices is not None and self._weights_vbo is not None and kind in ("skin", "skin_depth", "fur", "fur_depth")
+        defines += ("SKINNING",) * skinned
         key = (kind, k, self.floor if not kind.endswith("_depth") else False, defines)
         if key not in self._vaos:
             ctx = self.ctx
             if kind == "skin":
-                prog = program(ctx, "skin.vert", fragment or "skin.frag")
-                vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT)], self._skin_ibo)
+                prog = program(ctx, "skin.vert", fragment or "skin.frag", defines)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT), *self._skin_content(prog, skinned)], self._skin_ibo)
             elif kind == "skin_depth":
-                prog = program(ctx, "skin.vert", fragment)
-                vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT)], self._skin_all_ibo)
+                prog = program(ctx, "skin.vert", fragment, defines)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT), *self._skin_content(prog, skinned)], self._skin_all_ibo)
             elif kind in ("fur", "fur_depth"):
                 prog = program(ctx, "fur.vert", fragment or "fur.frag", defines)
                 ibo = self._type_ibos[k][0] if kind == "fur" else self._shadow_ibos[k]
-                vao = ctx.vertex_array(prog, [vertex_content(prog, self._fur_vbo, *FUR_FORMAT)], ibo, index_element_size=4)
+                vao = ctx.vertex_array(prog, [vertex_content(prog, self._fur_vbo, *FUR_FORMAT), *self._skin_content(prog, skinned)], ibo, index_element_size=4)
             elif kind == "ground":
                 prog = program(ctx, "ground.vert", fragment or "ground.frag", defines)
                 vao = ctx.vertex_array(prog, [(self._ground_vbo, "3f", "in_position")])
@@ -762,14 +862,22 @@ class ModelRenderer:
             self._vaos[key] = vao
         return self._vaos[key]
 
+    def _skin_content(self, prog, skinned: bool) -> list:
+        """The joints-and-weights buffer of a skinning program's vertex array (none unskinned)."""
+        return [vertex_content(prog, self._weights_vbo, *SKIN_WEIGHTS_FORMAT)] if skinned else []
+
     # --- per frame ---------------------------------------------------------------
     def step(self, dt: float = 1.0 / 30.0) -> None:
         """Advance the fur's forces by one frame of ``dt`` seconds (the wind alone when
-        dynamics are off or unavailable)."""
+        dynamics are off or unavailable); while an animation plays, first pose the model
+        at the clip's time (its motion drives eqs. 3.8–3.11), then advance the clip by ``dt``."""
         wind = self.wind if self.gust is None else self.wind + np.asarray(self.gust(self.clock), np.float64)  # eq. 3.12's Ev
         self.clock += dt
+        if self.animation is not None:
+            self._apply_pose()
+            self.animation_time += dt
         if self.dynamics and self._dynamics is not None:
-            self.forces = self._dynamics.step(self.camera, dt, wind)
+            self.forces = self._dynamics.step(self.camera, dt, wind, self.pose)
         else:
             self.forces = np.broadcast_to(wind, self.geometry.positions.shape).copy()
 
@@ -848,6 +956,7 @@ class ModelRenderer:
         set_uniform(prog, "exposure", self.exposure)
         set_uniform(prog, "bend", np.asarray(self.bend.as_tuple()))
         set_uniform(prog, "forces", 2)
+        set_uniform(prog, "joint_matrices", JOINT_UNIT)
         set_weights(prog, self.weights)
         if self._shadow_map is not None and self.shadows:
             self._shadow_map.texture.use(5)
@@ -874,6 +983,9 @@ class ModelRenderer:
         eye = self.camera.eye_uniform()
         self._forces = force_texture(ctx, self.forces, self._forces)
         self._forces.use(2)
+        if self._joint_matrices is not None:
+            self._joint_texture = joint_texture(ctx, self._joint_matrices, self._joint_texture)
+            self._joint_texture.use(JOINT_UNIT)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         ctx.disable(moderngl.BLEND)
         ctx.depth_func = "<="
@@ -914,6 +1026,10 @@ class ModelRenderer:
             ctx.enable(moderngl.CULL_FACE)
 
         if self.show_whiskers and self._whisker_vbo is not None:
+            if self.pose is not None:  # a few roots: posed on the CPU
+                instances = self.whiskers.instances(self.pose.positions, self._whisker_width)
+                instances["direction"] = self.pose.direction[self.whiskers.vertex]
+                self._whisker_vbo.write(instances.tobytes())
             vao = self._vao("whiskers")
             self._common_uniforms(vao.program, view_projection, eye)
             set_uniform(vao.program, "viewport", (float(width), float(height)))
@@ -921,7 +1037,7 @@ class ModelRenderer:
             vao.render(moderngl.TRIANGLE_STRIP, vertices=16, instances=len(self.whiskers.vertex))
             ctx.enable(moderngl.CULL_FACE)
 
-        fins = select_fins(self.geometry, self.camera) if self.show_fins else np.zeros(0, np.int64)
+        fins = select_fins(self.frame_geometry, self.camera) if self.show_fins else np.zeros(0, np.int64)
         self.last_fin_count = 0
         if self.msaa:
             ctx.enable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)  # alpha picks the samples covered: no blending
@@ -1016,6 +1132,6 @@ class ModelRenderer:
         for thing in self._buffers + list(self._vaos.values()):
             thing.release()
         self._buffers, self._vaos = [], {}
-        for thing in (*self.textures, self._colour_map, self._roots, self._forces, self._shadow_map):
+        for thing in (*self.textures, self._colour_map, self._roots, self._forces, self._shadow_map, self._joint_texture):
             if thing is not None:
                 thing.release()

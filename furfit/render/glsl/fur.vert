@@ -18,6 +18,10 @@
 #if defined(SHADOW_MAP) && !defined(PER_PIXEL)
 #include "shadow.glsl"
 #endif
+// SKINNING: an animated model, skin point, hair direction and tangents skinned (issue 19).
+#ifdef SKINNING
+#include "skinning.glsl"
+#endif
 
 uniform mat4 view_projection;
 uniform vec4 eye;        // w = 1: eye position; w = 0: unit direction to an orthographic eye
@@ -67,6 +71,14 @@ flat out float v_fin;
 #endif
 
 void main() {
+#ifdef SKINNING
+    mat4 skin = skin_matrix();
+    vec3 root = (skin * vec4(in_position, 1.0)).xyz;
+    vec3 direction = safe_normalize(mat3(skin) * in_direction);
+#else
+    vec3 root = in_position;
+    vec3 direction = in_direction;
+#endif
     int width = textureSize(forces, 0).x;
     vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
     bool fin = in_kind > 0.5;
@@ -78,20 +90,20 @@ void main() {
     // A sub-fin drawn with layer l spans [(l - span)/S, l/S]: the fin below shell l (ch. 3.4.3).
     int span = max(fin_span, 1);
     float u = fin ? max(float(layer - (in_kind > 1.5 ? span : 0)), 0.0) / float(shells) : float(instance) / float(shells * m);
-    vec3 p = in_position + bend_offset(in_direction, wind, u, in_length, bend);
+    vec3 p = root + bend_offset(direction, wind, u, in_length, bend);
     gl_Position = view_projection * vec4(p, 1.0);
     gl_Position.z -= depth_bias * gl_Position.w;
     if (fin ? layer < 1 || layer - span >= fin_layers - 1 || instance % m != 0 : layer >= shell_layers)
         gl_Position = vec4(2.0, 2.0, 2.0, 1.0);  // every corner outside: the triangle is clipped away
 
     vec3 b; float f;
-    local_bend(wind, in_direction, b, f);
+    local_bend(wind, direction, b, f);
     vec2 ends = bend_end_point(f, bend);
-    vec3 hair = bent_hair_direction(in_direction, b, u, ends.x, ends.y);
+    vec3 hair = bent_hair_direction(direction, b, u, ends.x, ends.y);
     vec3 L = safe_normalize(light.w > 0.5 ? light.xyz - p : light.xyz);
     vec3 V = safe_normalize(eye.w > 0.5 ? eye.xyz - p : eye.xyz);
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
-    float fade = fin ? clamp(1.0 - abs(3.0 * dot(in_direction, V)), 0.0, 1.0) : 1.0;
+    float fade = fin ? clamp(1.0 - abs(3.0 * dot(direction, V)), 0.0, 1.0) : 1.0;
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
     v_state = vec3(existence, u, fade);
     v_uv = fin ? vec2(in_fur_uv.x, u) : in_fur_uv;
@@ -101,8 +113,13 @@ void main() {
     v_colour = fur_colour * textureLod(colour_map, in_colour_uv, 0.0).rgb;
 #ifdef PER_PIXEL
     v_hair = hair;
+#ifdef SKINNING
+    v_tangent_u = safe_normalize(mat3(skin) * in_tangent_u);
+    v_tangent_v = safe_normalize(mat3(skin) * in_tangent_v);
+#else
     v_tangent_u = in_tangent_u;
     v_tangent_v = in_tangent_v;
+#endif
     v_to_light = L;
     v_to_eye = V;
     v_fin = fin ? 1.0 : 0.0;
