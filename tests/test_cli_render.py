@@ -156,7 +156,7 @@ def test_bench_viewer_rows(monkeypatch, capsys):
     from _gl_helpers import synthetic_model
 
     monkeypatch.setattr(_view, "SIZES", ((48, 32),))
-    monkeypatch.setattr(_view, "_bench_models", lambda bunny: iter([("sphere", synthetic_model(subdivisions=1))]))
+    monkeypatch.setattr(_view, "_bench_models", lambda bunny: iter([("sphere", synthetic_model(subdivisions=1), None)]))
     monkeypatch.setattr(_view, "_bench_typesets", lambda paths: [synthetic_typeset(shells=6, size=32, seed=s) for s in range(3)])
     assert cli(["bench", "viewer", "--frames", "2", "--rounds", "1", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

@@ -70,11 +70,13 @@ def add_parser(subparsers) -> None:
         subparsers, "prepare", run, help="make a mesh furry: fur texture coordinates, per-vertex fur, fins -> .fo",
         description="Load a mesh (OBJ, PLY, STL, OFF, glTF/GLB), give it fur texture coordinates by cube mapping "
         "(thesis eqs. 4.2-4.4 with the ch. 4.3.3 correction), per-vertex fur length, type and comb, and write a .fo "
-        "model. With --creature, write the built-in demo creature instead.",
+        "model; a skinned glTF/GLB keeps its skeleton, joint weights and animations (fur from the bind pose). "
+        "With --creature, write the built-in demo creature instead.",
     )  # fmt: skip
     parser.add_argument("mesh", nargs="?", type=Path, help="the input mesh (omit with --creature)")
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="MODEL.fo", help="the .fo file to write")
     parser.add_argument("--creature", action="store_true", help="write the procedural demo creature (rabbit-like, three fur types)")
+    parser.add_argument("--animated", action="store_true", help="with --creature: with the skeleton and clips (breathe, ear_twitch, hop) of data/creature.glb")
     parser.add_argument("--scale", type=number(1e-3, 1e4), default=4.0, metavar="S", help="fur-map repeats across the model's largest extent (eq. 4.4 sfact, default 4)")
     parser.add_argument("--length", type=number(0.0, 1e6), metavar="L", help="fur length in world units (default 3%% of the largest extent)")
     parser.add_argument("--type", dest="fur_type", type=number(0, 3, int), default=1, metavar="N", help="fur type of every vertex before the rules: 0 bald, 1-3 (default 1)")
@@ -96,16 +98,19 @@ def _vector3(text: str) -> tuple[float, float, float]:
 
 
 def run(args) -> dict:
-    from ..model import demo_creature, load_mesh, prepare_mesh, save_fo, with_fur
+    from ..model import animated_creature, demo_creature, load_gltf, load_mesh, prepare_mesh, save_fo, with_fur
 
     if args.output.suffix.lower() != ".fo":
         raise InvalidInput(f"output {args.output} must end in .fo")
+    if args.animated and not args.creature:
+        raise InvalidInput("--animated applies to --creature; a skinned MESH.glb keeps its own animations")
     lengths = ([] if args.length is None else [args.length]) + list(args.length_rule)
     started = time.perf_counter()
+    notes: tuple[str, ...] = ()
     if args.creature:
         if args.mesh is not None:
             raise InvalidInput("give a MESH or --creature, not both")
-        model = demo_creature()
+        model = animated_creature() if args.animated else demo_creature()
         overrides = {
             "length": lengths or None,
             "fur_type": args.type_rule or None,
@@ -119,7 +124,9 @@ def run(args) -> dict:
     else:
         if args.mesh is None:
             raise InvalidInput("give a MESH to prepare, or --creature")
-        mesh = load_mesh(args.mesh)
+        gltf = load_gltf(args.mesh) if args.mesh.suffix.lower() in (".glb", ".gltf") else None
+        mesh = load_mesh(args.mesh) if gltf is None else gltf.mesh
+        notes = () if gltf is None else gltf.notes
         load_seconds = time.perf_counter() - started
         model, report = prepare_mesh(
             mesh,
@@ -132,6 +139,11 @@ def run(args) -> dict:
             mass=1.0 if args.mass is None else args.mass,
             skin_texture=f"{args.output.stem}_skin.png" if mesh.image is not None else None,
         )
+        if gltf is not None and gltf.rig is not None:
+            from ..model import bind_rig
+
+            rig, bound = bind_rig(gltf.rig, mesh.positions, model.positions)
+            model, notes = model.replace(rig=rig), notes + bound
     written = time.perf_counter()
     save_fo(model, args.output)
     result = {
@@ -143,6 +155,8 @@ def run(args) -> dict:
         "whiskers": len(model.whiskers),
         "fur_types": _share(model),
         "skin_texture": model.skin_texture,
+        "skeleton": _skeleton(model),
+        "notes": list(notes),
         "repairs": [] if report is None else report.repairs,
         "boundary_edges": model.boundary_edges,
         "non_manifold_edges": 0 if report is None else report.non_manifold_edges,
@@ -154,6 +168,15 @@ def run(args) -> dict:
         "write_seconds": time.perf_counter() - written,
     }
     return result
+
+
+def _skeleton(model) -> str:
+    """One line on the model's rig: joints and clips, or that it is static."""
+    rig = model.rig
+    if rig is None:
+        return "none (a static mesh)"
+    clips = ", ".join(f"{a.name} ({a.duration:.3g} s)" for a in rig.animations) or "none"
+    return f"{rig.joint_count} joints; animations: {clips}"
 
 
 def _share(model) -> dict[str, float]:
@@ -188,6 +211,7 @@ def inspect_model(path, *, sheet=None) -> dict:
         "fur_uv_range": [model.tex_coords[:, 2:].min(axis=0).tolist(), model.tex_coords[:, 2:].max(axis=0).tolist()],
         "skin_texture": model.skin_texture,
         "skin_loaded": model.skin_image is not None,
+        "skeleton": _skeleton(model),
     }
     if sheet is not None:
         from .._images import save_png

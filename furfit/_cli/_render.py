@@ -76,11 +76,21 @@ def add_renderer_options(parser) -> None:
     parser.add_argument("--msaa", type=int, choices=(0, 2, 4), default=0, help="model: multisample with alpha-to-coverage for the fur (default 0: off, blended)")
     parser.add_argument("--self-shadow", choices=("eq3.4", "banks"), default="eq3.4", help="model: fur-over-fur shadow, eq. 3.4 (default) or eq. 2.5 Banks")
     parser.add_argument("--shadows", action="store_true", help="model: a shadow map from the key light (fur and body onto skin, fur and a floor)")
+    parser.add_argument("--animation", metavar="NAME", help="model: play the skinned model's clip NAME (looped; its motion drives the dynamics), e.g. hop")
 
 
 def renderer_options(args) -> dict:
     """``ModelRenderer`` keywords from :func:`add_renderer_options`'s arguments."""
-    return {"lod": args.lod == "on", "msaa": args.msaa, "banks_shadow": args.self_shadow == "banks", "shadows": args.shadows}
+    return {"lod": args.lod == "on", "msaa": args.msaa, "banks_shadow": args.self_shadow == "banks", "shadows": args.shadows, "animation": args.animation}
+
+
+def check_animation(model, name: str | None) -> None:
+    """Refuse ``--animation NAME`` that ``model`` cannot play (InvalidInput listing its clips)."""
+    if name is None:
+        return
+    if getattr(model, "rig", None) is None:
+        raise InvalidInput(f"--animation {name}: the model has no skeleton; prepare a skinned glTF: furfit prepare MODEL.glb -o MODEL.fo")
+    model.rig.animation(name)
 
 
 def encode_images(images, *, fps: float = 30.0, gif: bool = False, format: str = "PNG") -> bytes:
@@ -169,7 +179,7 @@ def _run_patch(args) -> dict:
     from .._images import image_format
     from .._io import write_bytes_atomic
 
-    for name in ("model", "types", "camera", "gif", "no_fins", "gust"):
+    for name in ("model", "types", "camera", "gif", "no_fins", "gust", "animation"):
         if getattr(args, name):
             raise InvalidInput(f"--patch renders a flat patch; {name.replace('_', '-')} does not apply")
     if args.frames != 1:
@@ -228,6 +238,7 @@ def _run_model(args) -> dict:
     if args.gif is not None and args.gif.suffix.lower() != ".gif":
         raise InvalidInput(f"--gif must name a .gif file, got {args.gif}")
     model = load_model(args.model)
+    check_animation(model, args.animation)
     scene = None
     if getattr(args, "fit", None) is not None:
         from ..render._fitted import apply_fitted, load_fitted
@@ -283,6 +294,7 @@ def _run_model(args) -> dict:
         "dynamics": renderer.dynamics,
         "lighting": "pixel" if renderer.per_pixel_lighting else "vertex",
         **{"lod": args.lod, "msaa": args.msaa, "self_shadow": args.self_shadow, "shadows": args.shadows},
+        "animation": args.animation,
         "seconds": time.perf_counter() - start,
         "render_seconds_per_frame": render_seconds / len(frames),
     }

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .._errors import InvalidInput, NoGLContext
 from ._common import add_command, number
-from ._render import add_renderer_options, parse_size, parse_vector3, renderer_options
+from ._render import add_renderer_options, check_animation, parse_size, parse_vector3, renderer_options
 
 #: Where the Stanford bunny lives beside the project (never copied into it).
 BUNNY = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "stanford-bunny" / "bunny.obj"
@@ -102,6 +102,7 @@ def run(args) -> dict:
     from ._render import load_model, load_typeset
 
     model = load_model(args.model)
+    check_animation(model, args.animation)
     configure = None
     if getattr(args, "fit", None) is not None:
         from ..render._fitted import apply_fitted
@@ -142,16 +143,22 @@ def _bench_typesets(paths):
     return [generate_typeset(seed, p) for seed, p in enumerate(params, start=1)]
 
 
-def _bench_models(bunny: Path):
-    from ..model import ByHeight, demo_creature, load_mesh, prepare_mesh
+#: The animated row (issue 19): the creature of data/creature.glb playing this clip.
+BENCH_ANIMATION = "hop"
 
-    yield "demo creature", demo_creature()
+
+def _bench_models(bunny: Path):
+    """(name, model, animation or None) of each model the bench times."""
+    from ..model import ByHeight, animated_creature, demo_creature, load_mesh, prepare_mesh
+
+    yield "demo creature", demo_creature(), None
+    yield "demo creature", animated_creature(), BENCH_ANIMATION
     if bunny is not None and bunny.exists():
         mesh = load_mesh(bunny)
         y = mesh.positions[:, 1]
         low, high = (float(v) for v in (y.min() + (y.max() - y.min()) * f for f in (0.45, 0.75)))
         model, _ = prepare_mesh(mesh, type_rule=(ByHeight(2, low=low), ByHeight(3, low=high)), comb=0.5)
-        yield "stanford bunny", model
+        yield "stanford bunny", model, None
 
 
 def _time_frames(ctx, renderer, fbo, frames: int) -> tuple[float, float]:
@@ -190,12 +197,13 @@ def run_bench(args) -> dict:
     rows = []
     models = list(_bench_models(args.bunny))
     configs = _bench_configs(args.quick)
-    bar = progress(total=len(models) * len(configs), desc="viewer bench")
-    for name, model in models:
-        renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2), per_pixel_lighting=args.per_pixel)
-        framing = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius)
+    # The animated creature: the default row at 1280x960 only (skinning's cost beside it).
+    plans = [(name, model, animation, configs if animation is None else [(SIZES[-1], 1.0, True, 0, False)]) for name, model, animation in models]
+    bar = progress(total=sum(len(plan[3]) for plan in plans), desc="viewer bench")
+    for name, model, animation, model_configs in plans:
+        renderer = ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2), per_pixel_lighting=args.per_pixel, animation=animation)
         try:
-            for (width, height), distance, lod, msaa, shadows in configs:
+            for (width, height), distance, lod, msaa, shadows in model_configs:
                 renderer.lod, renderer.msaa, renderer.shadows = lod, msaa, shadows
                 renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, distance=3.2 * distance)
                 fbo = renderer.framebuffer((width, height))
@@ -217,7 +225,7 @@ def run_bench(args) -> dict:
                     "lod": "on" if lod else "off",
                     "msaa": msaa,
                     "shadows": "on" if shadows else "off",
-                    "animation": "none",
+                    "animation": animation or "none",
                     "fps": fps,
                     "floor_fps": floor_fps,
                     "share": fps / floor_fps,
@@ -238,7 +246,7 @@ def run_bench(args) -> dict:
         finally:
             renderer.release()
     bar.close()
-    default = {(r["model"], r["size"]): r for r in rows if r["lod"] == "on" and r["msaa"] == 0 and r["distance"] == 1.0 and r["shadows"] == "off"}
+    default = {(r["model"], r["size"]): r for r in rows if r["lod"] == "on" and r["msaa"] == 0 and r["distance"] == 1.0 and r["shadows"] == "off" and r["animation"] == "none"}
     creature, bunny = default.get(("demo creature", "1280x960")), default.get(("stanford bunny", "1280x960"))
     return {
         "renderer": ctx.info["GL_RENDERER"],
