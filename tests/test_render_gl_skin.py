@@ -1,0 +1,122 @@
+"""Skinning in the model renderer (issue 19): the shaders' linear blend skinning of the
+shipped creature against the CPU-skinned mesh drawn static, the fins' eq. 3.1 test per
+frame, and the animation's motion driving the dynamics (eqs. 3.8–3.11)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from furfit import InvalidInput
+from furfit.model import animated_creature, skin_vertices
+from furfit.render._gl_model import ModelRenderer, OrbitCamera, select_fins
+from _gl_helpers import synthetic_model, synthetic_typeset
+
+SIZE = (200, 150)
+
+
+@pytest.fixture(scope="module")
+def creature():
+    return animated_creature()
+
+
+@pytest.fixture(scope="module")
+def typesets():
+    return [synthetic_typeset(shells=8, size=64, hairs=120, seed=s) for s in range(3)]
+
+
+def _camera(renderer):
+    return OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, yaw=0.9, pitch=0.2)
+
+
+def _posed(model, clip, time):
+    rig = model.rig
+    positions, normals, direction = skin_vertices(rig.joint_matrices(clip, time), rig.joints, rig.weights, model.positions, model.normals, model.direction)
+    return model.replace(positions=positions, normals=normals, direction=direction, rig=None)
+
+
+@pytest.mark.parametrize("clip, time", [("hop", 0.45), ("ear_twitch", 0.08), ("breathe", 0.5)])
+def test_gl_skinning_matches_the_cpu_skinned_mesh_drawn_static(gl_ctx, creature, typesets, clip, time):
+    skinned = ModelRenderer(gl_ctx, creature, typesets, dynamics=False, lod=False, animation=clip)
+    static = ModelRenderer(gl_ctx, _posed(creature, clip, time), typesets, dynamics=False, lod=False)
+    bind = ModelRenderer(gl_ctx, creature, typesets, dynamics=False, lod=False)
+    try:
+        images = []
+        for renderer in (skinned, static, bind):
+            renderer.camera = _camera(skinned)
+            renderer.step(0.0)
+            images.append(renderer.render_image(SIZE))
+        skinned.set_animation(clip, time)  # step(0) posed at 0 s; pose at the test's time
+        skinned.step(0.0)
+        images[0] = skinned.render_image(SIZE)
+        assert skinned.last_fin_count == static.last_fin_count  # eq. 3.1 on the same pose
+    finally:
+        for renderer in (skinned, static, bind):
+            renderer.release()
+    gl, cpu, rest = images
+    difference = np.abs(gl - cpu).max(axis=-1)
+    # Float rounding of GPU and CPU skinning only: a few 1/255 steps at a few pixels.
+    assert difference.mean() < 2e-3 and np.quantile(difference, 0.999) < 0.05
+    assert np.abs(gl - rest).max(axis=-1).mean() > 10 * difference.mean()  # the pose is not the bind pose
+
+
+def test_fins_are_selected_on_each_frames_pose(gl_ctx, creature, typesets):
+    renderer = ModelRenderer(gl_ctx, creature, typesets, dynamics=False, animation="hop")
+    try:
+        renderer.camera = _camera(renderer)
+        bind = select_fins(renderer.geometry, renderer.camera)
+        renderer.set_animation("hop", 0.45)
+        posed = renderer.frame_geometry
+        np.testing.assert_allclose(posed.positions, _posed(creature, "hop", 0.45).positions)
+        chosen = select_fins(posed, renderer.camera)
+        assert set(chosen.tolist()) != set(bind.tolist())
+        renderer.step(0.0)
+        renderer.render_image(SIZE)
+        assert renderer.last_fin_count == sum(int(edges[chosen].sum()) for edges in renderer.geometry.type_edges)  # per type drawn
+    finally:
+        renderer.release()
+
+
+def _forces_over_hop(gl_ctx, model, typesets, animation, frames, dt):
+    renderer = ModelRenderer(gl_ctx, model, typesets, animation=animation)
+    renderer.camera = _camera(renderer)
+    try:
+        history = []
+        for _ in range(frames):
+            renderer.step(dt)
+            history.append((renderer.forces.copy(), renderer.frame_geometry.positions.copy()))
+        return history
+    finally:
+        renderer.release()
+
+
+def test_a_hop_bends_the_hair_against_the_motion(gl_ctx, creature, typesets):
+    # Eq. 3.8: movement = 1.5 (previous − current) position, lagged by eq. 3.13: rising, the
+    # fur is pushed down (beyond gravity's pull at rest); falling, up.
+    dt = 1.0 / 30.0
+    animated = _forces_over_hop(gl_ctx, creature, typesets, "hop", 23, dt)
+    still = _forces_over_hop(gl_ctx, creature, typesets, None, 23, dt)
+    for frame in (8, 22):  # rising (0.27 s; the top is at 0.45 s) and falling (0.73 s)
+        force, positions = animated[frame]
+        velocity = (positions - animated[frame - 1][1]) / dt
+        moving = np.linalg.norm(velocity, axis=1) > 0.2
+        extra = force - still[frame][0]
+        assert moving.sum() > 100
+        along = np.einsum("vi,vi->v", extra[moving], velocity[moving])
+        assert (along < 0).mean() > 0.9, frame
+    # At rest the force is gravity's alone: the same in both.
+    np.testing.assert_allclose(animated[0][0], still[0][0], atol=1e-6)
+
+
+def test_animation_errors(gl_ctx, creature, typesets):
+    renderer = ModelRenderer(gl_ctx, creature, typesets, dynamics=False)
+    try:
+        with pytest.raises(InvalidInput, match="no animation 'jump'; the model has 'breathe', 'ear_twitch', 'hop'"):
+            renderer.set_animation("jump")
+        renderer.set_animation("hop")
+        renderer.set_animation(None)  # back to the bind pose, unskinned
+        assert renderer.pose is None and renderer.frame_geometry is renderer.geometry
+    finally:
+        renderer.release()
+    with pytest.raises(InvalidInput, match="no skeleton"):
+        ModelRenderer(gl_ctx, synthetic_model(subdivisions=1), typesets, animation="hop")
