@@ -120,3 +120,21 @@ def test_animation_errors(gl_ctx, creature, typesets):
         renderer.release()
     with pytest.raises(InvalidInput, match="no skeleton"):
         ModelRenderer(gl_ctx, synthetic_model(subdivisions=1), typesets, animation="hop")
+
+
+@pytest.mark.parametrize("options", [{"shadows": True}, {"per_pixel_lighting": True}, {"msaa": 4}, {"lod": True}])
+def test_skinning_with_every_renderer_option(gl_ctx, creature, typesets, options):
+    # The shadow pass, per-pixel lighting (skinned tangents), alpha-to-coverage and LOD all
+    # draw the pose: the hop's top is above the bind pose, the fixture checks ctx.error.
+    renderer = ModelRenderer(gl_ctx, creature, typesets, dynamics=False, **{"lod": False, **options})
+    try:
+        renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, yaw=1.57, pitch=0.0)
+        renderer.step(0.0)
+        rest = renderer.render_image(SIZE)
+        renderer.set_animation("hop", 0.45)
+        renderer.step(0.0)
+        top = renderer.render_image(SIZE)
+    finally:
+        renderer.release()
+    rows = lambda image: np.flatnonzero((np.abs(image - 1.0).max(axis=-1) > 0.1).any(axis=1))  # noqa: E731
+    assert rows(top)[0] < rows(rest)[0] - 5  # the ears higher on screen (row 0 at the top; the floor fills the bottom)

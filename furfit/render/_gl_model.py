@@ -63,6 +63,12 @@ level 1 on each fin is one quad drawn before the type's shells. ``msaa``: a mult
 framebuffer, the fur drawn with alpha-to-coverage instead of blending. ``shadows``: the key
 light's shadow map (:mod:`furfit.render._shadow`) on the skin, the fur and a floor.
 
+Skinned models (``animation``; issue 19): a model with a :class:`~furfit.model.Rig` plays a
+clip; ``skin.vert`` and ``fur.vert`` skin the bind-pose vertex arrays by linear blend
+skinning (``glsl/skinning.glsl``, the joint matrices in a texture), and the same pose skinned
+on the CPU for the model vertices (:meth:`ModelGeometry.posed`) gives the frame's fins
+(eq. 3.1), culling, whisker roots and the dynamics' movement (eqs. 3.8–3.11).
+
 Conventions shared with the flat patch (``render_patch_gl``): shell l at u = l/S (the
 thesis's loop drew map l at (l + 1)/S; furfit keeps shell 0 on the skin so that the model
 and the patch the fitter uses agree), the fin below shell l spans [(l − 1)/S, l/S].
@@ -611,7 +617,8 @@ class ModelRenderer:
     that add no pixel, see the module docstring), ``lod`` (level of detail, :func:`lod_plan`;
     on by default; ``lod_bias`` is added to the level), ``banks_shadow`` (eq. 2.5 instead of eq. 3.4 for fur over fur) and
     ``msaa`` (0, 2 or 4 samples in :meth:`framebuffer`; with samples the fur is drawn with
-    alpha-to-coverage instead of blending). After a frame, ``last_fin_count``,
+    alpha-to-coverage instead of blending) and ``animation`` (a clip of the model's rig,
+    :meth:`set_animation`). After a frame, ``last_fin_count``,
     ``last_triangles`` (triangles submitted) and ``last_lod`` (level per type) say what it drew.
 
     Call :meth:`step` once per frame to advance the dynamics, then :meth:`render` with a
