@@ -53,6 +53,16 @@ def test_prepare_a_skinned_glb_keeps_its_skeleton(capsys, tmp_path):
     assert info["skeleton"] == result["skeleton"]
 
 
+def test_prepare_the_animated_creature(capsys, tmp_path):
+    out = tmp_path / "creature.fo"
+    code, result, err = run(capsys, "prepare", "--creature", "--animated", "-o", str(out))
+    assert code == 0, err
+    assert result["whiskers"] == 6 and result["skeleton"].startswith("6 joints")
+    assert load_fo(out).rig.names == animated_creature().rig.names
+    code, _, err = run(capsys, "prepare", str(CREATURE_GLB), "--animated", "-o", str(tmp_path / "x.fo"))
+    assert code == 2 and "--animated applies to --creature" in err
+
+
 def test_prepare_a_static_glb_says_so(capsys, tmp_path):
     path = tmp_path / "ball.glb"
     trimesh.creation.icosphere(subdivisions=2).export(path)

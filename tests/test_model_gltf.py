@@ -188,7 +188,7 @@ def test_old_readers_still_read_the_mesh(creature, tmp_path):
 
 @pytest.mark.parametrize("edit, message", [
     (lambda t: t.replace("#furfit rig 6 3", "#furfit rig 6 4"), "'#a' lines"),
-    (lambda t: t.replace("\n#j ", "\n#j 9 ", 1).replace("\n#j 9 ", "\n#j ", 1).replace("#j 1 ", "#j 7 ", 1), "joint must be an integer 1..6"),
+    (lambda t: t.replace("#j 1 ", "#j 7 ", 1), "joint must be an integer 1..6"),
     (lambda t: t.replace("#bn root", "#bn"), "'#bn' needs one joint name"),
     (lambda t: "\n".join(line for line in t.split("\n") if not line.startswith("#furfit rig")), "no '#furfit rig' header"),
     (lambda t: t.replace("#k 1 2 2 0 0 ", "#k 1 2 2 0 0.5 ", 1), "must increase"),

@@ -138,3 +138,19 @@ def test_skinning_with_every_renderer_option(gl_ctx, creature, typesets, options
         renderer.release()
     rows = lambda image: np.flatnonzero((np.abs(image - 1.0).max(axis=-1) > 0.1).any(axis=1))  # noqa: E731
     assert rows(top)[0] < rows(rest)[0] - 5  # the ears higher on screen (row 0 at the top; the floor fills the bottom)
+
+
+def test_the_viewer_plays_the_animation(gl_ctx, creature, typesets, tmp_path):
+    from furfit.render import _viewer as vw
+
+    app = vw.ViewerApp(gl_ctx, creature, typesets, save_path=tmp_path / "saved.fo", renderer_options={"animation": "hop", "lod": False})
+    try:
+        for _ in range(3):
+            app.frame(0.05)
+        renderer = app.renderer
+        assert renderer.animation.name == "hop" and renderer.animation_time == pytest.approx(0.15)
+        np.testing.assert_allclose(renderer.frame_geometry.positions, _posed(creature, "hop", 0.10).positions, atol=1e-6)
+        renderer.set_model(creature.replace(length=creature.length * 1.5))  # an edit keeps the clip and its pose
+        assert renderer.pose is not None and renderer.animation.name == "hop"
+    finally:
+        app.release()
