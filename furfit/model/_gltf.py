@@ -304,9 +304,12 @@ def _rig(source, gltf, blobs, joint_nodes, parent, skin, joints, weights, notes)
         notes.append(f"{ignored} animation channels ignored (morph weights, or nodes that are not joints of the skin)")
     if cubic:
         notes.append(f"{cubic} CUBICSPLINE channels read as linear between their keys")
-    return Rig(joints=joints, weights=weights, names=tuple(names), parents=parents,
-               rest=np.stack([_trs(nodes[node]) for node in joint_nodes]), inverse_bind=inverse_bind,
-               root=roots[0], animations=tuple(animations))  # fmt: skip
+    try:
+        return Rig(joints=joints, weights=weights, names=tuple(names), parents=parents,
+                   rest=np.stack([_trs(nodes[node]) for node in joint_nodes]), inverse_bind=inverse_bind,
+                   root=roots[0], animations=tuple(animations))  # fmt: skip
+    except InvalidInput as error:
+        raise InvalidInput(f"{source}: {error}") from None
 
 
 def _base_colour(gltf, blobs, primitive, notes) -> np.ndarray | None:

@@ -1033,9 +1033,12 @@ class ModelRenderer:
             ctx.enable(moderngl.CULL_FACE)
 
         if self.show_whiskers and self._whisker_vbo is not None:
-            if self.pose is not None:  # a few roots: posed on the CPU
+            if self.pose is not None:  # a few roots: posed on the CPU, their directions turned with them
+                from ..model import skin_vertices
+
+                rig, roots = self.geometry.rig, self.whiskers.vertex
                 instances = self.whiskers.instances(self.pose.positions, self._whisker_width)
-                instances["direction"] = self.pose.direction[self.whiskers.vertex]
+                _, instances["direction"] = skin_vertices(self._joint_matrices, rig.joints[roots], rig.weights[roots], self.geometry.positions[roots], instances["direction"])
                 self._whisker_vbo.write(instances.tobytes())
             vao = self._vao("whiskers")
             self._common_uniforms(vao.program, view_projection, eye)
