@@ -142,8 +142,10 @@ class FurModel:
     ``edges (E, 4) int32`` (v0, v1, face0, face1) with face1 = −1 on a boundary edge and
     v0 → v1 the edge's direction in face0 (computed from ``faces`` when omitted); the
     extension data ``whiskers (W,)`` of :data:`WHISKER_DTYPE`, ``skin_texture`` (the
-    colour image's file name, relative to the .fo's folder) and ``skin_image (H, W, 3)
-    uint8`` (its pixels, row 0 at the top, or ``None``).
+    colour image's file name, relative to the .fo's folder), ``skin_image (H, W, 3)
+    uint8`` (its pixels, row 0 at the top, or ``None``) and ``rig`` (a
+    :class:`~furfit.model.Rig` bound to the V vertices: skeleton, joint weights and
+    animations of a skinned glTF, or ``None``).
     """
 
     positions: Float[np.ndarray, "V 3"]
