@@ -154,3 +154,21 @@ def test_the_viewer_plays_the_animation(gl_ctx, creature, typesets, tmp_path):
         assert renderer.pose is not None and renderer.animation.name == "hop"
     finally:
         app.release()
+
+
+def test_the_viewer_cycles_animations_and_picks_on_the_pose(gl_ctx, creature, typesets, tmp_path):
+    from furfit.render import _viewer as vw
+
+    app = vw.ViewerApp(gl_ctx, creature, typesets, save_path=tmp_path / "saved.fo", renderer_options={"lod": False})
+    try:
+        renderer, controls = app.renderer, app.controls
+        said = []
+        for _ in range(4):
+            assert controls.key("A")
+            said.append(renderer.animation.name if renderer.animation is not None else None)
+        assert said == ["breathe", "ear_twitch", "hop", None]
+        controls.key("A"), controls.key("A"), controls.key("A")  # hop
+        renderer.set_animation("hop", 0.45)
+        np.testing.assert_array_equal(vw.drawn_positions(renderer, renderer.geometry), renderer.pose.positions)
+    finally:
+        app.release()

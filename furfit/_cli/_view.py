@@ -25,7 +25,7 @@ CREATURE_SHARE, BUNNY_FPS, BUNNY_SHARE = 0.5, 20.0, 0.6
 
 _CONTROLS = (
     "controls (full table: docs/viewer.md): left drag rotate, right drag zoom, Ctrl+left drag spin, "
-    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; P per-pixel lighting; O level of detail; H shadows; arrows and "
+    "middle drag rotate in any mode; B/S/F/V toggle skin/shells/fins/whiskers; D dynamics; P per-pixel lighting; O level of detail; H shadows; A next animation; arrows and "
     "PgUp/PgDn wind, G strength, Space calm; R reset camera; E edit mode (click selects a vertex, drag combs, "
     "I/J/K/L comb, C uncomb, right drag or +/- length, 0-3 fur type, [ ] brush); W whisker mode (click adds or "
     "removes, right drag or +/- length); Ctrl+S save; Esc leaves a mode, Esc or Q quits."

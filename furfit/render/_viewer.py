@@ -75,6 +75,7 @@ CONTROLS = (
     ("D", "all", "toggle dynamics (off: the wind alone bends the fur)"),
     ("P", "all", "toggle per-pixel lighting from the normal maps (off: lit per vertex, as the thesis's listing)"),
     ("O / H", "all", "toggle level of detail (off: every layer), the key light's shadow map"),
+    ("A", "all", "a skinned model's next animation (after the last: none, the bind pose)"),
     ("arrows", "all", "wind towards the screen's left/right/top/bottom (again: off)"),
     ("Page Up / Page Down", "all", "wind away from / towards the viewer (again: off)"),
     ("G", "all", f"cycle wind strength {', '.join(f'{s:g}' for s in WIND_STRENGTHS)}"),
@@ -305,6 +306,25 @@ _COMB_KEYS = {"I": (0.0, -1.0), "J": (-1.0, 0.0), "K": (0.0, 1.0), "L": (1.0, 0.
 _TYPE_KEYS = {f"{prefix}_{k}": k for prefix in ("NUMBER", "NUMPAD") for k in range(4)}
 
 
+def next_animation(renderer) -> str:
+    """Play the renderer's model's next clip (none after the last); what it now plays."""
+    rig = getattr(renderer.geometry, "rig", None)
+    if rig is None or not rig.animations:
+        return "no animations (the model has no skeleton)"
+    names = [animation.name for animation in rig.animations]
+    current = None if renderer.animation is None else names.index(renderer.animation.name)
+    following = names[0] if current is None else (names[current + 1] if current + 1 < len(names) else None)
+    renderer.set_animation(following)
+    return f"animation {following or 'none (bind pose)'}"
+
+
+def drawn_positions(renderer, fallback) -> np.ndarray:
+    """The model vertices where this frame draws them: posed while an animation plays
+    (so picking and the overlay follow the motion), else ``fallback.positions``."""
+    pose = getattr(renderer, "pose", None)
+    return (fallback if pose is None else pose).positions
+
+
 def key_names(keys) -> dict:
     """A backend's ``Keys`` class (moderngl-window) as {key code: name}."""
     names = {}
@@ -446,6 +466,9 @@ class ViewerControls:
         if name == "R":
             renderer.camera = dataclasses.replace(self.home_camera)
             return True
+        if name == "A":
+            self.say(next_animation(renderer))
+            return True
         if name in ("E", "W"):
             mode = EDIT if name == "E" else WHISKER
             self.mode = VIEW if self.mode == mode else mode
@@ -503,7 +526,7 @@ class ViewerControls:
         """The vertex under window pixel (x, y) (eqs. 5.2, 5.3), or −1."""
         width, height = self.size
         origin, direction = pick_ray(self.renderer.camera.view_projection(width / max(height, 1)), x, y, width, height)
-        return pick_vertex(self.model.positions, origin, direction, self.pick_radius)
+        return pick_vertex(drawn_positions(self.renderer, self.model), origin, direction, self.pick_radius)
 
     def press(self, x: float, y: float, button: int, *, ctrl: bool = False) -> None:
         self._button, self._ctrl = button, ctrl
@@ -696,7 +719,7 @@ class ViewerApp:
         if controls.mode == VIEW:
             return
         view_projection = renderer.camera.view_projection(size[0] / max(size[1], 1))
-        positions = renderer.geometry.positions
+        positions = drawn_positions(renderer, renderer.geometry)
         furry = np.flatnonzero(renderer.geometry.fur_type > 0)
         if len(furry):
             ends = positions[furry] + 2.0 * controls.fur_step * np.asarray(renderer.forces, np.float32)[furry]
