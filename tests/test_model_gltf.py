@@ -279,3 +279,15 @@ def test_bad_rigs_are_refused():
     with pytest.raises(InvalidInput, match="two animations"):
         Rig(joints=rig.joints, weights=rig.weights, names=("a", "b"), parents=[-1, 0], rest=rig.rest,
             inverse_bind=rig.inverse_bind, animations=(Animation("x", ()), Animation("x", ())))  # fmt: skip
+
+
+def test_joint_indices_past_the_skin(rod_file, tmp_path):
+    positions, _ = rod_mesh()
+    V = len(positions)
+    weights = np.tile(np.float32([1.0, 0.0, 0.0, 0.0]), (V, 1))
+    path = tmp_path / "joints.glb"
+    path.write_bytes(edit_glb(rod_file.read_bytes(), JOINTS_0=np.tile(np.uint8([1, 9, 9, 9]), (V, 1)), WEIGHTS_0=weights))
+    assert (load_gltf(path).rig.joints == np.array([1, 0, 0, 0])).all()  # unused slots may hold anything
+    path.write_bytes(edit_glb(rod_file.read_bytes(), JOINTS_0=np.tile(np.uint8([9, 0, 0, 0]), (V, 1)), WEIGHTS_0=weights))
+    with pytest.raises(CorruptFile, match="names joint 9, the skin has 2"):
+        load_gltf(path)

@@ -231,8 +231,9 @@ def _read(source: Path, gltf) -> GltfMesh:
     joint_nodes = list(skin.joints or [])
     if not joint_nodes:
         raise InvalidInput(f"{source}: skin {node.skin} has no joints")
-    if joints.size and (joints.min() < 0 or joints.max() >= len(joint_nodes)):
-        raise CorruptFile(f"{source}: JOINTS_0 names joint {int(joints.max())}, the skin has {len(joint_nodes)}")
+    named = joints[weights != 0]  # an unused slot (weight 0) may hold any index
+    if named.size and (named.min() < 0 or named.max() >= len(joint_nodes)):
+        raise CorruptFile(f"{source}: JOINTS_0 names joint {int(named.max())}, the skin has {len(joint_nodes)}")
     try:
         joints, weights, counted = normalise_weights(joints, weights)
     except InvalidInput as error:
