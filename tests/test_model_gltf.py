@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from furfit import CorruptFile, InvalidInput
+from furfit import CorruptFile, FurfitError, InvalidInput
 from furfit.model import (
     Animation,
     Channel,
@@ -291,3 +291,20 @@ def test_joint_indices_past_the_skin(rod_file, tmp_path):
     path.write_bytes(edit_glb(rod_file.read_bytes(), JOINTS_0=np.tile(np.uint8([9, 0, 0, 0]), (V, 1)), WEIGHTS_0=weights))
     with pytest.raises(CorruptFile, match="names joint 9, the skin has 2"):
         load_gltf(path)
+
+
+def test_a_gltf_with_an_external_buffer(rod_file, tmp_path):
+    import pygltflib
+
+    gltf = pygltflib.GLTF2.load_from_bytes(rod_file.read_bytes())
+    gltf.buffers[0].uri = "rod.bin"
+    (tmp_path / "rod.bin").write_bytes(gltf.binary_blob())
+    gltf.set_binary_blob(None)
+    path = tmp_path / "rod.gltf"
+    path.write_text(gltf.to_json())
+    read = load_gltf(path)
+    np.testing.assert_array_equal(read.rig.joints, load_gltf(rod_file).rig.joints)
+    (tmp_path / "rod.bin").unlink()
+    with pytest.raises(FurfitError, match="rod.bin") as caught:
+        load_gltf(path)
+    assert "\n" not in str(caught.value)
