@@ -15,7 +15,7 @@ from PIL import Image, ImageSequence
 from furfit._cli import _render, _view, main
 from furfit.model import animated_creature, load_fo, save_fo
 from _gl_helpers import synthetic_typeset
-from _gltf_helpers import edit_glb, rod_glb, rod_mesh, rod_rig
+from _gltf_helpers import edit_glb, rod_glb, rod_mesh
 
 CREATURE_GLB = Path(__file__).resolve().parent.parent / "data" / "creature.glb"
 
