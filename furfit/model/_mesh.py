@@ -142,8 +142,10 @@ class FurModel:
     ``edges (E, 4) int32`` (v0, v1, face0, face1) with face1 = −1 on a boundary edge and
     v0 → v1 the edge's direction in face0 (computed from ``faces`` when omitted); the
     extension data ``whiskers (W,)`` of :data:`WHISKER_DTYPE`, ``skin_texture`` (the
-    colour image's file name, relative to the .fo's folder) and ``skin_image (H, W, 3)
-    uint8`` (its pixels, row 0 at the top, or ``None``).
+    colour image's file name, relative to the .fo's folder), ``skin_image (H, W, 3)
+    uint8`` (its pixels, row 0 at the top, or ``None``) and ``rig`` (a
+    :class:`~furfit.model.Rig` bound to the V vertices: skeleton, joint weights and
+    animations of a skinned glTF, or ``None``).
     """
 
     positions: Float[np.ndarray, "V 3"]
@@ -159,6 +161,7 @@ class FurModel:
     whiskers: np.ndarray | None = None
     skin_texture: str | None = None
     skin_image: np.ndarray | None = None
+    rig: Any = None
 
     def __post_init__(self):
         with np.errstate(over="ignore"):  # beyond float32 becomes inf, refused just below
@@ -212,6 +215,11 @@ class FurModel:
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or 0 in image.shape:
                 raise InvalidInput(f"FurModel.skin_image must be (H, W, 3) uint8, got {image.shape} {image.dtype}")
             fields["skin_image"] = image
+        if self.rig is not None:
+            from ._skin import Rig
+
+            if not isinstance(self.rig, Rig) or len(self.rig.joints) != V:
+                raise InvalidInput(f"FurModel.rig must be a Rig bound to the model's {V} vertices")
         for name, value in fields.items():
             object.__setattr__(self, name, _frozen(value) if isinstance(value, np.ndarray) else value)
 
