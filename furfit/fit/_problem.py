@@ -20,6 +20,7 @@ from ..model._params import FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from ..render._shading import LightingWeights
 from . import _stats
+from ._exported import PersistentStep
 from ._solver import least_squares_starts
 from ._space import BOUNDS, FUR, NAMES, PER_VIEW, fur_at, scene
 
@@ -266,7 +267,8 @@ class CompiledSteps(NamedTuple):
 
 @functools.lru_cache(maxsize=16)
 def compiled_steps(problem: Problem) -> CompiledSteps:
-    """The jitted steps of ``problem``, compiled once per distinct problem."""
+    """The jitted steps of ``problem``, compiled once per distinct problem (and, with a
+    compile cache folder, exported for later processes: :class:`PersistentStep`)."""
     def screen(key, xs, full, base):
         return jax.lax.map(lambda x: problem.model_statistics(key, problem.values(x, full), base), xs)
 
@@ -280,12 +282,17 @@ def compiled_steps(problem: Problem) -> CompiledSteps:
         )
         return values, jnp.mean(r**2, axis=-1), steps, codes
 
+    identity = repr(problem._key())
+
+    def step(name, function):
+        return PersistentStep(name, function, identity)
+
     return CompiledSteps(
-        image_stats=jax.jit(jax.vmap(problem.statistics)),
-        screen=jax.jit(screen),
-        placed=jax.jit(problem.model_statistics),
-        refine=jax.jit(refine),
-        residuals=jax.jit(problem.residuals),
-        render=jax.jit(problem.render),
-        samples=jax.jit(lambda keys, fulls, base, placements: jax.lax.map(lambda a: problem.statistics(problem.render(a[0], a[1], base, a[2])), (keys, fulls, placements))),
+        image_stats=step("image_stats", jax.vmap(problem.statistics)),
+        screen=step("screen", screen),
+        placed=step("placed", problem.model_statistics),
+        refine=step("refine", refine),
+        residuals=step("residuals", problem.residuals),
+        render=step("render", problem.render),
+        samples=step("samples", lambda keys, fulls, base, placements: jax.lax.map(lambda a: problem.statistics(problem.render(a[0], a[1], base, a[2])), (keys, fulls, placements))),
     )
