@@ -252,27 +252,29 @@ def run(args) -> dict:
     cache = enable_compilation_cache()
     bar = StageBars(enabled=not args.json, cache=cache)
     report = bar.report
-    try:
-        settings = fit.FIT_SETTINGS if args.shells is None else dataclasses.replace(fit.FIT_SETTINGS, shells=args.shells)
-        results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
-        bar.report("writing", 0, 1)
-        with atomic_directory(args.output, force=args.force) as folder:
-            names = _folder_names(paths)
-            summaries = []
-            for path, crop, result, name in zip(paths, crops, results, names):
-                out = folder if len(results) == 1 else folder / name
-                out.mkdir(exist_ok=True)
-                summary = write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
-                summaries.append(summary)
-    finally:
-        bar.close()
+    with fit.CompileCount() as compiles:  # what this process compiles, for --json and bench cli
+        try:
+            settings = fit.FIT_SETTINGS if args.shells is None else dataclasses.replace(fit.FIT_SETTINGS, shells=args.shells)
+            results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
+            bar.report("writing", 0, 1)
+            with atomic_directory(args.output, force=args.force) as folder:
+                names = _folder_names(paths)
+                summaries = []
+                for path, crop, result, name in zip(paths, crops, results, names):
+                    out = folder if len(results) == 1 else folder / name
+                    out.mkdir(exist_ok=True)
+                    summary = write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
+                    summaries.append(summary)
+        finally:
+            bar.close()
     for path, result in zip(paths, results):
         print(f"furfit fit: {path}: {result.outcome}", file=sys.stderr)
         if not result.scale["given"]:
             print(f"furfit fit: {path}: {result.scale['note']}", file=sys.stderr)
+    compilation = compiles.as_dict()  # 0 cache misses: everything came from the compile cache
     if len(summaries) == 1:
-        return {**summaries[0], "output": str(args.output)}
-    return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "fits": summaries}
+        return {**summaries[0], "output": str(args.output), "compilation": compilation}
+    return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "compilation": compilation, "fits": summaries}
 
 
 def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, crop_box=None) -> dict:
@@ -388,6 +390,7 @@ def cli_crops(count: int, size: int = 96):
 def run_bench_cli(args) -> dict:
     import json
     import os
+    import resource
     import subprocess
     import tempfile
 
@@ -403,26 +406,34 @@ def run_bench_cli(args) -> dict:
         for i, crop in enumerate(cli_crops(args.processes)):
             photo = work / f"crop{i}.png"
             save_png(photo, crop)
-            start = time.perf_counter()
+            start, children = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run([sys.executable, "-m", "furfit", "fit", str(photo), "-o", str(work / f"out{i}"), "--json"], env=env, capture_output=True, text=True)
             seconds = time.perf_counter() - start
+            used = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = used.ru_utime + used.ru_stime - children.ru_utime - children.ru_stime
             if done.returncode != 0:
                 raise InvalidInput(f"bench cli: process {i} failed (exit {done.returncode}): {done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ''}")
             fit = json.loads(done.stdout)
-            rows.append({"photo": i, "wall_seconds": round(seconds, 2), "fit_seconds": round(fit["seconds"], 2), "loss": fit["loss"]})
+            compilation = fit.get("compilation", {})
+            rows.append({
+                "photo": i, "wall_seconds": round(seconds, 2), "cpu_seconds": round(cpu, 2), "fit_seconds": round(fit["seconds"], 2), "loss": fit["loss"],
+                "cache_misses": compilation.get("cache_misses"), "trace_seconds": compilation.get("trace_seconds"),
+            })  # fmt: skip
             if not args.json:
-                print(f"process {i}: {seconds:.1f} s wall ({fit['seconds']:.1f} s fitting), loss {fit['loss']:.3g}", file=sys.stderr)
+                print(f"process {i}: {seconds:.1f} s wall, {cpu:.1f} s CPU ({fit['seconds']:.1f} s fitting), {rows[-1]['cache_misses']} compiles not in the cache, loss {fit['loss']:.3g}", file=sys.stderr)
     walls = [row["wall_seconds"] for row in rows]
+    cpus = [row["cpu_seconds"] for row in rows]
     table = {
         "processes": len(rows), "cold_cache": bool(args.cold), "first_wall_seconds": walls[0],
         "later_median_wall_seconds": float(sorted(walls[1:])[len(walls[1:]) // 2]) if len(walls) > 1 else None,
+        "later_median_cpu_seconds": float(sorted(cpus[1:])[len(cpus[1:]) // 2]) if len(cpus) > 1 else None,
         "load_average": os.getloadavg()[0], "rows": rows,
     }
     if args.json:
         return table
-    print(f"{'process':>8} {'wall s':>8} {'fit s':>8} {'loss':>8}")
+    print(f"{'process':>8} {'wall s':>8} {'CPU s':>8} {'fit s':>8} {'compiles':>9} {'loss':>8}")
     for row in rows:
-        print(f"{row['photo']:>8} {row['wall_seconds']:>8.1f} {row['fit_seconds']:>8.1f} {row['loss']:>8.3g}")
+        print(f"{row['photo']:>8} {row['wall_seconds']:>8.1f} {row['cpu_seconds']:>8.1f} {row['fit_seconds']:>8.1f} {row['cache_misses']!s:>9} {row['loss']:>8.3g}")
     later = "" if table["later_median_wall_seconds"] is None else f", later processes {table['later_median_wall_seconds']:.1f} s (median)"
     print(f"first process {walls[0]:.1f} s ({'empty' if args.cold else 'existing'} compile cache){later}; load {table['load_average']:.1f}")
     return None

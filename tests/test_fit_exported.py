@@ -1,0 +1,101 @@
+"""The fit's compiled steps kept between processes (furfit.fit._exported): exported once per
+signature, loaded by a later process, and what a process compiles counted."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from furfit.fit import _exported
+from furfit.fit._exported import CompileCount, PersistentStep
+
+
+def _solve(a, b):
+    # a QR solve: lowers to LAPACK custom calls, which export checks by default
+    q, r = jnp.linalg.qr(a)
+    return jax.scipy.linalg.solve_triangular(r, q.T @ b)
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(_exported, "export_folder", lambda: tmp_path / _exported.FOLDER)
+    return tmp_path / _exported.FOLDER
+
+
+def test_a_step_is_exported_once_and_loaded_by_a_new_one(folder):
+    a = jnp.asarray(np.random.default_rng(0).normal(size=(5, 3)), jnp.float32)
+    b = jnp.arange(5.0, dtype=jnp.float32)
+    first = PersistentStep("solve", _solve, "test")
+    expected = np.asarray(_solve(a, b))
+    np.testing.assert_allclose(np.asarray(first(a, b)), expected, rtol=1e-5)
+    assert list(first.sources.values()) == ["exported"]
+    assert len(list(folder.iterdir())) == 1
+    again = PersistentStep("solve", _solve, "test")  # as a new process would make it
+    np.testing.assert_allclose(np.asarray(again(a, b)), expected, rtol=1e-5)
+    assert list(again.sources.values()) == ["loaded"]
+    # A new signature or identity is a new export, not a wrong reuse.
+    other = PersistentStep("solve", _solve, "another problem")
+    other(a, b)
+    again(a[:4], b[:4])
+    assert list(other.sources.values()) == ["exported"] and sorted(again.sources.values()) == ["exported", "loaded"]
+    assert len(list(folder.iterdir())) == 3
+
+
+def test_a_damaged_file_is_exported_again(folder):
+    a, b = jnp.eye(3, dtype=jnp.float32), jnp.ones(3, jnp.float32)
+    PersistentStep("solve", _solve, "test")(a, b)
+    (path,) = folder.iterdir()
+    path.write_bytes(b"not an export")
+    step = PersistentStep("solve", _solve, "test")
+    np.testing.assert_allclose(np.asarray(step(a, b)), np.ones(3), rtol=1e-5)
+    assert list(step.sources.values()) == ["exported"]
+
+
+def test_without_a_cache_folder_a_step_is_plain_jit(monkeypatch):
+    monkeypatch.setattr(_exported, "export_folder", lambda: None)
+    step = PersistentStep("solve", _solve, "test")
+    np.testing.assert_allclose(np.asarray(step(jnp.eye(2), jnp.ones(2))), np.ones(2), rtol=1e-5)
+    assert step.sources == {}
+
+
+def test_compile_count_sees_a_new_compilation():
+    with CompileCount() as count:
+        jax.jit(lambda x: jnp.sin(x) * 3.25 + 0.125)(jnp.ones(7)).block_until_ready()
+    counts = count.as_dict()
+    assert counts["trace_seconds"] > 0 and counts["compile_or_load_seconds"] > 0
+    with CompileCount() as idle:
+        pass
+    assert idle.as_dict()["trace_seconds"] == 0.0
+
+
+_TINY_FIT = """
+import json, sys, jax, numpy as np
+from furfit._cli._fit import enable_compilation_cache
+enable_compilation_cache()
+import furfit.fit as fit
+image = np.random.default_rng(1).uniform(0.2, 0.8, size=(32, 32, 3)).astype(np.float32)
+with fit.CompileCount() as count:
+    result = fit.fit_photo(image, key=jax.random.key(0), fit_size=16, screen=1, starts=1, steps=1, rounds=1, curl_samples=0, correction="collisions")
+print(json.dumps({**count.as_dict(), "loss": result.loss}))
+"""
+
+
+@pytest.mark.slow
+def test_a_second_process_compiles_nothing_new(tmp_path):
+    """A fit in a fresh process with a warm compile cache: no XLA compilation misses the
+    cache and the solver is not traced again (a few minutes on 2 cores: most of it the
+    first process's compile)."""
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    env.pop("FURFIT_NO_CACHE", None)
+    runs = [json.loads(subprocess.run([sys.executable, "-c", _TINY_FIT], env=env, capture_output=True, text=True, check=True).stdout.splitlines()[-1]) for _ in range(2)]
+    first, second = runs
+    assert first["cache_misses"] > 0
+    assert second["cache_misses"] == 0
+    assert second["trace_seconds"] < 0.2 * first["trace_seconds"]
+    assert second["loss"] == pytest.approx(first["loss"], rel=1e-5)
