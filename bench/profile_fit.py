@@ -8,7 +8,9 @@ Stages are the fitter's compiled steps (``screen``, ``refine``, ``image_stats``,
 the corrections), each timed to completion (``block_until_ready``); a stage that calls
 others (``refine_rounds``, ``regress_curliness``: its ``samples`` and the collision outcomes)
 includes their time. The first repetition includes tracing and
-compilation (or loading the compilation cache). Fit options go to ``fit_photo``, e.g.
+compilation (or loading the compilation cache and the exported steps); each repetition
+also reports what it compiled (``CompileCount``: compiles not in the cache, cache loads,
+seconds tracing and lowering). Fit options go to ``fit_photo``, e.g.
 ``curl_samples=16 starts=1``.
 """
 
@@ -137,11 +139,17 @@ def main(argv=None) -> int:
     reps = []
     for rep in range(args.reps):
         timer.clear()
-        start = time.perf_counter()
-        result = furfit.fit.fit_photo(furfit.fit.bundled_photo(args.photo), key=jax.random.key(0), **options)
-        reps.append({"seconds": round(time.perf_counter() - start, 2), "loss": result.loss, "fur": {name: result.values[name] for name in furfit.fit.FUR}, "stages": timer.table()})
+        start, cpu = time.perf_counter(), time.process_time()
+        with furfit.fit.CompileCount() as compiles:
+            result = furfit.fit.fit_photo(furfit.fit.bundled_photo(args.photo), key=jax.random.key(0), **options)
+        reps.append({
+            "seconds": round(time.perf_counter() - start, 2), "cpu_seconds": round(time.process_time() - cpu, 2), "loss": result.loss,
+            "fur": {name: result.values[name] for name in furfit.fit.FUR}, "compilation": compiles.as_dict(), "stages": timer.table(),
+        })  # fmt: skip
         if not args.json:
-            print(f"rep {rep}: {reps[-1]['seconds']:.1f} s, loss {result.loss:.2f}")
+            c = reps[-1]["compilation"]
+            print(f"rep {rep}: {reps[-1]['seconds']:.1f} s ({reps[-1]['cpu_seconds']:.1f} s CPU), loss {result.loss:.2f}; "
+                  f"{c['cache_misses']} compiles not in the cache, {c['cache_hits']} loaded, tracing {c['trace_seconds']:.1f} s, lowering {c['lower_seconds']:.1f} s")
             for name, row in reps[-1]["stages"].items():
                 print(f"    {name:20s} {row['seconds']:7.2f} s  ({row['calls']} calls)")
     jacobian = jacobian_parts(result)

@@ -90,6 +90,7 @@ def add_bench(bench_subparsers) -> None:
         "fitted loss over the seed-to-seed noise floor and the seconds per fit.",
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
+    parser.add_argument("--spread", action="store_true", help="with fewer than 27 targets: spread them over the grid (default: its first N, the thin corner)")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours, hair brightness) instead of giving their true values")
     parser.add_argument(
         "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
@@ -98,6 +99,11 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument(
         "--cramer-rao-seeds", type=number(0, 64, int), default=4, metavar="N",
         help="seeds of each target's Cramér–Rao bound (default 4; 0: skip the bounds)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--scene", choices=("bench", "default"), default="bench",
+        help="bench: the bench's patch (0.5 pixels a texel, --views); default: one view of the default patch, at the scale `furfit fit` "
+        "assumes when none is given (with --nuisance: a photo fitted with nothing else given, issue 17 item 4)",
     )  # fmt: skip
     parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
     parser.add_argument(
@@ -449,9 +455,9 @@ def run_bench(args) -> dict:
         if args.identify:
             table = validate.identifiability_table(progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"))
         else:
-            views = (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
+            views = (validate.DEFAULT_SCENE,) if args.scene == "default" else (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
             table = validate.validate(
-                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, spread=args.spread,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):

@@ -85,7 +85,7 @@ class PersistentStep:
             try:
                 exported = jax.export.deserialize(bytearray(path.read_bytes()))
                 self.sources[signature] = "loaded"
-                return jax.jit(exported.call)
+                return self._jit(exported)
             except Exception:  # a truncated or foreign file: export it again below  # noqa: BLE001
                 pass
         # The digest pins the JAX version, so the custom calls' cross-version compatibility
@@ -101,7 +101,14 @@ class PersistentStep:
         except Exception:  # an unwritable cache only costs the next process a trace  # noqa: BLE001
             pass
         self.sources[signature] = "exported"
-        return jax.jit(exported.call)
+        return self._jit(exported)
+
+    def _jit(self, exported) -> Callable:
+        def call(*args):
+            return exported.call(*args)
+
+        call.__name__ = call.__qualname__ = self.name  # so that JAX's logs name the step
+        return jax.jit(call)
 
 
 _MISS, _HIT = "/jax/compilation_cache/cache_misses", "/jax/compilation_cache/cache_hits"

@@ -27,6 +27,9 @@ BENCH_VIEW = PatchView(height=128, width=128, pixels_per_texel=0.5, skin_colour=
 #: The second view of ``--views 2``: the same patch seen straight down, where curl's
 #: sideways wander of each hair's path shows most (docs/fitting.md measures it).
 TOP_VIEW = dataclasses.replace(BENCH_VIEW, view_elevation=0.0)
+#: ``bench fit --scene default``: the default patch (1 pixel a texel), the scene and scale
+#: ``furfit fit`` assumes for a photo when nothing is given.
+DEFAULT_SCENE = PatchView()
 #: (d, t, c) of the bench grid: 3 × 3 × 3 over [0.2, 0.9]³.
 GRID_LEVELS = (0.2, 0.55, 0.9)
 #: Target seeds start here; the seed-to-seed floor uses a second set. The fitter's own
@@ -36,9 +39,13 @@ TARGET_SEED, FLOOR_SEED, WARMUP_SEED = 10_000, 20_000, 30_000
 REGRESSION_SEED = 50_000
 
 
-def bench_grid(count: int) -> list[tuple[float, float, float]]:
-    """``count`` (d, t, c) targets: the 27-point grid, repeated (with new seeds) if longer."""
+def bench_grid(count: int, *, spread: bool = False) -> list[tuple[float, float, float]]:
+    """``count`` (d, t, c) targets: the 27-point grid, repeated (with new seeds) if longer;
+    with ``spread`` (and fewer than 27) every (27/count)-th point of it instead of the first
+    ``count`` (the grid's thin corner)."""
     grid = list(itertools.product(GRID_LEVELS, repeat=3))
+    if spread and count < len(grid):
+        return [grid[(i * len(grid)) // count] for i in range(count)]
     return [grid[i % len(grid)] for i in range(count)]
 
 
@@ -70,10 +77,11 @@ def validate(
     views: tuple[PatchView, ...] = (BENCH_VIEW, TOP_VIEW),
     seed: int = 0,
     cramer_rao_seeds: int = 4,
+    spread: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> dict:
-    """Fit ``count`` GL targets of :func:`bench_grid` and measure the fitter.
+    """Fit ``count`` GL targets of :func:`bench_grid` (``spread``: spread over it) and measure the fitter.
 
     Each row also holds each fur parameter's reported ``sd`` and, with ``cramer_rao_seeds``
     (0: skipped), the Cramér–Rao bound at its truth (:func:`~furfit.validate.identifiability`,
@@ -108,7 +116,7 @@ def validate(
     def target(params, seed_):
         return reference_images(seed_, params, views, settings=settings)
 
-    truths = bench_grid(count)
+    truths = bench_grid(count, spread=spread)
     targets, floors = [], []
     for i, dtc in enumerate(truths):
         report("targets", i, count)
