@@ -99,3 +99,26 @@ def test_a_second_process_compiles_nothing_new(tmp_path):
     assert second["cache_misses"] == 0
     assert second["trace_seconds"] < 0.2 * first["trace_seconds"]
     assert second["loss"] == pytest.approx(first["loss"], rel=1e-5)
+
+
+def test_bench_cli_reports_each_process_cpu_and_compiles(monkeypatch):
+    """``furfit bench cli --json``: one row per fresh process with its wall and CPU
+    seconds and the compiles its ``furfit fit --json`` reported (the processes faked)."""
+    import argparse
+
+    from furfit._cli import _fit
+
+    calls = []
+
+    def fake_run(command, env, capture_output, text):
+        calls.append((command, env))
+        misses = 40 if len(calls) == 1 else 0
+        return subprocess.CompletedProcess(command, 0, json.dumps({"seconds": 3.0, "loss": 1.5, "compilation": {"cache_misses": misses, "trace_seconds": 0.5}}), "")
+
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    table = _fit.run_bench_cli(argparse.Namespace(processes=3, cold=True, json=True))
+    assert [command[1:4] for command, _ in calls] == [["-m", "furfit", "fit"]] * 3
+    assert all(env["JAX_COMPILATION_CACHE_DIR"] == calls[0][1]["JAX_COMPILATION_CACHE_DIR"] for _, env in calls)
+    assert [row["cache_misses"] for row in table["rows"]] == [40, 0, 0]
+    assert all(row["cpu_seconds"] >= 0.0 and row["wall_seconds"] >= 0.0 for row in table["rows"])
+    assert table["later_median_cpu_seconds"] is not None and table["cold_cache"] is True

@@ -117,7 +117,8 @@ def _enable_compile_cache() -> None:
     folder = compile_cache_folder()
     if folder is not None:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = str(folder)
-        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+        # Every compilation, however quick (those at import included): a warm process compiles nothing.
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 def _import_heavy() -> None:
