@@ -508,6 +508,24 @@ def test_gauss_newton_sd_of_a_linear_problem_is_the_textbook_one():
     np.testing.assert_allclose([out["sd"]["density"], out["sd"]["thickness"]], expected, rtol=0.05)
 
 
+def test_gauss_newton_calibration_factors_are_per_parameter():
+    """A mapping scales each value's sd by its own factor (the bench calibrates density and
+    thickness apart: SD_CALIBRATION); names it lacks take SD_CALIBRATION_OTHER."""
+    from furfit.fit import _uncertainty
+
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(40, 3)) * 30.0  # well pinned: no sd reaches its cap
+    b = rng.normal(size=40)
+    names = ("density", "thickness", "comb_tilt")
+    plain = _uncertainty.gauss_newton(lambda x: A @ x - b, np.zeros(3), names, calibration=1.0)["sd"]
+    scaled = _uncertainty.gauss_newton(lambda x: A @ x - b, np.zeros(3), names, calibration={"density": 2.0, "thickness": 3.0})["sd"]
+    assert scaled["density"] == pytest.approx(2.0 * plain["density"], rel=1e-6)
+    assert scaled["thickness"] == pytest.approx(3.0 * plain["thickness"], rel=1e-6)
+    assert scaled["comb_tilt"] == pytest.approx(_uncertainty.SD_CALIBRATION_OTHER * plain["comb_tilt"], rel=1e-6)
+    default = _uncertainty.gauss_newton(lambda x: A @ x - b, np.zeros(3), names)["sd"]
+    assert default["density"] == pytest.approx(_uncertainty.SD_CALIBRATION["density"] * plain["density"], rel=1e-6)
+
+
 def test_unknown_fit_options_name_the_option():
     with pytest.raises(InvalidInput, match="unknown fit option 'stepz'"):
         _fit.fit_photo(soft_target(), key=jax.random.key(0), stepz=3)

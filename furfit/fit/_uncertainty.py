@@ -6,15 +6,19 @@ pixels only)."""
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from ._space import BOUNDS
 
-#: Factor on the Gauss–Newton standard deviations, measured on ``furfit bench fit`` so that
-#: about 70 % of the targets' errors lie within one sd (docs/fitting.md, "Uncertainty").
-SD_CALIBRATION = 4.0
+#: Factor on the Gauss–Newton standard deviations of each value the bench calibrates,
+#: measured on ``furfit bench fit`` (``bench/sd_calibration.py``) so that about 70 % of the
+#: targets' errors lie within one sd and 90 % within two (docs/fitting.md, "Uncertainty").
+SD_CALIBRATION: dict[str, float] = {"density": 4.0, "thickness": 4.0}
+#: The factor of every other value (the nuisance: the bench gives it its truth, so nothing
+#: calibrates it; the density and thickness factor of the first, 6-target calibration).
+SD_CALIBRATION_OTHER = 4.0
 #: Forward-difference step on the solver's unconstrained variables.
 STEP = 1e-2
 
@@ -26,15 +30,20 @@ def prior_sd(name: str) -> float:
     return (high - low) / math.sqrt(12.0)
 
 
-def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, names: Sequence[str], *, calibration: float = SD_CALIBRATION) -> dict:
+def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, names: Sequence[str], *, calibration: float | Mapping[str, float] | None = None) -> dict:
     """``sd`` by name (value units) and ``weakest`` (the least-pinned direction, its unit
     components by name, largest first, and its sd along it) at the solver's variables ``x``
     (of ``names``) for the whitened residual function ``residuals``.
 
     J is forward differences of the residuals; the covariance in x is s²·(JᵀJ)⁻¹ with s² the
     residual mean square over n − f degrees of freedom, mapped to values through each
-    bound's derivative and scaled by ``calibration``. An sd is capped at its bound's spread
-    (range/√12): a value the statistics do not pin is reported as its bound allows."""
+    bound's derivative and scaled by ``calibration`` (one factor, or one per name; default
+    :data:`SD_CALIBRATION`, else :data:`SD_CALIBRATION_OTHER`). An sd is capped at its
+    bound's spread (range/√12): a value the statistics do not pin is reported as its bound
+    allows."""
+    if calibration is None:
+        calibration = SD_CALIBRATION
+    factors = np.array([calibration.get(name, SD_CALIBRATION_OTHER) if isinstance(calibration, Mapping) else float(calibration) for name in names])
     x = np.asarray(x, np.float64)
     r0 = np.asarray(residuals(x), np.float64)
     n, f = len(r0), len(x)
@@ -55,7 +64,7 @@ def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, n
         return {"sd": {name: prior_sd(name) for name in names}, "weakest": None}
     covariance = np.linalg.pinv(information)
     caps = np.array([prior_sd(name) for name in names])
-    sd = np.minimum(calibration * np.sqrt(np.maximum(np.diag(covariance), 0.0)), caps)
+    sd = np.minimum(factors * np.sqrt(np.maximum(np.diag(covariance), 0.0)), caps)
     # The weakest direction in values scaled by their spreads (so that units do not decide it).
     scaled = information * np.outer(caps, caps)
     eigenvalues, vectors = np.linalg.eigh(scaled)
@@ -63,6 +72,7 @@ def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, n
     order = np.argsort(-np.abs(direction))
     weakest = {
         "components": {names[i]: round(float(direction[i]), 3) for i in order if abs(direction[i]) >= 0.2},
-        "sd_in_spreads": float(calibration / math.sqrt(max(eigenvalues[0], 1e-300))),
+        # the factors' RMS weighted by the (unit) direction's squared components
+        "sd_in_spreads": float(math.sqrt(float(direction**2 @ factors**2)) / math.sqrt(max(eigenvalues[0], 1e-300))),
     }
     return {"sd": {name: float(v) for name, v in zip(names, sd)}, "weakest": weakest}
