@@ -89,6 +89,7 @@ def add_bench(bench_subparsers) -> None:
         "fitted loss over the seed-to-seed noise floor and the seconds per fit.",
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
+    parser.add_argument("--spread", action="store_true", help="with fewer than 27 targets: spread them over the grid (default: its first N, the thin corner)")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours, hair brightness) instead of giving their true values")
     parser.add_argument(
         "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
@@ -97,6 +98,11 @@ def add_bench(bench_subparsers) -> None:
     parser.add_argument(
         "--cramer-rao-seeds", type=number(0, 64, int), default=4, metavar="N",
         help="seeds of each target's Cramér–Rao bound (default 4; 0: skip the bounds)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--scene", choices=("bench", "default"), default="bench",
+        help="bench: the bench's patch (0.5 pixels a texel, --views); default: one view of the default patch, at the scale `furfit fit` "
+        "assumes when none is given (with --nuisance: a photo fitted with nothing else given, issue 17 item 4)",
     )  # fmt: skip
     parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
     parser.add_argument(
@@ -242,27 +248,29 @@ def run(args) -> dict:
     cache = enable_compilation_cache()
     bar = StageBars(enabled=not args.json, cache=cache)
     report = bar.report
-    try:
-        settings = fit.FIT_SETTINGS if args.shells is None else dataclasses.replace(fit.FIT_SETTINGS, shells=args.shells)
-        results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
-        bar.report("writing", 0, 1)
-        with atomic_directory(args.output, force=args.force) as folder:
-            names = fit.folder_names(paths)
-            summaries = []
-            for path, crop, result, name in zip(paths, crops, results, names):
-                out = folder if len(results) == 1 else folder / name
-                out.mkdir(exist_ok=True)
-                summary = fit.write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
-                summaries.append(summary)
-    finally:
-        bar.close()
+    with fit.CompileCount() as compiles:  # what this process compiles, for --json and bench cli
+        try:
+            settings = fit.FIT_SETTINGS if args.shells is None else dataclasses.replace(fit.FIT_SETTINGS, shells=args.shells)
+            results = fit.fit_photos(crops, key=jax.random.key(args.seed), what=args.what, fixed=fixed, fit_view=args.fit_view, settings=settings, progress=report, **_options(args))
+            bar.report("writing", 0, 1)
+            with atomic_directory(args.output, force=args.force) as folder:
+                names = fit.folder_names(paths)
+                summaries = []
+                for path, crop, result, name in zip(paths, crops, results, names):
+                    out = folder if len(results) == 1 else folder / name
+                    out.mkdir(exist_ok=True)
+                    summary = fit.write_fit(out, result, crop, seed=args.seed, ctx=ctx, source=path, crop_box=args.crop)
+                    summaries.append(summary)
+        finally:
+            bar.close()
     for path, result in zip(paths, results):
         print(f"furfit fit: {path}: {result.outcome}", file=sys.stderr)
         if not result.scale["given"]:
             print(f"furfit fit: {path}: {result.scale['note']}", file=sys.stderr)
+    compilation = compiles.as_dict()  # 0 cache misses: everything came from the compile cache
     if len(summaries) == 1:
-        return {**summaries[0], "output": str(args.output)}
-    return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "fits": summaries}
+        return {**summaries[0], "output": str(args.output), "compilation": compilation}
+    return {"count": len(summaries), "seconds": sum(s["seconds"] for s in summaries) / len(summaries), "output": str(args.output), "compilation": compilation, "fits": summaries}
 
 
 # ----------------------------------------------------------------------------- bench fit
@@ -284,6 +292,7 @@ def cli_crops(count: int, size: int = 96):
 def run_bench_cli(args) -> dict:
     import json
     import os
+    import resource
     import subprocess
     import tempfile
 
@@ -299,26 +308,34 @@ def run_bench_cli(args) -> dict:
         for i, crop in enumerate(cli_crops(args.processes)):
             photo = work / f"crop{i}.png"
             save_png(photo, crop)
-            start = time.perf_counter()
+            start, children = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
             done = subprocess.run([sys.executable, "-m", "furfit", "fit", str(photo), "-o", str(work / f"out{i}"), "--json"], env=env, capture_output=True, text=True)
             seconds = time.perf_counter() - start
+            used = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = used.ru_utime + used.ru_stime - children.ru_utime - children.ru_stime
             if done.returncode != 0:
                 raise InvalidInput(f"bench cli: process {i} failed (exit {done.returncode}): {done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ''}")
             fit = json.loads(done.stdout)
-            rows.append({"photo": i, "wall_seconds": round(seconds, 2), "fit_seconds": round(fit["seconds"], 2), "loss": fit["loss"]})
+            compilation = fit.get("compilation", {})
+            rows.append({
+                "photo": i, "wall_seconds": round(seconds, 2), "cpu_seconds": round(cpu, 2), "fit_seconds": round(fit["seconds"], 2), "loss": fit["loss"],
+                "cache_misses": compilation.get("cache_misses"), "trace_seconds": compilation.get("trace_seconds"),
+            })  # fmt: skip
             if not args.json:
-                print(f"process {i}: {seconds:.1f} s wall ({fit['seconds']:.1f} s fitting), loss {fit['loss']:.3g}", file=sys.stderr)
+                print(f"process {i}: {seconds:.1f} s wall, {cpu:.1f} s CPU ({fit['seconds']:.1f} s fitting), {rows[-1]['cache_misses']} compiles not in the cache, loss {fit['loss']:.3g}", file=sys.stderr)
     walls = [row["wall_seconds"] for row in rows]
+    cpus = [row["cpu_seconds"] for row in rows]
     table = {
         "processes": len(rows), "cold_cache": bool(args.cold), "first_wall_seconds": walls[0],
         "later_median_wall_seconds": float(sorted(walls[1:])[len(walls[1:]) // 2]) if len(walls) > 1 else None,
+        "later_median_cpu_seconds": float(sorted(cpus[1:])[len(cpus[1:]) // 2]) if len(cpus) > 1 else None,
         "load_average": os.getloadavg()[0], "rows": rows,
     }
     if args.json:
         return table
-    print(f"{'process':>8} {'wall s':>8} {'fit s':>8} {'loss':>8}")
+    print(f"{'process':>8} {'wall s':>8} {'CPU s':>8} {'fit s':>8} {'compiles':>9} {'loss':>8}")
     for row in rows:
-        print(f"{row['photo']:>8} {row['wall_seconds']:>8.1f} {row['fit_seconds']:>8.1f} {row['loss']:>8.3g}")
+        print(f"{row['photo']:>8} {row['wall_seconds']:>8.1f} {row['cpu_seconds']:>8.1f} {row['fit_seconds']:>8.1f} {row['cache_misses']!s:>9} {row['loss']:>8.3g}")
     later = "" if table["later_median_wall_seconds"] is None else f", later processes {table['later_median_wall_seconds']:.1f} s (median)"
     print(f"first process {walls[0]:.1f} s ({'empty' if args.cold else 'existing'} compile cache){later}; load {table['load_average']:.1f}")
     return None
@@ -334,9 +351,9 @@ def run_bench(args) -> dict:
         if args.identify:
             table = validate.identifiability_table(progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"))
         else:
-            views = (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
+            views = (validate.DEFAULT_SCENE,) if args.scene == "default" else (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
             table = validate.validate(
-                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, spread=args.spread,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):
