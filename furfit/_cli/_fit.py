@@ -55,6 +55,7 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
     parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
+    parser.add_argument("--no-coat", action="store_true", help="skip the coat stage: keep the thesis's colour model (fur colour × grey variance) instead of fitting root/tip colours, brightness spread and lengths")
 
 
 def add_parser(subparsers) -> None:
@@ -207,7 +208,7 @@ def checked_photo(path: Path, crop=None):
 
 
 def _options(args) -> dict:
-    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples)
+    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples, coat=not args.no_coat)
     if hasattr(args, "fit_size"):
         options["fit_size"] = args.fit_size
     return options

@@ -49,7 +49,7 @@ def run_bench(args) -> dict | None:
     import jax
 
     from .._images import load_image
-    from ..fit import FUR, _judge
+    from ..fit import FUR, _judge, fit_photo
     from ..render import create_context
     from ._fit import write_fit
 
@@ -66,7 +66,7 @@ def run_bench(args) -> dict | None:
                 source = _judge.source_photo(entry.source)
                 crop, neighbour = _judge.cut(source, entry.box), _judge.cut(source, entry.neighbour)
                 t0 = time.perf_counter()
-                result = _photo.fit_photo(crop, key=jax.random.key(args.seed), **_options(args))
+                result = fit_photo(crop, key=jax.random.key(args.seed), **_options(args))
                 folder = Path(scratch) / entry.name
                 folder.mkdir()
                 write_fit(folder, result, crop, seed=args.seed, ctx=ctx)

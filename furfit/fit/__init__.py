@@ -4,6 +4,7 @@ the bend-curve coefficients to the summation curves (validation: :mod:`furfit.va
 # --- bend-curve refit (issue 4) ---
 from ._bend_fit import BendErrors, BendFit, ThesisMatch, bend_curves, bend_error_report, default_forces, fit_bend_coefficients, match_thesis
 # --- photo fitting (issue 6) ---
+from ._coat import fit_coat, solve_colours
 from ._curliness import curl_design
 from ._fit import FitOptions, FitResult, fit_default_photo, fit_photo, fit_photos
 from ._input import BUNDLED_PHOTOS, bundled_photo, crop_image

@@ -12,10 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import FitFailed, InvalidInput
-from ..model._params import FurParams, GeneratorSettings
+from ..model._params import Coat, FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from ..render._shading import LightingWeights
 from . import _stats
+from ._coat import fit_coat
 from ._input import as_image, bundled_photo, crop_image, downsample, fit_shape, starting_point, view_stack
 from ._problem import Problem, compiled_steps, statistic_names
 from ._refine import CORRECTIONS, refine_rounds, solve_exposure
@@ -39,6 +40,7 @@ class FitOptions:
     supersample: int = 2
     correction: str = "gl"
     curl_samples: int = 32
+    coat: bool = True
 
     def __post_init__(self):
         def need(name, low, high):
@@ -59,6 +61,8 @@ class FitOptions:
             raise InvalidInput(f"starts ({self.starts}) must not exceed screen + 1 ({self.screen + 1})")
         if self.correction not in CORRECTIONS:
             raise InvalidInput(f"correction must be one of {', '.join(CORRECTIONS)}, got {self.correction!r}")
+        if not isinstance(self.coat, bool):
+            raise InvalidInput(f"coat must be True or False, got {self.coat!r}")
 
     @classmethod
     def from_options(cls, options: Mapping[str, object]) -> "FitOptions":
@@ -116,6 +120,8 @@ class FitResult:
     sd: dict | None = None  # standard deviation of each fitted value by name (furfit.fit._uncertainty)
     weakest: dict | None = None  # the direction the statistics pin least, in the solver's fitted values
     scale: dict | None = None  # how the photo's scale (pixels_per_texel) was set, and what that leaves open
+    coat: Coat | None = None  # the coat stage's coat (furfit.fit._coat); None: the thesis's colour model
+    coat_fit: dict | None = None  # the coat stage's record: its candidates' values and losses, its seconds
 
     @property
     def params(self) -> FurParams:
@@ -125,7 +131,8 @@ class FitResult:
     def settings(self) -> GeneratorSettings:
         """The generator settings at the fit (the fitted variance range): with
         :attr:`params`, what ``generate_typeset`` needs to draw the fitted type set."""
-        return self.problem.settings_at(self.full)
+        settings = self.problem.settings_at(self.full)
+        return settings if self.coat is None else dataclasses.replace(settings, coat=self.coat)
 
     @property
     def weights(self) -> LightingWeights:
@@ -140,11 +147,13 @@ class FitResult:
         """The fitted scene (first view) at the photo crop's scale, ``height`` × ``width``
         pixels (default: the crop's size) — for the GL render of the fit."""
         fitted = self.fit_view()
+        coat = {} if self.coat is None else {name: np.asarray(self.values[name], np.float32) for name in ("fur_colour", "skin_colour", "exposure", "fur_length")}
         return dataclasses.replace(
             jax.tree_util.tree_map(np.asarray, fitted),
             height=self.crop_shape[0] if height is None else height,
             width=self.crop_shape[1] if width is None else width,
             pixels_per_texel=float(self.values["pixels_per_texel"]),
+            **coat,
         )
 
     def statistics(self, images) -> np.ndarray:
@@ -168,7 +177,7 @@ class FitResult:
             weakest_direction=self.weakest,
             scale=self.scale,
             free=list(self.free),
-            values={k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v)) for k, v in self.values.items()},
+            values={k: v if isinstance(v, dict) else (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v)) for k, v in self.values.items()},
             residuals=self.residuals,
             residual_rms_by_group=_group_rms(self.residuals),
             starts=self.starts,
@@ -177,6 +186,7 @@ class FitResult:
             curl_regression=self.curl_regression,
             curliness_sd=self.curl_regression[-1]["sd"] if self.curl_regression else None,
             strokes=self.strokes,
+            coat_fit=self.coat_fit,
         )
         return out
 
@@ -235,6 +245,8 @@ def fit_photos(
             results[i] = result
         done += len(members)
         report("photos", done, len(crops))
+    if opts.coat and what == "fur" and len(views) == 1 and opts.correction == "gl":  # the stage renders by GL
+        results = [fit_coat(result, stack[0], seed=0) for result, stack in zip(results, crops)]
     seconds = (time.perf_counter() - t0) / len(crops)
     for result in results:
         result.seconds = seconds
@@ -464,7 +476,11 @@ def fit_photo(
     outcome only, no GL) or ``"none"`` (see :func:`refine_rounds`); ``curl_samples`` the
     soft samples (each with the discrete generator's collisions) drawn after each round for the curliness regression, which then
     sets curliness instead of the solver (:func:`regress_curliness`; 0: the solver fits
-    it; only with the ``"gl"`` correction on flat patches).
+    it; only with the ``"gl"`` correction on flat patches); ``coat`` (default True) the
+    coat stage (:func:`~furfit.fit._coat.fit_coat`, a one-view ``what="fur"`` fit with the
+    ``"gl"`` correction only): the root, tip and band colours, brightness spread and
+    lengths over the stack that make the GL render look like the photo, in place of the
+    thesis's colour model (fur colour × grey variance); the result's ``coat`` holds it.
 
     Raises :class:`~furfit.FitFailed` when every start fails.
     """

@@ -30,7 +30,8 @@ def soft_render(result: FitResult, height: int | None = None, width: int | None 
     problem = result.problem
     key = problem.pool_keys(result.key)[0]
     placement = jnp.asarray(result.placement[0]) if problem.collisions else None
-    maps = with_variance_low(soft_shell_maps(key, result.params, settings=problem.settings, placement=placement), result.values["variance_low"], problem.settings)
+    settings = dataclasses.replace(problem.settings, coat=result.coat)  # the coat stage's coat, if any
+    maps = with_variance_low(soft_shell_maps(key, result.params, settings=settings, placement=placement), result.values["variance_low"], problem.settings)
     weights = result.weights
     return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
 

@@ -1,0 +1,200 @@
+"""The coat stage of a photo fit (issue 18 item 2): after the fur's structure is fitted,
+the :class:`~furfit.model.Coat` that makes its render look like the photo — root, tip and
+band colours, brightness spread, lengths over the stack, skin cover.
+
+Why a stage of its own, and why this shape: the colours enter a GL render linearly. With
+white light, a render whose coat has root colour (1, 0, 0), tip (0, 1, 0) and band
+(0, 0, 1) over a black skin holds, in its red, green and blue channels, the images the
+root, the tip and the band colour each make at unit strength (the colour layers carry
+hair colour × brightness, the shading multiplies them, the compositing weights do not
+depend on colour); a second render with black hair over a white skin gives the skin's
+image. So one discrete type set and two GL renders per structural candidate give every
+colour's render in closed form, per channel
+
+    render_c = root_c · B_root + tip_c · B_tip + band_c · B_band + skin_c · B_skin,
+
+and the colours are solved per channel by bounded least squares (a few ms) on the photo's
+*distribution* of that channel: its quantiles and its mean (the photo is not registered to
+any render, so pixels cannot be compared one by one). The structural values (the lengths
+over the stack, brightness spread, band, skin cover), which are not linear, are chosen
+from a handful of candidates by the fitter's own statistics (:mod:`furfit.fit._stats`, on
+the GL render, whitened as the fit's loss is) — never by the judge of
+:mod:`furfit.fit._judge`. The candidates and the colour objective were chosen on the
+tuning crops of ``bench/coat_tuning.py`` only.
+
+The stage leaves density, thickness, curliness, comb, scale and lighting as the fit set
+them; it sets the fit's fur colour to the coat's gain (the renderers multiply the colour
+layers by it), the exposure to 1 (the colours carry the brightness), and the fur length
+(the stack height) where a candidate rescales it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from ..model._params import Coat
+from ._stats import LUMA as _LUMA
+
+#: Quantile levels of each channel's distribution the colours are solved to match.
+LEVELS = np.linspace(0.02, 0.98, 49)
+#: Weight of each channel's mean against one quantile: the mean colour must hold.
+MEAN_WEIGHT = 8.0
+#: Pixels of a render the colour solve reads at most.
+MAX_PIXELS = 2048
+#: The largest colour (the renderers' fur-colour gain carries what exceeds 1).
+MAX_COLOUR = 8.0
+#: The structural candidates, tried in rounds: each round varies one group of values
+#: from the best so far (``fur_length_factor`` scales the fit's stack height; a coat's
+#: lengths are fractions of the stack). The first is the thesis's lengths, U[0, ½].
+START = {"length_mean": 0.25, "length_spread": 0.25, "fur_length_factor": 1.0, "brightness_spread": 0.4, "skin_cover": 1.0, "band_width": 0.0, "band_position": 0.7}
+ROUNDS = (
+    ({"length_mean": 0.5, "length_spread": 0.3, "fur_length_factor": 0.5}, {"length_mean": 0.6, "length_spread": 0.35, "fur_length_factor": 1.0}),
+    ({"brightness_spread": 0.1}, {"brightness_spread": 0.7}),
+    ({"band_width": 0.35},),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class CoatCandidate:
+    """One structural candidate's outcome: its values, the solved colours, its loss."""
+
+    values: dict
+    colours: dict  # root_colour, tip_colour, band_colour, skin_colour: RGB, unbounded above
+    loss: float
+    render: np.ndarray  # (H, W, 3) the composed render at the crop's size
+
+
+def channel_bases(result, typeset, *, fur_length: float, ctx=None) -> np.ndarray:
+    """(4, H, W, 3): the (root, tip, band, skin) unit images of ``typeset`` (a coat type set
+    drawn with root (1, 0, 0), tip (0, 1, 0), band (0, 0, 1)) in ``result``'s fitted scene
+    at the photo crop's scale, stack height ``fur_length`` texels: each a grey image
+    repeated on the three channels."""
+    from ..render._gl import render_patch_gl
+    from ._renders import _render_at
+
+    view = dataclasses.replace(result.view(), fur_length=float(fur_length), exposure=1.0)
+    weights, bend = result.weights, result.problem.bend
+
+    def draw(fur, skin):
+        scene = dataclasses.replace(view, fur_colour=np.asarray(fur, np.float32), skin_colour=np.asarray(skin, np.float32))
+        return _render_at(result, scene, lambda v: render_patch_gl(typeset, v, weights=weights, bend=bend, ctx=ctx))
+
+    hair = draw((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
+    skin = draw((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0]
+    grey = [hair[..., 0], hair[..., 1], hair[..., 2], skin]
+    return np.stack([np.repeat(g[..., None], 3, axis=-1) for g in grey])
+
+
+def solve_colours(bases, photo) -> np.ndarray:
+    """(4, 3): the root, tip, band and skin colours (rows; RGB columns, in [0,
+    :data:`MAX_COLOUR`]) whose render ``Σ_k colour_k · bases_k`` best matches the photo
+    channel by channel: its quantiles at :data:`LEVELS` and its mean
+    (:data:`MEAN_WEIGHT`), by bounded least squares. ``bases`` (4, H, W, 3) (only channel 0
+    is read: they are grey), ``photo`` (h, w, 3), any size.
+
+    A distribution of a sum has several near-fits, so the photo's luminance is solved
+    first from several starts (all colours equal, then each basis alone), and each
+    channel from the best of them, scaled to that channel's mean."""
+    basis = np.asarray(bases, np.float64)[..., 0].reshape(len(bases), -1)  # (4, N)
+    used = np.flatnonzero(basis.max(axis=1) > 1e-6)
+    basis = basis[used][:, :: -(-basis.shape[1] // MAX_PIXELS)]  # distributions: a regular subsample keeps them
+    photo = np.asarray(photo, np.float64).reshape(-1, 3)
+    luminance = photo @ np.asarray(_LUMA, np.float64)
+    mean_basis = max(basis.sum(axis=0).mean(), 1e-6)
+    starts = [np.full(len(used), 1.0)] + [np.eye(len(used))[k] * len(used) for k in range(len(used))]
+    solved = [_solve_channel(basis, luminance, start * luminance.mean() / mean_basis) for start in starts]
+    shape = min(solved, key=lambda fit: fit[1])[0] / max(luminance.mean(), 1e-6)
+    colours = np.zeros((4, 3))
+    for c in range(3):
+        colours[used, c] = _solve_channel(basis, photo[:, c], shape * photo[:, c].mean())[0]
+    return colours
+
+
+def _solve_channel(basis, pixels, x0) -> tuple[np.ndarray, float]:
+    """(x, cost): the non-negative weights of ``basis`` (K, N) whose combination's quantiles
+    and mean match those of ``pixels``, from ``x0``."""
+    from scipy.optimize import least_squares
+
+    ranks = np.clip(np.round(LEVELS * (basis.shape[1] - 1)).astype(int), 0, basis.shape[1] - 1)
+    target = np.concatenate([np.quantile(pixels, LEVELS), [MEAN_WEIGHT * pixels.mean()]])
+
+    def residual(x):
+        render = x @ basis
+        return np.concatenate([np.sort(render)[ranks], [MEAN_WEIGHT * render.mean()]]) - target
+
+    def jacobian(x):
+        at = np.argsort(x @ basis)[ranks]  # the pixels at those quantiles
+        return np.concatenate([basis[:, at].T, MEAN_WEIGHT * basis.mean(axis=1)[None]])
+
+    fit = least_squares(residual, np.clip(x0, 0.0, MAX_COLOUR), jac=jacobian, bounds=(0.0, MAX_COLOUR), method="trf", max_nfev=40)
+    return fit.x, float(fit.cost)
+
+
+def _loss(result, render: np.ndarray) -> float:
+    """The fit's loss (whitened, scaled statistic residuals, mean square) of the photo
+    against a GL ``render`` at the crop's size, downsampled to the fit image's."""
+    from ._input import downsample
+
+    image = downsample(render, result.fit_shape)[None, None]
+    residual = (result.statistics(image)[0] - result.target) / result.scales
+    return float(np.mean((result.whiten @ residual) ** 2))
+
+
+def _try(result, photo, values: dict, *, seed, ctx) -> CoatCandidate:
+    from ..model import generate_typeset
+
+    coat = Coat(
+        length_mean=values["length_mean"], length_spread=values["length_spread"], brightness_spread=values["brightness_spread"],
+        skin_cover=values["skin_cover"], band_width=values["band_width"], band_position=values["band_position"],
+        root_colour=(1.0, 0.0, 0.0), tip_colour=(0.0, 1.0, 0.0), band_colour=(0.0, 0.0, 1.0),
+    )  # fmt: skip
+    typeset = generate_typeset(seed, result.params, settings=dataclasses.replace(result.settings, coat=coat))
+    bases = channel_bases(result, typeset, fur_length=result.values["fur_length"] * values["fur_length_factor"], ctx=ctx)
+    colours = solve_colours(bases, photo)
+    render = np.clip(np.einsum("khwc,kc->hwc", bases, colours), 0.0, 1.0)
+    names = ("root_colour", "tip_colour", "band_colour", "skin_colour")
+    return CoatCandidate(dict(values), {name: colours[k] for k, name in enumerate(names)}, _loss(result, render), render)
+
+
+def fit_coat(result, photo, *, seed: int = 0, ctx=None):
+    """``result`` (a :class:`~furfit.fit.FitResult` of a one-view patch fit of ``photo``,
+    the (H, W, 3) crop it fitted) with its coat fitted (see the module docstring): a new
+    result whose :attr:`~furfit.fit.FitResult.coat`, ``values`` (``coat``,
+    ``fur_colour`` the gain, ``skin_colour``, ``exposure`` 1, ``fur_length``) and
+    ``coat_fit`` (every candidate's values and loss, the stage's seconds) say what was
+    chosen. ``seed``: the type sets' (the colours carry over to any seed's: they match
+    distributions, not pixels)."""
+    t0 = time.perf_counter()
+    photo = np.asarray(photo, np.float32)
+    tried = []
+    best = _try(result, photo, START, seed=seed, ctx=ctx)
+    tried.append(best)
+    for options in ROUNDS:
+        centre = best
+        for change in options:
+            candidate = _try(result, photo, {**centre.values, **change}, seed=seed, ctx=ctx)
+            tried.append(candidate)
+            best = candidate if candidate.loss < best.loss else best
+    colours = best.colours
+    gain = max(1.0, float(max(np.max(colours[name]) for name in ("root_colour", "tip_colour", "band_colour"))))
+    values = best.values
+    coat = Coat(
+        length_mean=values["length_mean"], length_spread=values["length_spread"], brightness_spread=values["brightness_spread"],
+        skin_cover=values["skin_cover"], band_width=values["band_width"], band_position=values["band_position"],
+        **{name: tuple(float(c) for c in np.clip(colours[name] / gain, 0.0, 1.0)) for name in ("root_colour", "tip_colour", "band_colour")},
+    )  # fmt: skip
+    fitted = dict(result.values)
+    fitted.update(
+        fur_colour=[gain] * 3, skin_colour=[float(c) for c in np.clip(colours["skin_colour"], 0.0, 1.0)], exposure=1.0,
+        fur_length=float(result.values["fur_length"] * values["fur_length_factor"]), coat=coat.as_dict(),
+    )  # fmt: skip
+    record = {
+        "loss": best.loss,
+        "candidates": [{"values": c.values, "loss": c.loss} for c in tried],
+        "seconds": time.perf_counter() - t0,
+    }
+    return dataclasses.replace(result, values=fitted, coat=coat, coat_fit=record)
+

@@ -1,0 +1,112 @@
+"""The coat stage of a photo fit (furfit.fit._coat, issue 18 item 2): the closed-form
+colour solve, the GL renders' linearity in the coat's colours it rests on, and a fit
+carrying its coat into the result, the bundle and the GL render."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from furfit.fit import _coat
+from furfit.model import Coat, FurParams, generate_typeset
+from furfit.render import PatchView
+from furfit.render._gl import render_patch_gl
+
+
+def _bases(rng, shape=(40, 48)):
+    """Four grey basis images like a coat's: root-heavy, tip-heavy, a sparse band, skin."""
+    grey = rng.random((4, *shape)) ** np.array([1.0, 2.0, 6.0, 3.0])[:, None, None]
+    return np.repeat(grey[..., None], 3, axis=-1) * 0.4
+
+
+def test_solve_colours_recovers_the_colours_of_a_render_of_its_bases():
+    rng = np.random.default_rng(3)
+    bases = _bases(rng)
+    truth = np.array([[0.6, 0.4, 0.3], [1.2, 0.9, 0.5], [0.2, 0.8, 0.1], [0.3, 0.2, 0.2]])
+    photo = np.einsum("khwc,kc->hwc", bases, truth)
+    solved = _coat.solve_colours(bases, photo)
+    render = np.einsum("khwc,kc->hwc", bases, solved)
+    # The solve matches distributions (quantiles and mean), not pixels: check those.
+    for c in range(3):
+        inner = _coat.LEVELS[2:-2]  # the tails of a 2048-pixel subsample are noisy
+        np.testing.assert_allclose(np.quantile(render[..., c], inner), np.quantile(photo[..., c], inner), atol=0.01)
+        assert abs(render[..., c].mean() - photo[..., c].mean()) < 0.003
+    assert solved.min() >= 0.0 and solved.max() <= _coat.MAX_COLOUR
+
+
+def test_solve_colours_ignores_an_empty_basis_and_keeps_within_bounds():
+    rng = np.random.default_rng(4)
+    bases = _bases(rng)
+    bases[2] = 0.0  # no band
+    photo = np.clip(rng.random((30, 30, 3)) * 0.2 + 0.7, 0, 1)  # brighter than the bases reach at colour 1
+    solved = _coat.solve_colours(bases, photo)
+    assert np.all(solved[2] == 0.0)
+    assert solved.max() <= _coat.MAX_COLOUR and solved.min() >= 0.0
+
+
+@pytest.mark.usefixtures("gl_ctx")
+def test_a_coat_render_is_linear_in_its_colours(gl_ctx):
+    """What the stage's closed form rests on: the GL render of a coat with colours
+    (root, tip, band) equals the channel bases combined with those colours, within the
+    colour layers' byte rounding."""
+    from furfit.fit import FIT_SETTINGS
+
+    structure = dict(length_mean=0.5, length_spread=0.3, brightness_spread=0.4, band_width=0.4, band_position=0.6, skin_cover=0.5)
+    settings = dataclasses.replace(FIT_SETTINGS, size=64, max_hairs=200)
+    params = FurParams(0.8, 0.5, 0.3)
+    view = PatchView(height=48, width=48, pixels_per_texel=0.75, fur_length=30.0)
+    basis_set = generate_typeset(0, params, settings=dataclasses.replace(settings, coat=Coat(**structure, root_colour=(1, 0, 0), tip_colour=(0, 1, 0), band_colour=(0, 0, 1))))
+    hair = render_patch_gl(basis_set, dataclasses.replace(view, fur_colour=np.ones(3, np.float32), skin_colour=np.zeros(3, np.float32)), ctx=gl_ctx)
+    skin = render_patch_gl(basis_set, dataclasses.replace(view, fur_colour=np.zeros(3, np.float32), skin_colour=np.ones(3, np.float32)), ctx=gl_ctx)[..., 0]
+    colours = np.array([[0.8, 0.5, 0.3], [0.9, 0.8, 0.6], [0.2, 0.2, 0.1], [0.4, 0.3, 0.3]])
+    coloured = generate_typeset(0, params, settings=dataclasses.replace(settings, coat=Coat(**structure, root_colour=tuple(colours[0]), tip_colour=tuple(colours[1]), band_colour=tuple(colours[2]))))
+    direct = render_patch_gl(coloured, dataclasses.replace(view, fur_colour=np.ones(3, np.float32), skin_colour=np.asarray(colours[3], np.float32)), ctx=gl_ctx)
+    bases = np.stack([np.repeat(g[..., None], 3, -1) for g in (hair[..., 0], hair[..., 1], hair[..., 2], skin)])
+    composed = np.einsum("khwc,kc->hwc", bases, colours)
+    assert np.abs(direct).max() > 0.05
+    np.testing.assert_allclose(composed, direct, atol=4 / 255)
+
+
+@pytest.fixture(scope="module")
+def coat_fit():
+    """A tiny fit of a real photo crop (the bundled crown, its top-left 32 × 32) with the
+    coat stage, and the crop."""
+    import jax
+
+    from furfit.fit import bundled_photo, fit_photo
+    from furfit._images import load_image
+    from furfit.model import GeneratorSettings
+
+    photo = load_image(bundled_photo())[:32, :32]
+    settings = GeneratorSettings(size=64, max_hairs=150, shells=8, thin_hairs=True)
+    result = fit_photo(photo, key=jax.random.key(0), settings=settings, starts=1, screen=2, steps=2, rounds=1, fit_size=32, curl_samples=0)
+    return photo, result
+
+
+def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_ctx):
+    import json
+
+    from furfit.fit import _judge, gl_render
+
+    photo, result = coat_fit
+    assert result.coat is not None and result.settings.coat == result.coat
+    record = result.coat_fit
+    assert record["loss"] == min(c["loss"] for c in record["candidates"]) and len(record["candidates"]) == 1 + sum(map(len, _coat.ROUNDS))
+    summary = json.loads(json.dumps(result.as_dict()))  # JSON-able, coat and all
+    assert Coat.from_dict(summary["values"]["coat"]) == result.coat
+    assert summary["values"]["exposure"] == 1.0 and min(summary["values"]["fur_colour"]) >= 1.0
+    # The GL render of the fitted type set (the stage's seed) has the photo's mean colour:
+    # the colours solved in closed form are those the discrete type set and GL draw.
+    render = gl_render(generate_typeset(0, result.params, settings=result.settings), result, ctx=gl_ctx)
+    assert render.shape == photo.shape
+    assert _judge.colour_delta_e(photo, render) < 1.5
+
+
+def test_the_coat_stage_can_be_skipped():
+    from furfit.fit import FitOptions
+
+    assert FitOptions().coat is True
+    with pytest.raises(Exception, match="coat"):
+        FitOptions(coat=1)
