@@ -42,6 +42,9 @@ from ._stats import LUMA as _LUMA
 LEVELS = np.linspace(0.02, 0.98, 49)
 #: Weight of each channel's mean against one quantile: the mean colour must hold.
 MEAN_WEIGHT = 8.0
+#: The slow shading taken out of a photo before its colours are matched (see
+#: :func:`without_shading`): a blur of this share of the crop's longer side.
+SHADING_SHARE = 0.3
 #: Pixels of a render the colour solve reads at most.
 MAX_PIXELS = 2048
 #: The largest colour (the renderers' fur-colour gain carries what exceeds 1).
@@ -133,6 +136,18 @@ def _solve_channel(basis, pixels, x0) -> tuple[np.ndarray, float]:
     return fit.x, float(fit.cost)
 
 
+def without_shading(photo, *, share: float = SHADING_SHARE) -> np.ndarray:
+    """``photo`` (H, W, 3) less its slow variation (a Gaussian blur of standard deviation
+    ``share`` × its longer side), plus its mean: the hair-scale variation a flat,
+    evenly lit patch can show. A photo's histogram also holds the body's shading across
+    the crop; matched as it is, that contrast would go into the hairs."""
+    from scipy.ndimage import gaussian_filter
+
+    sigma = share * max(photo.shape[:2])
+    slow = gaussian_filter(np.asarray(photo, np.float64), sigma=(sigma, sigma, 0), mode="reflect")
+    return np.clip(photo - slow + photo.reshape(-1, 3).mean(axis=0), 0.0, 1.0).astype(np.float32)
+
+
 def _loss(result, render: np.ndarray) -> float:
     """The fit's loss (whitened, scaled statistic residuals, mean square) of the photo
     against a GL ``render`` at the crop's size, downsampled to the fit image's."""
@@ -168,7 +183,7 @@ def fit_coat(result, photo, *, seed: int = 0, ctx=None):
     chosen. ``seed``: the type sets' (the colours carry over to any seed's: they match
     distributions, not pixels)."""
     t0 = time.perf_counter()
-    photo = np.asarray(photo, np.float32)
+    photo = without_shading(np.asarray(photo, np.float32))
     tried = []
     best = _try(result, photo, START, seed=seed, ctx=ctx)
     tried.append(best)
