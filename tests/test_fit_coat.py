@@ -110,3 +110,23 @@ def test_the_coat_stage_can_be_skipped():
     assert FitOptions().coat is True
     with pytest.raises(Exception, match="coat"):
         FitOptions(coat=1)
+
+
+def test_bench_fit_reports_a_coat_targets_values_fitted_against_true():
+    """``furfit bench fit --coat`` (issue 18 item 5): colours as drawn (coat colour × gain ×
+    exposure), mean hair length in texels, brightness spread and band, each (fitted, true)."""
+    from types import SimpleNamespace
+
+    from furfit.validate import _bench
+
+    truth = Coat(length_mean=0.5, length_spread=0.3, root_colour=(0.2, 0.2, 0.2), tip_colour=(0.8, 0.6, 0.4), brightness_spread=0.3)
+    fitted = Coat(length_mean=0.25, length_spread=0.25, root_colour=(0.1, 0.1, 0.1), tip_colour=(0.5, 0.3, 0.2), brightness_spread=0.4, band_width=0.35)
+    result = SimpleNamespace(coat=fitted, values={"fur_colour": [2.0, 2.0, 2.0], "exposure": 1.0, "fur_length": 40.0})
+    view = PatchView(fur_length=20.0, fur_colour=np.ones(3), exposure=1.0)
+    errors = _bench._coat_errors(result, truth, view)
+    np.testing.assert_allclose(errors["root_colour"][0], [0.2, 0.2, 0.2])
+    np.testing.assert_allclose(errors["tip_colour"][0], [1.0, 0.6, 0.4])
+    assert errors["mean_length_texels"] == [10.0, 10.0]
+    assert errors["brightness_spread"] == pytest.approx([0.4, 0.3]) and errors["band_width"] == [0.35, 0.0]
+    mae = _bench._coat_mae([{"coat": errors}])
+    assert mae["root_colour"] == pytest.approx(0.0, abs=1e-7) and mae["tip_colour"] == pytest.approx(0.2 / 3) and mae["band_width"] == pytest.approx(0.35)

@@ -91,6 +91,7 @@ def add_bench(bench_subparsers) -> None:
         "fitted loss over the seed-to-seed noise floor and the seconds per fit.",
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
+    parser.add_argument("--coat", action="store_true", help="targets wearing coats (root/tip/band colours, brightness spread, stack lengths; furfit.validate.COAT_TARGETS); the coat values' errors are reported beside the fur's")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours, hair brightness) instead of giving their true values")
     parser.add_argument(
         "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
@@ -441,7 +442,7 @@ def run_bench(args) -> dict:
         else:
             views = (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
             table = validate.validate(
-                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, coat=args.coat,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):

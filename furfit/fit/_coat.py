@@ -70,11 +70,12 @@ class CoatCandidate:
     render: np.ndarray  # (H, W, 3) the composed render at the crop's size
 
 
-def channel_bases(result, typeset, *, fur_length: float, ctx=None) -> np.ndarray:
+def channel_bases(result, typeset, *, fur_length: float, skin_shows: bool = True, ctx=None) -> np.ndarray:
     """(4, H, W, 3): the (root, tip, band, skin) unit images of ``typeset`` (a coat type set
     drawn with root (1, 0, 0), tip (0, 1, 0), band (0, 0, 1)) in ``result``'s fitted scene
     at the photo crop's scale, stack height ``fur_length`` texels: each a grey image
-    repeated on the three channels."""
+    repeated on the three channels. ``skin_shows`` False (a coat of skin cover 1: shell 0
+    is opaque) skips the skin's render, which is then black."""
     from ..render._gl import render_patch_gl
     from ._renders import _render_at
 
@@ -86,7 +87,7 @@ def channel_bases(result, typeset, *, fur_length: float, ctx=None) -> np.ndarray
         return _render_at(result, scene, lambda v: render_patch_gl(typeset, v, weights=weights, bend=bend, ctx=ctx))
 
     hair = draw((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
-    skin = draw((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0]
+    skin = draw((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0] if skin_shows else np.zeros_like(hair[..., 0])
     grey = [hair[..., 0], hair[..., 1], hair[..., 2], skin]
     return np.stack([np.repeat(g[..., None], 3, axis=-1) for g in grey])
 
@@ -167,7 +168,7 @@ def _try(result, photo, values: dict, *, seed, ctx) -> CoatCandidate:
         root_colour=(1.0, 0.0, 0.0), tip_colour=(0.0, 1.0, 0.0), band_colour=(0.0, 0.0, 1.0),
     )  # fmt: skip
     typeset = generate_typeset(seed, result.params, settings=dataclasses.replace(result.settings, coat=coat))
-    bases = channel_bases(result, typeset, fur_length=result.values["fur_length"] * values["fur_length_factor"], ctx=ctx)
+    bases = channel_bases(result, typeset, fur_length=result.values["fur_length"] * values["fur_length_factor"], skin_shows=values["skin_cover"] < 1.0, ctx=ctx)
     colours = solve_colours(bases, photo)
     render = np.clip(np.einsum("khwc,kc->hwc", bases, colours), 0.0, 1.0)
     names = ("root_colour", "tip_colour", "band_colour", "skin_colour")

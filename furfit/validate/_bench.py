@@ -16,7 +16,7 @@ import numpy as np
 
 from .._errors import InvalidInput
 from ..fit import FIT_SETTINGS, FUR, fit_photos, reference_images
-from ..model import FurParams
+from ..model import Coat, FurParams
 from ..render import LightingWeights, PatchView
 
 #: The bench's scene: 128×128 pixels at 0.5 pixels per texel (the whole 256-texel tile, so
@@ -46,6 +46,36 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
 NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "variance_low")
 
 
+#: The coats of ``validate(coat=True)``'s targets (issue 18 item 5), in turn: a banded
+#: tabby-like coat with fur over most of the stack, a dark-tipped short one, a plain one of
+#: long hairs. Their values lie between the coat stage's screened ones, not on them.
+COAT_TARGETS = (
+    Coat(length_mean=0.45, length_spread=0.3, root_colour=(0.30, 0.22, 0.15), tip_colour=(0.80, 0.66, 0.50), band_colour=(0.95, 0.85, 0.62), band_width=0.3, band_position=0.65, brightness_spread=0.3),
+    Coat(length_mean=0.3, length_spread=0.2, root_colour=(0.62, 0.55, 0.48), tip_colour=(0.22, 0.18, 0.16), brightness_spread=0.55),
+    Coat(length_mean=0.62, length_spread=0.3, root_colour=(0.55, 0.42, 0.30), tip_colour=(0.70, 0.58, 0.44), brightness_spread=0.15),
+)  # fmt: skip
+
+
+def _coat_errors(result, coat: Coat, view: PatchView) -> dict:
+    """(fitted, true) of the coat values a coat target has: the root and tip colours as
+    drawn (coat colour × fur-colour gain × exposure), the brightness spread, the mean hair
+    length in texels (stack height × ``length_mean``) and the band's width."""
+    fitted = result.coat if result.coat is not None else Coat()
+    gain = np.asarray(result.values["fur_colour"], np.float64) * float(result.values["exposure"])
+    true_gain = np.asarray(view.fur_colour, np.float64) * float(view.exposure)
+    out = {name: [list(np.asarray(getattr(fitted, name)) * gain), list(np.asarray(getattr(coat, name)) * true_gain)] for name in ("root_colour", "tip_colour")}
+    out["brightness_spread"] = [float(fitted.brightness_spread), float(coat.brightness_spread)]
+    out["mean_length_texels"] = [float(result.values["fur_length"]) * float(fitted.length_mean), float(view.fur_length) * float(coat.length_mean)]
+    out["band_width"] = [float(fitted.band_width), float(coat.band_width)]
+    return out
+
+
+def _coat_mae(rows: list[dict]) -> dict:
+    """Mean absolute error of each coat value over the rows (colours: over the channels)."""
+    names = rows[0]["coat"].keys()
+    return {name: float(np.mean([np.mean(np.abs(np.subtract(*row["coat"][name]))) for row in rows])) for name in names}
+
+
 def _nuisance_truth(view: PatchView) -> dict:
     return {
         "comb_tilt": float(view.comb_tilt),
@@ -70,6 +100,7 @@ def validate(
     views: tuple[PatchView, ...] = (BENCH_VIEW, TOP_VIEW),
     seed: int = 0,
     cramer_rao_seeds: int = 4,
+    coat: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> dict:
@@ -88,7 +119,10 @@ def validate(
     :data:`NUISANCE_KNOWABLE`: a photo whose scale, say, is known). ``options`` go to
     :func:`~furfit.fit.fit_photos` (``supersample`` is 1: the GL targets are not
     antialiased). One extra target is fitted first to compile (its time is reported as
-    ``compile_seconds``, not counted in ``seconds_per_fit``).
+    ``compile_seconds``, not counted in ``seconds_per_fit``). With ``coat`` each target
+    wears a coat of :data:`COAT_TARGETS` in turn (drawn by the discrete generator and GL,
+    white fur colour, the views' exposure), and each row reports its coat values fitted
+    against true (``coat``; the table ``coat_mae``).
 
     Returns a JSON-able dict: ``mae`` and ``within_0.05`` per parameter,
     ``seconds_per_fit``, ``loss_over_floor`` (median over targets of the fitted loss over
@@ -105,15 +139,19 @@ def validate(
     views = tuple(views)
     truth = _nuisance_truth(views[0])
 
-    def target(params, seed_):
-        return reference_images(seed_, params, views, settings=settings)
+    if coat:  # the coat's colour layers are the colour: the views' fur colour is white
+        views = tuple(dataclasses.replace(view, fur_colour=jnp.ones(3)) for view in views)
+    coats = [COAT_TARGETS[i % len(COAT_TARGETS)] if coat else None for i in range(count)]
+
+    def target(params, seed_, coat_=None):
+        return reference_images(seed_, params, views, settings=dataclasses.replace(settings, coat=coat_))
 
     truths = bench_grid(count)
     targets, floors = [], []
     for i, dtc in enumerate(truths):
         report("targets", i, count)
-        targets.append(target(FurParams(*dtc), TARGET_SEED + i))
-        floors.append(target(FurParams(*dtc), FLOOR_SEED + i))
+        targets.append(target(FurParams(*dtc), TARGET_SEED + i, coats[i]))
+        floors.append(target(FurParams(*dtc), FLOOR_SEED + i, coats[i]))
     fixed = {name: truth[name] for name in known} if nuisance else truth
     options = {"supersample": 1, "fit_size": max(views[0].height, views[0].width), **options}
     where = {"views": views} if len(views) > 1 else {"view": views[0]}
@@ -122,7 +160,7 @@ def validate(
 
     report("compile", 0, 1)
     t0 = time.perf_counter()
-    warm = target(FurParams(0.5, 0.5, 0.5), WARMUP_SEED)
+    warm = target(FurParams(0.5, 0.5, 0.5), WARMUP_SEED, coats[0])
     fit_photos([warm if len(views) > 1 else warm[0]], key=key, fixed=fixed, settings=settings, **where, **options)
     warm_seconds = time.perf_counter() - t0
 
@@ -132,7 +170,7 @@ def validate(
 
     floor_stats = results[0].statistics(np.stack(floors))
     rows = []
-    for dtc, result, floor in zip(truths, results, floor_stats):
+    for i, (dtc, result, floor) in enumerate(zip(truths, results, floor_stats)):
         fitted = [result.values[name] for name in FUR]
         rows.append(
             {
@@ -146,6 +184,7 @@ def validate(
                 "sd": [(result.sd or {}).get(name) for name in FUR],
                 # (fitted, true) of the scene's numbers a photo leaves open.
                 **({"nuisance": {name: [result.values[name], truth[name]] for name in NUISANCE_CHECKED}} if nuisance else {}),
+                **({"coat": _coat_errors(result, coats[i], views[0])} if coat else {}),
             }
         )
     if cramer_rao_seeds:
@@ -173,6 +212,7 @@ def validate(
         "compile_seconds": max(0.0, warm_seconds - seconds),
         "devices": [str(d) for d in jax.devices()],
         **({"nuisance_mae": _nuisance_errors(rows)} if nuisance else {}),
+        **({"coat_mae": _coat_mae(rows), "coat_targets": [c.as_dict() for c in COAT_TARGETS]} if coat else {}),
         "sd_coverage": _coverage(rows),
         **({"cramer_rao": _bounds(rows)} if cramer_rao_seeds else {}),
         "rows": rows,
@@ -229,6 +269,8 @@ def format_table(table: dict) -> str:
         lines.append(f"{label:12}" + "".join(f"{table[key][name]:>10.3f} " for name in FUR))
     if "nuisance_mae" in table:
         lines.append("nuisance MAE: " + ", ".join(f"{name} {value:.3f}" for name, value in table["nuisance_mae"].items()))
+    if "coat_mae" in table:
+        lines.append("coat MAE: " + ", ".join(f"{name} {value:.3f}" for name, value in table["coat_mae"].items()))
     for name, row in table.get("sd_coverage", {}).items():
         lines.append(f"sd {name}: median {row['median_sd']:.3f}; |error| <= sd for {row['within_1sd']:.2f}, <= 2 sd for {row['within_2sd']:.2f} of targets")
     for name, row in table.get("cramer_rao", {}).items():
