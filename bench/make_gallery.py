@@ -34,10 +34,13 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 
 from _runner import BUNNY, REPO, load_average, machine, machine_line, now, run_furfit, run_main, shown  # noqa: E402
 
+from furfit.fit._judge import PHOTOS as JUDGED_PHOTOS  # noqa: E402
+
 #: The fur presets, the thesis's fits of real fur (ch. 6.2.1), in the thesis's order.
 PRESETS = ("rabbit", "border-collie", "chinchilla", "synthetic", "forearm")
-#: The bundled photo crops (``data/PHOTOS.md``).
-PHOTOS = ("chelsea-crown", "chelsea-forehead", "grass")
+#: The photo crops shown beside their fits: ``furfit bench photos``' held-out and bundled
+#: ones (``furfit.fit._judge.PHOTOS``, data/PHOTOS.md), each with its neighbouring crop.
+PHOTOS = tuple(entry.name for entry in JUDGED_PHOTOS)
 #: The creature's tail and inner-ear furs, derived from the rabbit preset (0.75, 0.45, 0.4)
 #: as ``furfit demo`` derives them from the fitted fur (the thesis's rabbit, ch. 4.1): the
 #: tail equally dense, thinner and curlier; the ears half as dense and finer.
@@ -335,16 +338,43 @@ def _turntable_gif(model_path: Path, type_paths: list[Path], output: Path, *, fr
     return ctx.info["GL_RENDERER"]
 
 
-def _fit_step(photo: str) -> None:
-    def make(g: Gallery, output: Path) -> str:
-        folder = g.work / f"fit-{photo}"
-        quick = ["--screen", "4", "--starts", "1", "--steps", "1", "--rounds", "1", "--fit-size", "32"] if g.quick else []
-        result = g.furfit("fit", REPO / "data" / f"{photo}.png", *quick, "-o", folder, timeout=max(g.timeout, 1800.0))
-        _enlarged(folder / "compare.png", output, factor=FIT_ENLARGEMENT)
-        g.commands.append(f"# {_relative(output)} is {_relative_work(g, folder / 'compare.png')}, enlarged {FIT_ENLARGEMENT}× (nearest neighbour)")
-        return _fit_caption(result)
+def _fit_step(entry) -> None:
+    """A photo crop of ``furfit bench photos`` (``furfit.fit._judge.PHOTOS``: held out and
+    bundled): photo | neighbouring crop | fitted patch (the fit's GL ``render.png``) | the
+    demo creature wearing the fit (``furfit render --fit``)."""
 
-    STEPS.append(Step(f"fit-{photo}.png", f"Photo beside fit: `data/{photo}.png`", make))
+    def make(g: Gallery, output: Path) -> str:
+        from furfit.fit import _judge
+
+        source = _judge.source_photo(entry.source)
+        crop, neighbour = g.work / f"{entry.name}.png", g.work / f"{entry.name}-neighbour.png"
+        for path, box in ((crop, entry.box), (neighbour, entry.neighbour)):
+            save_png(_as_pil(_judge.cut(source, box)), path)
+        g.commands.append(f"# {_relative_work(g, crop)} and {_relative_work(g, neighbour)}: skimage.data.{entry.source}() cut at {entry.box} and {entry.neighbour} by bench/make_gallery.py")
+        folder = g.work / f"fit-{entry.name}"
+        quick = ["--screen", "4", "--starts", "1", "--steps", "1", "--rounds", "1", "--fit-size", "32"] if g.quick else []
+        result = g.furfit("fit", crop, *quick, "-o", folder, timeout=max(g.timeout, 1800.0))
+        still = g.work / f"creature-{entry.name}.png"
+        size = "160x120" if g.quick else "320x240"
+        g.furfit("render", g.creature(), "--fit", folder, "--size", size, "--camera", "30,20,2.5", "-o", still)
+        panels = []
+        for path in (crop, neighbour, folder / "render.png"):
+            enlarged = g.work / f"{path.stem}-{entry.name}-x{FIT_ENLARGEMENT}.png"
+            _enlarged(path, enlarged, factor=FIT_ENLARGEMENT)
+            panels.append(enlarged)
+        g.commands.append(f"# photo, neighbour and {_relative_work(g, folder / 'render.png')} enlarged {FIT_ENLARGEMENT}× (nearest neighbour), beside the creature, composited by bench/make_gallery.py")
+        side_by_side([*panels, still], ["photo", "neighbouring crop", "fitted patch (GL)", "the creature wearing the fit"], output)
+        return _fit_caption(result, entry)
+
+    kind = "held out" if entry.held_out else "bundled"
+    STEPS.append(Step(f"fit-{entry.name}.png", f"Photo, neighbour, fit, creature: {entry.name} ({kind})", make))
+
+
+def _as_pil(image):
+    import numpy as np
+    from PIL import Image
+
+    return Image.fromarray(np.round(np.clip(image, 0.0, 1.0) * 255).astype(np.uint8))
 
 
 def _enlarged(source: Path, output: Path, *, factor: int) -> None:
@@ -356,19 +386,27 @@ def _enlarged(source: Path, output: Path, *, factor: int) -> None:
     save_png(image.resize((image.width * factor, image.height * factor), Image.Resampling.NEAREST), output)
 
 
-def _fit_caption(result: dict) -> str:
+def _fit_caption(result: dict, entry) -> str:
     """The fitted numbers of ``furfit fit --json`` that a reader of the image needs."""
     params = {**(result.get("params") or {}), **result}  # the fitted d, t, c sit at the top level
     fur = ", ".join(f"{name} {float(params[name]):.3f}" for name in ("density", "thickness", "curliness") if isinstance(params.get(name), (int, float)))
     extra = [fur and f"Fitted {fur}", f"loss {result['loss']:.3g}" if isinstance(result.get("loss"), (int, float)) else None, result.get("result")]
+    coat = (result.get("values") or {}).get("coat")
+    if isinstance(coat, dict):
+        extra.append("coat: root {}, tip {}, brightness spread {:.2f}, lengths {:.2f} ± {:.2f} of the stack".format(
+            _rgb(coat["root_colour"]), _rgb(coat["tip_colour"]), coat["brightness_spread"], coat["length_mean"], coat["length_spread"]))  # fmt: skip
     if isinstance(result.get("seconds"), (int, float)):
         extra.append(f"{result['seconds']:.0f} s")
     known = "; ".join(e for e in extra if e)
-    return "Left to right: the photo crop, the soft render of the fit, the GL render of the fitted type set." + (f" {known}." if known else "")
+    return f"Crop {entry.box} of skimage.data.{entry.source}(), neighbour {entry.neighbour}." + (f" {known}." if known else "")
 
 
-for _photo in PHOTOS:
-    _fit_step(_photo)
+def _rgb(colour) -> str:
+    return "(" + ", ".join(f"{c:.2f}" for c in colour) + ")"
+
+
+for _entry in JUDGED_PHOTOS:
+    _fit_step(_entry)
 
 
 # ---------------------------------------------------------------------- the page

@@ -206,9 +206,11 @@ def test_benchmarks_from_json_and_unknown_layouts(benchmarks, monkeypatch, tmp_p
 
 
 def test_gallery_fit_caption_gives_the_fitted_numbers(gallery):
-    caption = gallery._fit_caption({"density": 0.5, "thickness": 0.25, "curliness": 0.125, "loss": 1.5, "result": "successful", "seconds": 42.4})
-    assert "density 0.500, thickness 0.250, curliness 0.125; loss 1.5; successful; 42 s." in caption
-    assert gallery._fit_caption({}).endswith("GL render of the fitted type set.")  # nothing known: nothing claimed
+    entry = gallery.JUDGED_PHOTOS[0]
+    coat = {"root_colour": [0.3, 0.2, 0.1], "tip_colour": [0.9, 0.8, 0.7], "brightness_spread": 0.4, "length_mean": 0.5, "length_spread": 0.3}
+    caption = gallery._fit_caption({"density": 0.5, "thickness": 0.25, "curliness": 0.125, "loss": 1.5, "result": "successful", "seconds": 42.4, "values": {"coat": coat}}, entry)
+    assert "density 0.500, thickness 0.250, curliness 0.125; loss 1.5; successful; coat: root (0.30, 0.20, 0.10), tip (0.90, 0.80, 0.70), brightness spread 0.40, lengths 0.50 ± 0.30 of the stack; 42 s." in caption
+    assert gallery._fit_caption({}, entry) == f"Crop {entry.box} of skimage.data.{entry.source}(), neighbour {entry.neighbour}."  # nothing known: nothing claimed
 
 
 def test_runner_reports_a_failing_command_in_one_line(gallery):

@@ -25,6 +25,7 @@ def add_bench(bench_subparsers) -> None:
         "CIEDE2000 difference of the mean colours.",
     )  # fmt: skip
     parser.add_argument("--only", choices=("all", "held-out", "bundled"), default="all", help="which crops (default all)")
+    parser.add_argument("--keep", type=Path, metavar="DIR", help="keep each crop's fit folder (fitted.json, fitted.fts, render.png, …) in DIR/NAME (default: a scratch folder, removed)")
     _add_fit_options(parser)
 
 
@@ -67,8 +68,8 @@ def run_bench(args) -> dict | None:
                 crop, neighbour = _judge.cut(source, entry.box), _judge.cut(source, entry.neighbour)
                 t0 = time.perf_counter()
                 result = fit_photo(crop, key=jax.random.key(args.seed), **_options(args))
-                folder = Path(scratch) / entry.name
-                folder.mkdir()
+                folder = (args.keep or Path(scratch)) / entry.name
+                folder.mkdir(parents=True, exist_ok=True)
                 write_fit(folder, result, crop, seed=args.seed, ctx=ctx)
                 seconds = time.perf_counter() - t0
                 render = load_image(folder / "render.png")
@@ -82,6 +83,7 @@ def run_bench(args) -> dict | None:
                         "seconds": seconds, "held_out": entry.held_out, "box": list(entry.box), "neighbour": list(entry.neighbour),
                         "floor_colour_delta_e": _judge.colour_delta_e(crop, neighbour), "preset_distances": presets,
                         "fitted": {name: float(result.values[name]) for name in FUR}, "fit_result": result.result,
+                        "coat": result.values.get("coat"), "coat_seconds": (result.coat_fit or {}).get("seconds"),
                     }
                 )  # fmt: skip
                 bar.write(f"{entry.name}: {json.dumps(table['rows'][-1])}", file=sys.stderr)  # a long run's rows survive an interruption
