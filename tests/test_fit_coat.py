@@ -97,6 +97,7 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     summary = json.loads(json.dumps(result.as_dict()))  # JSON-able, coat and all
     assert Coat.from_dict(summary["values"]["coat"]) == result.coat
     assert summary["values"]["exposure"] == 1.0 and min(summary["values"]["fur_colour"]) >= 1.0
+    assert max(summary["values"]["skin_colour"]) > 0.0  # hidden under skin cover 1: kept as the fit drew it, not black
     # The GL render of the fitted type set (the stage's seed) has the photo's mean colour:
     # the colours solved in closed form are those the discrete type set and GL draw.
     render = gl_render(generate_typeset(0, result.params, settings=result.settings), result, ctx=gl_ctx)

@@ -162,17 +162,18 @@ def _loss(result, render: np.ndarray) -> float:
 def _try(result, photo, values: dict, *, seed, ctx) -> CoatCandidate:
     from ..model import generate_typeset
 
-    coat = Coat(
-        length_mean=values["length_mean"], length_spread=values["length_spread"], brightness_spread=values["brightness_spread"],
-        skin_cover=values["skin_cover"], band_width=values["band_width"], band_position=values["band_position"],
-        root_colour=(1.0, 0.0, 0.0), tip_colour=(0.0, 1.0, 0.0), band_colour=(0.0, 0.0, 1.0),
-    )  # fmt: skip
+    coat = _coat(values, {"root_colour": (1.0, 0.0, 0.0), "tip_colour": (0.0, 1.0, 0.0), "band_colour": (0.0, 0.0, 1.0)})
     typeset = generate_typeset(seed, result.params, settings=dataclasses.replace(result.settings, coat=coat))
     bases = channel_bases(result, typeset, fur_length=result.values["fur_length"] * values["fur_length_factor"], skin_shows=values["skin_cover"] < 1.0, ctx=ctx)
     colours = solve_colours(bases, photo)
     render = np.clip(np.einsum("khwc,kc->hwc", bases, colours), 0.0, 1.0)
     names = ("root_colour", "tip_colour", "band_colour", "skin_colour")
     return CoatCandidate(dict(values), {name: colours[k] for k, name in enumerate(names)}, _loss(result, render), render)
+
+
+def _coat(values: dict, colours: dict) -> Coat:
+    """The :class:`Coat` of a candidate's structural ``values`` and the three hair ``colours``."""
+    return Coat(**{name: values[name] for name in ("length_mean", "length_spread", "brightness_spread", "skin_cover", "band_width", "band_position")}, **colours)
 
 
 def fit_coat(result, photo, *, seed: int = 0, ctx=None):
@@ -197,14 +198,12 @@ def fit_coat(result, photo, *, seed: int = 0, ctx=None):
     colours = best.colours
     gain = max(1.0, float(max(np.max(colours[name]) for name in ("root_colour", "tip_colour", "band_colour"))))
     values = best.values
-    coat = Coat(
-        length_mean=values["length_mean"], length_spread=values["length_spread"], brightness_spread=values["brightness_spread"],
-        skin_cover=values["skin_cover"], band_width=values["band_width"], band_position=values["band_position"],
-        **{name: tuple(float(c) for c in np.clip(colours[name] / gain, 0.0, 1.0)) for name in ("root_colour", "tip_colour", "band_colour")},
-    )  # fmt: skip
+    coat = _coat(values, {name: tuple(float(c) for c in np.clip(colours[name] / gain, 0.0, 1.0)) for name in Coat.COLOURS})
+    # Under an opaque bottom layer the photo says nothing of the skin: keep it as the fit drew it.
+    skin = colours["skin_colour"] if values["skin_cover"] < 1.0 else np.asarray(result.values["skin_colour"]) * float(result.values["exposure"])
     fitted = dict(result.values)
     fitted.update(
-        fur_colour=[gain] * 3, skin_colour=[float(c) for c in np.clip(colours["skin_colour"], 0.0, 1.0)], exposure=1.0,
+        fur_colour=[gain] * 3, skin_colour=[float(c) for c in np.clip(skin, 0.0, 1.0)], exposure=1.0,
         fur_length=float(result.values["fur_length"] * values["fur_length_factor"]), coat=coat.as_dict(),
     )  # fmt: skip
     record = {
