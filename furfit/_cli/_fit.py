@@ -54,6 +54,7 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
     parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
+    parser.add_argument("--no-coat", action="store_true", help="skip the coat stage: keep the thesis's colour model (fur colour × grey variance) instead of fitting root/tip colours, brightness spread and lengths")
 
 
 def add_parser(subparsers) -> None:
@@ -90,6 +91,7 @@ def add_bench(bench_subparsers) -> None:
     )  # fmt: skip
     parser.add_argument("--targets", type=number(1, 1000, int), default=27, metavar="N", help="number of targets (default 27: the whole grid; more repeat it with new seeds)")
     parser.add_argument("--spread", action="store_true", help="with fewer than 27 targets: spread them over the grid (default: its first N, the thin corner)")
+    parser.add_argument("--coat", action="store_true", help="targets wearing coats (root/tip/band colours, brightness spread, stack lengths; furfit.validate.COAT_TARGETS); the coat values' errors are reported beside the fur's")
     parser.add_argument("--nuisance", action="store_true", help="also fit the nuisance parameters (comb, fur length, scale, colours, hair brightness) instead of giving their true values")
     parser.add_argument(
         "--known", type=lambda text: tuple(name for name in text.split(",") if name), default=(), metavar="NAME[,NAME]",
@@ -212,7 +214,7 @@ def checked_photo(path: Path, crop=None):
 
 
 def _options(args) -> dict:
-    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples)
+    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples, coat=not args.no_coat)
     if hasattr(args, "fit_size"):
         options["fit_size"] = args.fit_size
     return options
@@ -353,7 +355,7 @@ def run_bench(args) -> dict:
         else:
             views = (validate.DEFAULT_SCENE,) if args.scene == "default" else (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
             table = validate.validate(
-                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, spread=args.spread,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, spread=args.spread, coat=args.coat,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):
