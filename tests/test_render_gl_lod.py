@@ -4,6 +4,8 @@ kept, blended transitions), alpha-to-coverage with MSAA, and eq. 2.5 (Banks) in 
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -193,3 +195,34 @@ def test_shadow_map_darkens_floor_and_skin_only(gl_ctx, model, typesets):
     on_model = model_pixels & (np.abs(lit - unshadowed).max(axis=-1) > 0.05)
     assert on_model.sum() > 10  # the body shadows its own skin and fur
     assert (lit[model_pixels] - unshadowed[model_pixels]).max() <= 2.0 / 255.0  # shadows never brighten
+
+
+def test_fur_programs_link_only_what_their_draws_read(gl_ctx, model, typesets):
+    """A coat's colour layers and the level of detail's raised coverage are link-time
+    choices (llvmpipe runs both sides of a uniform branch on every fragment group): a thesis
+    type set's program never declares the colour layers, a coat's does and its colours show;
+    layers standing for exactly one (level 0) are drawn without the coverage term, layers
+    standing for more with it."""
+    coat = copy.copy(typesets[0])
+    coat.colours, coat.fin_colours = np.zeros_like(coat.shells), np.zeros_like(coat.fin)
+    coat.colours[..., 0] = coat.fin_colours[..., 0] = 255  # every hair pure red
+    redness = []
+    for sets in (typesets, [coat, *typesets[1:]]):
+        renderer = _renderer(gl_ctx, model, sets)
+        try:
+            fov = renderer.camera.fov_y
+            renderer.camera.fov_y = fov / 6.0  # close up: level 0
+            renderer.render_image((160, 120))
+            assert max(renderer.last_lod) == 0.0
+            fur_keys = [key for key in renderer._vaos if key[0] == "fur"]
+            assert fur_keys and not any("LOD_COVERAGE" in key[3] for key in fur_keys)
+            for kind, k, _, defines in fur_keys:
+                assert ("colour_layers" in renderer._vaos[kind, k, False, defines].program) == (sets[k] is coat)
+            renderer.camera.fov_y = fov
+            image = renderer.render_image((160, 120))
+            assert min(renderer.last_lod[:3]) >= 1.0
+            assert any("LOD_COVERAGE" in key[3] for key in renderer._vaos if key[0] == "fur")
+            redness.append(float((image[..., 0] - image[..., 1:].max(axis=-1)).max()))
+        finally:
+            renderer.release()
+    assert redness[1] > redness[0] + 0.15  # the red coat shows

@@ -131,8 +131,8 @@ def vertex_content(prog, buffer, layout: str, *names: str) -> tuple:
 
 def set_uniform(prog, name: str, value) -> None:
     """Set uniform ``name`` if the linker kept it (unused uniforms are optimised away)."""
-    if name in prog:
-        member = prog[name]
+    member = prog.get(name, None)  # a dict look-up: ``name in prog`` walks every member
+    if member is not None:
         array = np.asarray(value)
         if array.shape == (4, 4):  # row-major M @ x to GL's column-major
             member.write(np.ascontiguousarray(array.T, dtype="f4").tobytes())
@@ -263,14 +263,18 @@ class TypeSetTextures:
                 raise InvalidInput(f"type set colours {colours.shape} / fin_colours {fin_colours.shape} do not match shells {shells.shape} / fin {fin.shape}")
             self.colours = self._array(ctx, colours, fin_colours, mipmaps)
 
+    @property
+    def defines(self) -> tuple[str, ...]:
+        """The fur program's defines for this type set: ``HAIR_COLOURS`` for a coat's colour layers."""
+        return ("HAIR_COLOURS",) if self.colours is not None else ()
+
     def bind(self, prog) -> None:
-        """Bind the arrays to their units and set the fur program's samplers and
-        ``hair_colours`` (a thesis type set leaves the colour unit unbound, unread)."""
+        """Bind the arrays to their units and set the fur program's samplers (a thesis type
+        set leaves the colour unit unbound: its program, without :attr:`defines`, never reads it)."""
         self.shells.use(self.SHELL_UNIT)
         self.normals.use(self.NORMAL_UNIT)
         set_uniform(prog, "shell_maps", self.SHELL_UNIT)
         set_uniform(prog, "normal_maps", self.NORMAL_UNIT)
-        set_uniform(prog, "hair_colours", self.colours is not None)
         if self.colours is not None:
             self.colours.use(self.COLOUR_UNIT)
             set_uniform(prog, "colour_layers", self.COLOUR_UNIT)
@@ -469,7 +473,7 @@ def render_patch_gl(
         forces = keep(force_texture(ctx, np.asarray(view.wind, dtype=np.float32)[None]))
         indices = keep(ctx.buffer(_QUAD.tobytes()))
         skin_prog = program(ctx, "skin.vert", "skin.frag")
-        fur_prog = program(ctx, "fur.vert", "fur.frag", ("PER_PIXEL",))
+        fur_prog = program(ctx, "fur.vert", "fur.frag", ("PER_PIXEL", *textures.defines))
         skin_vao = keep(ctx.vertex_array(skin_prog, [vertex_content(skin_prog, keep(ctx.buffer(skin_vertices.tobytes())), *SKIN_FORMAT)], indices))
         fur_vao = keep(ctx.vertex_array(fur_prog, [vertex_content(fur_prog, keep(ctx.buffer(fur_vertices.tobytes())), *FUR_FORMAT)], indices))
 
@@ -511,7 +515,7 @@ def render_patch_gl(
         ctx.depth_mask = False
         set_uniform(fur_prog, "shell_layers", textures.shell_layers)
         set_uniform(fur_prog, "fin_layers", 0)
-        for name in ("first_layer", "fin_span", "coverage_extra"):  # the program is shared with the model renderer
+        for name in ("first_layer", "fin_span"):  # the program is shared with the model renderer
             set_uniform(fur_prog, name, 0)
         if textures.shell_layers:
             fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers * subshells)

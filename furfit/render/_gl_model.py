@@ -813,15 +813,19 @@ class ModelRenderer:
         corners = geometry.skin_vertices["position"].astype(np.float64)
         model_vertex = geometry.fur_vertices["vertex"][: len(corners)]
         up = shell_offsets(geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex], self.bend)
-        layers = np.concatenate([corners[None], corners[None] + up])[:, geometry.triangles]  # (3 heights, F, 3 corners, 3)
-        normal = np.cross(layers[:, :, 1] - layers[:, :, 0], layers[:, :, 2] - layers[:, :, 0])
+        heights = np.concatenate([corners[None], corners[None] + up])  # (3 heights, G, 3)
+        p0, p1, p2 = (heights[:, geometry.triangles[:, c]] for c in range(3))  # (3 heights, F, 3) each
+        a, b = p1 - p0, p2 - p0
+        normal = np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                           a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip  (np.cross is twice as slow)
         if self.camera.orthographic:
             to_eye = np.broadcast_to(self.camera.rotation()[2], normal.shape)
         else:
-            to_eye = self.camera.eye_position() - layers.mean(axis=2)
+            to_eye = self.camera.eye_position() - (p0 + p1 + p2) / 3.0
         facing = np.einsum("lfi,lfi->lf", normal, to_eye)
-        scale = np.linalg.norm(normal, axis=-1) * np.linalg.norm(to_eye, axis=-1)
-        return (facing > -CULL_MARGIN * scale).any(axis=0)
+        # facing > −margin |normal| |to_eye|, squared: no square roots
+        scale2 = np.einsum("lfi,lfi->lf", normal, normal) * np.einsum("lfi,lfi->lf", to_eye, to_eye)
+        return ((facing > 0.0) | (facing * facing < CULL_MARGIN**2 * scale2)).any(axis=0)
 
     def _type_length_pixels(self, k: int, height: int) -> float:
         """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
@@ -836,13 +840,15 @@ class ModelRenderer:
         self._buffers.append(thing)
         return thing
 
-    def _vao(self, kind: str, k: int = 0):
+    def _vao(self, kind: str, k: int = 0, *, coverage: bool = False):
         """The vertex array of ``kind`` (skin, fur per type, whiskers) for the current
-        program set (full or floor; fur lit per vertex or per pixel)."""
+        program set (full or floor; fur lit per vertex or per pixel; ``coverage``: fur whose
+        layers stand for more or fewer than one, the level of detail's ``LOD_COVERAGE``)."""
         fragment = "floor.frag" if self.floor else None
         defines = ("SHADOW_MAP",) * (self.shadows and kind in ("skin", "fur", "ground"))
         if kind == "fur":
             defines += ("PER_PIXEL",) * self.per_pixel_lighting + ("BANKS_SHADOW",) * self.banks_shadow
+            defines += self.textures[k].defines + ("LOD_COVERAGE",) * coverage
         if kind.endswith("_depth"):  # the shadow pass: depth only (fur keeps its alpha test)
             fragment, defines = ("floor.frag" if kind == "skin_depth" else "fur.frag"), ()
         skinned = self._joint_matrices is not None and self._weights_vbo is not None and kind in ("skin", "skin_depth", "fur", "fur_depth")
@@ -893,7 +899,6 @@ class ModelRenderer:
         import moderngl
 
         set_uniform(vao.program, "first_layer", layer)
-        set_uniform(vao.program, "coverage_extra", 0.0)
         self.ctx.disable(moderngl.CULL_FACE)
         vao.render(moderngl.TRIANGLES, vertices=count)
         self.ctx.enable(moderngl.CULL_FACE)
@@ -951,8 +956,7 @@ class ModelRenderer:
                 for layer, coverage in plans[k][1]:
                     count = 3 * int((face_layers > layer).sum())
                     if coverage > 0.0 and layer < textures.shell_layers and count:
-                        set_uniform(prog, "first_layer", layer)
-                        set_uniform(prog, "coverage_extra", coverage - 1.0)
+                        set_uniform(prog, "first_layer", layer)  # depth only: coverage would change no discard
                         vao.render(moderngl.TRIANGLES, vertices=count, instances=self.subshells)
 
     def _common_uniforms(self, prog, view_projection, eye) -> None:
@@ -1083,13 +1087,21 @@ class ModelRenderer:
             set_uniform(prog, "fin_span", fin_span)
             if whole_fins and len(fin_indices):
                 self._draw_fins(vao, len(fin_indices), fin_span)
+            covered = None  # the LOD_COVERAGE program, for the layers standing for other than one
             for layer, coverage in shell_plan:
                 if not whole_fins and len(fin_indices) and layer >= 1 and layer - span < textures.fin_layers - 1:
                     self._draw_fins(vao, len(fin_indices), layer)
-                set_uniform(prog, "first_layer", layer)
                 if coverage > 0.0 and layer < textures.shell_layers and shell_counts[layer]:
-                    set_uniform(prog, "coverage_extra", coverage - 1.0)
-                    vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room, instances=self.subshells)
+                    shell_vao = vao
+                    if coverage != 1.0:
+                        if covered is None:
+                            covered = self._vao("fur", k, coverage=True)
+                            self._fur_uniforms(covered.program, k, view_projection, eye)
+                            set_uniform(covered.program, "fin_span", fin_span)
+                        shell_vao = covered
+                        set_uniform(covered.program, "coverage_extra", coverage - 1.0)
+                    set_uniform(shell_vao.program, "first_layer", layer)
+                    shell_vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room, instances=self.subshells)
                     self.last_triangles += int(shell_counts[layer]) // 3
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)

@@ -5,14 +5,19 @@
 //   from one fetch of the packed (variance, dominance, alpha) shell map;
 // * PER_PIXEL: colour map * fur_light(T_pixel) * variance * exposure, T_pixel from the
 //   normal map (read only where the texel exists).
-// With hair_colours (a coat's type set, beyond the thesis) the colour layer's RGB takes the
-// variance's place in either.
+// With HAIR_COLOURS (a coat's type set, beyond the thesis) the colour layer's RGB takes the
+// variance's place in either. HAIR_COLOURS and LOD_COVERAGE are compile-time choices, not
+// uniform branches: llvmpipe runs both sides of a branch on every fragment group, so a
+// skipped fetch or pow still costs (the draws that need them link the program with them).
 #include "shading.glsl"
 
 uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
+#ifdef LOD_COVERAGE
 uniform float coverage_extra;        // level of detail: this layer stands for 1 + extra layers' coverage
-uniform sampler2DArray colour_layers; // RGBA8 hair colour of a coat (layer S: the fin's), read when hair_colours
-uniform bool hair_colours;
+#endif
+#ifdef HAIR_COLOURS
+uniform sampler2DArray colour_layers; // RGBA8 hair colour of a coat (layer S: the fin's)
+#endif
 #ifdef PER_PIXEL
 uniform sampler2DArray normal_maps;  // RGBA8 encoded tangent-space hair direction
 uniform vec3 light_colour;
@@ -41,8 +46,14 @@ void main() {
     vec4 texel = texture(shell_maps, tex);
     float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
     if (alpha <= 0.0) discard;
-    if (coverage_extra != 0.0) alpha = 1.0 - pow(1.0 - min(alpha, 0.9999), 1.0 + coverage_extra);
-    vec3 hair = hair_colours ? texture(colour_layers, tex).rgb : vec3(texel.r);
+#ifdef LOD_COVERAGE
+    alpha = 1.0 - pow(1.0 - min(alpha, 0.9999), 1.0 + coverage_extra);
+#endif
+#ifdef HAIR_COLOURS
+    vec3 hair = texture(colour_layers, tex).rgb;
+#else
+    vec3 hair = vec3(texel.r);
+#endif
 #ifdef PER_PIXEL
     // hair_tangent normalises its result, so decode_normal's own normalisation would change nothing.
     vec3 n = (texture(normal_maps, tex).rgb - 0.5) * 2.0;
