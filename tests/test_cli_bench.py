@@ -83,10 +83,15 @@ def test_viewer_table_has_fps_and_the_thesis_figures():
     result = _result("viewer")
     lines = bench_report("viewer", result)
     _assert_aligned(lines)
+    def key(row):  # the cells that tell a row from the others: model, size, lod, msaa, shadows, animation, distance
+        return row["model"], row["size"], row["lod"], f"{row['msaa']}", row["shadows"], row["animation"], f"{row['distance']:.3g}"
+
+    assert len({key(row) for row in result["rows"]}) == len(result["rows"]) > 4  # a real run: issue 19's rows
     for row in result["rows"]:
-        cells = _row(lines, row["model"], row["size"])
+        cells = _row(lines, *key(row))
         assert cells[9] == f"{row['fps']:.3g}" and cells[10] == f"{row['floor_fps']:.3g}" and cells[11] == f"{row['share']:.3g}"
-    assert _row(lines, "stanford bunny", "1280x960")[-1] == "15–25 (6 at worst)"  # the thesis's bunny (ch. 6)
+    bunny = next(row for row in result["rows"] if row["model"] == "stanford bunny" and row["size"] == "1280x960")
+    assert _row(lines, *key(bunny))[-1] == "15–25 (6 at worst)"  # the thesis's bunny (ch. 6)
     assert "rows: [" not in "\n".join(lines)
 
 
