@@ -53,7 +53,9 @@ listing's per-vertex light; layers above a type set's last hair, and layer 0's z
 sub-fins, are clipped away in ``fur.vert`` (``TypeSetTextures.shell_layers``/``fin_layers``:
 about 8 of 16 for FurMak maps) rather than rasterised empty; fins with zero alpha at both
 ends are not selected; the fur colour map is read per vertex and the skin reads all types'
-pores in one fetch. Triangles cost too (llvmpipe sets each up on one thread; culled ones
+pores in one fetch; what only some draws need (a coat's colour layers, the level of
+detail's raised coverage) is linked in by a define, as llvmpipe runs both sides of a
+uniform branch. Triangles cost too (llvmpipe sets each up on one thread; culled ones
 pass through the pipeline as well), hence ``cull_hidden`` above and the level of detail.
 
 Level of detail (``lod``, on by default; :func:`lod_level`, :func:`lod_plan`): per fur
