@@ -176,13 +176,13 @@ def format_fit(result: dict) -> list[str]:
 
 def format_viewer(result: dict) -> list[str]:
     rows = [
-        [r["model"], r["size"], r.get("lod", "off"), r.get("distance", 1.0), r.get("msaa", 0), f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"],
+        [r["model"], r["size"], r.get("lod", "off"), r.get("distance", 1.0), r.get("msaa", 0), "on" if r.get("shadows") else "off", r.get("animation") or "-", f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"],
          r.get("share", r.get("floor_share")), r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"], thesis_fps(r)]
         for r in result["rows"]
     ]  # fmt: skip
     target = result.get("target", {})
     return [
-        *table(["model", "size", "lod", "distance", "msaa", "faces", "fins drawn", "fps", "floor fps", "fps / floor", "CPU ms/frame", "floor CPU ms/frame", "thesis fps"], rows),
+        *table(["model", "size", "lod", "distance", "msaa", "shadows", "animation", "faces", "fins drawn", "fps", "floor fps", "fps / floor", "CPU ms/frame", "floor CPU ms/frame", "thesis fps"], rows),
         "",
         f"GL renderer {result.get('renderer')}, {result.get('cpu_count')} cores; best of {result.get('rounds')} rounds of "
         f"{result.get('frames_per_round')} frames (orbiting camera, dynamics, 16 shells, fins, three fur types), full "
