@@ -176,7 +176,7 @@ def format_fit(result: dict) -> list[str]:
 
 def format_viewer(result: dict) -> list[str]:
     rows = [
-        [r["model"], r["size"], r.get("lod", "off"), r.get("distance", 1.0), r.get("msaa", 0), "on" if r.get("shadows") else "off", r.get("animation") or "-", f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"],
+        [r["model"], r["size"], r.get("lod", "off"), r.get("distance", 1.0), r.get("msaa", 0), "on" if r.get("shadows") in (True, "on") else "off", r.get("animation") or "-", f"{r['faces']:,}", f"{r['fins']:,}", r["fps"], r["floor_fps"],
          r.get("share", r.get("floor_share")), r["cpu_ms_per_frame"], r["floor_cpu_ms_per_frame"], thesis_fps(r)]
         for r in result["rows"]
     ]  # fmt: skip
