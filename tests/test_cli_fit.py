@@ -111,6 +111,7 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
     summary = json.loads(out)
     for key in ("density", "thickness", "curliness", "loss", "seconds", "result"):
         assert key in summary
+    assert set(summary["compilation"]) >= {"cache_misses", "cache_hits", "trace_seconds"}  # what the process compiled
     assert sorted(p.name for p in out_dir.iterdir()) == [".furfit-output", "compare.png", "fitted.fts", "fitted.json", "loss.png", "render.png"]
     saved = json.loads((out_dir / "fitted.json").read_text())
     assert saved["density"] == pytest.approx(summary["density"])
