@@ -9,7 +9,7 @@ the two-sd share at 0.9 or more.
 The table's sds already carry the factor it ran with (``--factor``, default the current
 ``SD_CALIBRATION``) and are capped at the prior spread (range/√12, ``prior_sd``): capped
 ones are left as they are. Curliness's sd is the regression's leave-one-out error, not a
-Gauss–Newton sd: it is reported, not rescaled.
+Gauss–Newton sd; its factor (``--curliness-factor``, default 1) is found the same way.
 """
 
 from __future__ import annotations
@@ -34,26 +34,26 @@ def coverage(errors: np.ndarray, sds: np.ndarray) -> dict:
     return {"within_1sd": float(np.mean(errors <= sds)), "within_2sd": float(np.mean(errors <= 2 * sds)), "median_sd": float(np.median(sds))}
 
 
-def calibrate(table: dict, factor: float) -> dict:
-    out = {"targets": len(table["rows"]), "factor_run": factor, "parameters": {}}
+def calibrate(table: dict, factor: float, curliness_factor: float = 1.0) -> dict:
+    out = {"targets": len(table["rows"]), "factor_run": factor, "curliness_factor_run": curliness_factor, "parameters": {}}
     for i, name in enumerate(FUR):
         pairs = [(abs(row["error"][i]), row["sd"][i]) for row in table["rows"] if row["sd"][i] is not None]
         if not pairs:
             continue
         errors, sds = (np.asarray(v, np.float64) for v in zip(*pairs))
         entry = {"mae": float(errors.mean()), "as_run": coverage(errors, sds)}
-        if name != "curliness":
-            cap = prior_sd(name)
-            free = sds < cap * (1 - 1e-6)
-            raw = np.where(free, sds / factor, sds)
-            # The factor whose one-sd share is AIM (the AIM quantile of |error| / raw sd),
-            # raised if need be until the two-sd share is 0.9 (heavy tails: the one-sd share
-            # then lies above AIM).
-            ratio = errors[free] / raw[free]
-            wanted = float(max(np.quantile(ratio, AIM), np.quantile(ratio, 0.9) / 2)) if ratio.size else None
-            entry.update(capped=int((~free).sum()), factor_for_aim=wanted)
-            if wanted is not None:
-                entry["at_factor_for_aim"] = coverage(errors, np.where(free, np.minimum(raw * wanted, cap), sds))
+        run_factor = curliness_factor if name == "curliness" else factor
+        cap = prior_sd(name)
+        free = sds < cap * (1 - 1e-6)
+        raw = np.where(free, sds / run_factor, sds)
+        # The factor whose one-sd share is AIM (the AIM quantile of |error| / raw sd),
+        # raised if need be until the two-sd share is 0.9 (heavy tails: the one-sd share
+        # then lies above AIM).
+        ratio = errors[free] / raw[free]
+        wanted = float(max(np.quantile(ratio, AIM, method="higher"), np.quantile(ratio, 0.9, method="higher") / 2)) if ratio.size else None
+        entry.update(capped=int((~free).sum()), factor_for_aim=wanted)
+        if wanted is not None:
+            entry["at_factor_for_aim"] = coverage(errors, np.where(free, np.minimum(raw * wanted, cap), sds))
         out["parameters"][name] = entry
     return out
 
@@ -62,9 +62,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("table", type=Path, help="furfit bench fit --json output")
     parser.add_argument("--factor", type=float, default=SD_CALIBRATION, help=f"the factor the table ran with (default {SD_CALIBRATION})")
+    parser.add_argument("--curliness-factor", type=float, default=1.0, help="the factor the table's curliness sd (the regression's leave-one-out error) ran with (default 1)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = calibrate(json.loads(args.table.read_text()), args.factor)
+    result = calibrate(json.loads(args.table.read_text()), args.factor, args.curliness_factor)
     if args.json:
         print(json.dumps(result, indent=1))
         return 0

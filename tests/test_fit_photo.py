@@ -487,7 +487,9 @@ def test_every_fitted_value_reports_a_standard_deviation(fits):
             if name in _space.BOUNDS and name != "pixels_per_texel":
                 low, high = _space.BOUNDS[name].screen_range()
                 assert sd <= (high - low) / math.sqrt(12) + 1e-9, name
-        assert summary["sd"]["curliness"] == pytest.approx(min(result.curl_regression[-1]["sd"], 1 / math.sqrt(12)))
+        from furfit.fit._uncertainty import CURLINESS_SD_CALIBRATION
+
+        assert summary["sd"]["curliness"] == pytest.approx(min(CURLINESS_SD_CALIBRATION * result.curl_regression[-1]["sd"], 1 / math.sqrt(12)))
         assert summary["scale"]["given"] is False and "--pixels-per-texel" in summary["scale"]["note"]
         assert summary["weakest_direction"]["components"]
 

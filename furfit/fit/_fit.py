@@ -23,7 +23,7 @@ from ._screen import screen_starts
 from ._solver import rank_starts, result_name
 from ._space import BOUNDS, FIT_SETTINGS, FUR, NAMES, Base, check_fixed, colours, free_parameters
 from ._strokes import STROKE_COHERENCE, stroke_orientation
-from ._uncertainty import gauss_newton, prior_sd
+from ._uncertainty import CURLINESS_SD_CALIBRATION, gauss_newton, prior_sd
 
 
 @dataclasses.dataclass(frozen=True)
@@ -334,7 +334,7 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
     if "pixels_per_texel" in sd:
         sd["pixels_per_texel"] /= zoom  # reported in crop pixels, as the value is
     if regressing and fit["regressions"][j]:
-        sd["curliness"] = min(float(fit["regressions"][j][-1]["sd"]), prior_sd("curliness"))  # worse than the prior: not identified
+        sd["curliness"] = min(CURLINESS_SD_CALIBRATION * float(fit["regressions"][j][-1]["sd"]), prior_sd("curliness"))  # worse than the prior: not identified
     floor = float(noise["floor"]) if np.isfinite(noise["floor"]) else None
     result = result_name(fit["codes"][j, best])
     return FitResult(

@@ -15,10 +15,12 @@ from ._space import BOUNDS
 #: Factor on the Gauss–Newton standard deviations of each value the bench calibrates,
 #: measured on ``furfit bench fit`` (``bench/sd_calibration.py``) so that about 70 % of the
 #: targets' errors lie within one sd and 90 % within two (docs/fitting.md, "Uncertainty").
-SD_CALIBRATION: dict[str, float] = {"density": 4.0, "thickness": 4.0}
+SD_CALIBRATION: dict[str, float] = {"density": 25.4, "thickness": 8.2}
 #: The factor of every other value (the nuisance: the bench gives it its truth, so nothing
 #: calibrates it; the density and thickness factor of the first, 6-target calibration).
 SD_CALIBRATION_OTHER = 4.0
+#: Factor on the curliness regression's leave-one-out error, its sd (the same calibration).
+CURLINESS_SD_CALIBRATION = 1.16
 #: Forward-difference step on the solver's unconstrained variables.
 STEP = 1e-2
 
