@@ -524,6 +524,16 @@ def test_undercoat_fills_the_low_shells_beneath_the_guard_hairs(coated):
     assert np.all(coated.shells[0, ..., 2] == 255)  # skin_cover 1: no bare skin
 
 
+def test_undercoat_fills_the_low_fin_rows_beneath_the_guard_hairs(coated):
+    """The fin map (fig. 4.6) holds the undercoat too, as the shells do: more low rows have
+    hair than with the guard hairs alone, and where a guard hair is, its colour is kept."""
+    no_under = generate_typeset(3, FURRY, settings=_dataclasses.replace(SMALL, coat=_dataclasses.replace(COAT, undercoat_density=0.0)))
+    low = slice(0, coated.fin.shape[0] // 4)
+    assert (coated.fin[low, :, 2] > 0).mean() > (no_under.fin[low, :, 2] > 0).mean() + 0.02
+    guard = no_under.fin[low, :, 2] > 0
+    np.testing.assert_array_equal(coated.fin_colours[low][guard], no_under.fin_colours[low][guard])
+
+
 def test_colour_layers_follow_root_to_tip_with_the_band_and_the_brightness():
     coat = Coat(length_mean=0.5, length_spread=0.0, root_colour=(0.2, 0.2, 0.2), tip_colour=(1.0, 1.0, 1.0), band_colour=(1.0, 0.0, 0.0),
                 band_position=0.5, band_width=0.0, brightness_spread=0.0, skin_cover=1.0)  # fmt: skip

@@ -599,13 +599,15 @@ class _Undercoat:
         coat = settings.coat
         count = int(math.floor(float(undercoat_count(coat)) + 1e-9))
         as_scalar = functools.partial(jnp.asarray, dtype=jnp.float32)
-        _, under, brightness = kernels.draw_coat(key, *(as_scalar(getattr(params, name)) for name in FurParams.NAMES), coat)
-        values, self.centre, radius = kernels.paths(under, np.arange(count, dtype=np.int32), kernels.shell_heights)
+        _, self.hairs, brightness = kernels.draw_coat(key, *(as_scalar(getattr(params, name)) for name in FurParams.NAMES), coat)
+        self.index = np.arange(count, dtype=np.int32)
+        values, self.centre, radius = kernels.paths(self.hairs, self.index, kernels.shell_heights)
+        self.root = values["root"]
         self.position, self.radius = _quantise(values["root"], self.centre, radius, settings)
         self.variance = _byte(hair_variance(values["variance"], settings.variance_range))
         self.dominance = np.full(count, 255, np.uint8)  # eq. 3.5: an undercoat texel always exists
-        colour = _byte(np.asarray(undercoat_colour(coat, np.asarray(brightness)[:count])))
-        self.colours = np.broadcast_to(colour[:, None, :], (count, settings.shells, 3))
+        self.colour = _byte(np.asarray(undercoat_colour(coat, np.asarray(brightness)[:count])))  # (count, 3): one colour a hair
+        self.colours = np.broadcast_to(self.colour[:, None, :], (count, settings.shells, 3))
 
 
 def _owners(position, qradius, settings: GeneratorSettings):
@@ -634,7 +636,7 @@ def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: Generat
     clock = time.perf_counter()
     owner, alpha = _owners(position, qradius, settings)
     encoded = encode_direction(_directions(centre, settings.stack_height / S))
-    colours = brightness = None
+    colours = brightness = under = None
     if coat is not None:
         brightness = np.asarray(kernels.draw_coat(key, *(jnp.asarray(getattr(params, name), jnp.float32) for name in FurParams.NAMES), coat)[0])[placed]
         colours = _coat_colours(coat, kernels.shell_heights, values["length"], brightness)
@@ -665,18 +667,42 @@ def _rasterise(kernels: _Kernels, hairs, placement: Placement, settings: Generat
     timings["fill"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    maps.update(_fin_maps(kernels, hairs, flat, values["root"], variance, dominance_bytes, settings, brightness))
+    maps.update(_fin_maps(kernels, hairs, flat, values["root"], variance, dominance_bytes, settings, brightness, under))
     timings["fin"] = time.perf_counter() - clock
     return maps, values["length"]
 
 
-def _fin_maps(kernels, hairs, flat, root, variance, dominance_bytes, settings: GeneratorSettings, brightness=None) -> dict:
+def _fin_maps(kernels, hairs, flat, root, variance, dominance_bytes, settings: GeneratorSettings, brightness=None, under: _Undercoat | None = None) -> dict:
     """Fig. 4.6: the hairs rooted in the central ``fin_strip`` of x, swept over
     ``fin_height`` planes; fin column = the hair's y path, radius as on the shells
     (r·R(h), eq. 3.6 — fig. 4.6 tapers the already tapered root radius again, which we
     take for a slip). Later hairs overwrite earlier ones, as in the figure. With a coat,
     also ``fin_colours``: the guard hairs' colours at each fin row's height (``brightness``
-    per placed hair); the undercoat is not in the fin map."""
+    per placed hair); with the undercoat ``under``, its hairs rooted in the strip
+    beneath them, as on the shells (a guard hair owns every fin texel it covers)."""
+    FH = settings.fin_height
+    strip, owner, alpha, values, centre = _fin_owners(kernels, hairs, flat, root, settings)
+    variance, dominance_bytes = variance[strip], dominance_bytes[strip]
+    encoded = encode_direction(_directions(centre, settings.stack_height / FH))
+    if settings.coat is not None:
+        colours = _coat_colours(settings.coat, kernels.fin_heights, values["length"], brightness[strip])
+    if under is not None and len(under.index):
+        under_strip, under_owner, under_alpha, _, under_centre = _fin_owners(kernels, under.hairs, under.index, under.root, settings)
+        owner = np.where(owner >= 0, owner, np.where(under_owner >= 0, under_owner + len(strip), -1)).astype(owner.dtype)
+        alpha = np.minimum(alpha + under_alpha, 1.0)
+        variance = np.concatenate([variance, under.variance[under_strip]])
+        dominance_bytes = np.concatenate([dominance_bytes, under.dominance[under_strip]])
+        encoded = np.concatenate([encoded, encode_direction(_directions(under_centre, settings.stack_height / FH))])
+        colours = np.concatenate([colours, np.broadcast_to(under.colour[under_strip][:, None, :], (len(under_strip), FH, 3))])
+    maps = {"fin": _channels(owner, alpha, variance, dominance_bytes), "fin_normals": _normal_map(owner, encoded)}
+    if settings.coat is not None:
+        maps["fin_colours"] = _normal_map(owner, colours, _byte(np.asarray(settings.coat.root_colour)))
+    return maps
+
+
+def _fin_owners(kernels, hairs, flat, root, settings: GeneratorSettings):
+    """(strip, owner (fin_height, size), alpha, path values, centres) of the hairs of
+    ``hairs`` at ``flat`` whose ``root`` lies in the central ``fin_strip`` of x."""
     size, FH = settings.size, settings.fin_height
     half = 0.5 * settings.fin_strip * size
     strip = np.flatnonzero(np.abs(root[:, 0] - 0.5 * size) < half) if len(root) else np.zeros(0, np.int64)
@@ -687,13 +713,7 @@ def _fin_maps(kernels, hairs, flat, root, variance, dominance_bytes, settings: G
     entry = entry.astype(np.int64)
     texel = row[entry] * size + x.astype(np.int64) % size
     owner, alpha = _composite(texel, hair[entry], cover, FH * size)
-    owner = owner.reshape(FH, size)
-    fin = _channels(owner, alpha, variance[strip], dominance_bytes[strip])
-    maps = {"fin": fin, "fin_normals": _normal_map(owner, encode_direction(_directions(centre, settings.stack_height / FH)))}
-    if settings.coat is not None:
-        colours = _coat_colours(settings.coat, kernels.fin_heights, values["length"], brightness[strip])
-        maps["fin_colours"] = _normal_map(owner, colours, _byte(np.asarray(settings.coat.root_colour)))
-    return maps
+    return strip, owner.reshape(FH, size), alpha, values, centre
 
 
 # ----------------------------------------------------------------------------------------
