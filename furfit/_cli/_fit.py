@@ -442,7 +442,7 @@ def run_bench(args) -> dict:
         else:
             views = (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
             table = validate.validate(
-                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, coat=args.coat,
+                count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, coat_targets=args.coat,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),
             )
         if args.lighting in ("patch", "both"):

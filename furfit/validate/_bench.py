@@ -100,7 +100,7 @@ def validate(
     views: tuple[PatchView, ...] = (BENCH_VIEW, TOP_VIEW),
     seed: int = 0,
     cramer_rao_seeds: int = 4,
-    coat: bool = False,
+    coat_targets: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
     **options,
 ) -> dict:
@@ -119,7 +119,7 @@ def validate(
     :data:`NUISANCE_KNOWABLE`: a photo whose scale, say, is known). ``options`` go to
     :func:`~furfit.fit.fit_photos` (``supersample`` is 1: the GL targets are not
     antialiased). One extra target is fitted first to compile (its time is reported as
-    ``compile_seconds``, not counted in ``seconds_per_fit``). With ``coat`` each target
+    ``compile_seconds``, not counted in ``seconds_per_fit``). With ``coat_targets`` each target
     wears a coat of :data:`COAT_TARGETS` in turn (drawn by the discrete generator and GL,
     white fur colour, the views' exposure), and each row reports its coat values fitted
     against true (``coat``; the table ``coat_mae``).
@@ -139,9 +139,9 @@ def validate(
     views = tuple(views)
     truth = _nuisance_truth(views[0])
 
-    if coat:  # the coat's colour layers are the colour: the views' fur colour is white
+    if coat_targets:  # the coat's colour layers are the colour: the views' fur colour is white
         views = tuple(dataclasses.replace(view, fur_colour=jnp.ones(3)) for view in views)
-    coats = [COAT_TARGETS[i % len(COAT_TARGETS)] if coat else None for i in range(count)]
+    coats = [COAT_TARGETS[i % len(COAT_TARGETS)] if coat_targets else None for i in range(count)]
 
     def target(params, seed_, coat_=None):
         return reference_images(seed_, params, views, settings=dataclasses.replace(settings, coat=coat_))
@@ -184,7 +184,7 @@ def validate(
                 "sd": [(result.sd or {}).get(name) for name in FUR],
                 # (fitted, true) of the scene's numbers a photo leaves open.
                 **({"nuisance": {name: [result.values[name], truth[name]] for name in NUISANCE_CHECKED}} if nuisance else {}),
-                **({"coat": _coat_errors(result, coats[i], views[0])} if coat else {}),
+                **({"coat": _coat_errors(result, coats[i], views[0])} if coat_targets else {}),
             }
         )
     if cramer_rao_seeds:
@@ -212,7 +212,7 @@ def validate(
         "compile_seconds": max(0.0, warm_seconds - seconds),
         "devices": [str(d) for d in jax.devices()],
         **({"nuisance_mae": _nuisance_errors(rows)} if nuisance else {}),
-        **({"coat_mae": _coat_mae(rows), "coat_targets": [c.as_dict() for c in COAT_TARGETS]} if coat else {}),
+        **({"coat_mae": _coat_mae(rows), "coat_targets": [c.as_dict() for c in COAT_TARGETS]} if coat_targets else {}),
         "sd_coverage": _coverage(rows),
         **({"cramer_rao": _bounds(rows)} if cramer_rao_seeds else {}),
         "rows": rows,
