@@ -46,7 +46,7 @@ def bench_grid(count: int) -> list[tuple[float, float, float]]:
 NUISANCE_CHECKED = ("comb_tilt", "comb_azimuth", "fur_length", "pixels_per_texel", "variance_low")
 
 
-#: The coats of ``validate(coat=True)``'s targets (issue 18 item 5), in turn: a banded
+#: The coats of ``validate(coat_targets=True)``'s targets (issue 18 item 5), in turn: a banded
 #: tabby-like coat with fur over most of the stack, a dark-tipped short one, a plain one of
 #: long hairs. Their values lie between the coat stage's screened ones, not on them.
 COAT_TARGETS = (
