@@ -137,10 +137,9 @@ def validate(
     report = progress or (lambda stage, done, total: None)
     settings = FIT_SETTINGS
     views = tuple(views)
-    truth = _nuisance_truth(views[0])
-
     if coat_targets:  # the coat's colour layers are the colour: the views' fur colour is white
         views = tuple(dataclasses.replace(view, fur_colour=jnp.ones(3)) for view in views)
+    truth = _nuisance_truth(views[0])
     coats = [COAT_TARGETS[i % len(COAT_TARGETS)] if coat_targets else None for i in range(count)]
 
     def target(params, seed_, coat_=None):
