@@ -24,6 +24,7 @@ from pathlib import Path
 
 sys.path[:0] = [str(Path(__file__).resolve().parent.parent)]
 
+from furfit._io import write_text_atomic  # noqa: E402
 from furfit.fit._judge import HeldOutCrop  # noqa: E402
 
 #: The tuning crops: (name, source, box, neighbour), boxes (x, y, w, h) in pixels.
@@ -69,7 +70,7 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
     out = {"seed": args.seed, "load": os.getloadavg(), "rows": rows}
-    Path(args.out).write_text(json.dumps(out, indent=2))
+    write_text_atomic(Path(args.out), json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ the two-sd share at 0.9 or more.
 The table's sds already carry the factor it ran with (``--factor``, default the current
 ``SD_CALIBRATION``) and are capped at the prior spread (range/√12, ``prior_sd``): capped
 ones are left as they are. Curliness's sd is the regression's leave-one-out error, not a
-Gauss–Newton sd; its factor (``--curliness-factor``, default 1) is found the same way.
+Gauss–Newton sd; its factor (``--curliness-factor``, default the current one) is found the same way.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path[:0] = [str(Path(__file__).resolve().parent.parent)]
 
-from furfit.fit._uncertainty import SD_CALIBRATION, prior_sd  # noqa: E402
+from furfit.fit._uncertainty import CURLINESS_SD_CALIBRATION, SD_CALIBRATION, SD_CALIBRATION_OTHER, prior_sd  # noqa: E402
 
 FUR = ("density", "thickness", "curliness")
 #: The one-sd share the factor aims at (issue 17: between 0.6 and 0.8).
@@ -34,15 +34,17 @@ def coverage(errors: np.ndarray, sds: np.ndarray) -> dict:
     return {"within_1sd": float(np.mean(errors <= sds)), "within_2sd": float(np.mean(errors <= 2 * sds)), "median_sd": float(np.median(sds))}
 
 
-def calibrate(table: dict, factor: float, curliness_factor: float = 1.0) -> dict:
-    out = {"targets": len(table["rows"]), "factor_run": factor, "curliness_factor_run": curliness_factor, "parameters": {}}
+def calibrate(table: dict, factor: float | None = None, curliness_factor: float = CURLINESS_SD_CALIBRATION) -> dict:
+    """``factor``: the one the table ran with for every parameter (default: each one's current
+    ``SD_CALIBRATION``)."""
+    out = {"targets": len(table["rows"]), "factor_run": factor if factor is not None else {**SD_CALIBRATION, "others": SD_CALIBRATION_OTHER}, "curliness_factor_run": curliness_factor, "parameters": {}}
     for i, name in enumerate(FUR):
         pairs = [(abs(row["error"][i]), row["sd"][i]) for row in table["rows"] if row["sd"][i] is not None]
         if not pairs:
             continue
         errors, sds = (np.asarray(v, np.float64) for v in zip(*pairs))
         entry = {"mae": float(errors.mean()), "as_run": coverage(errors, sds)}
-        run_factor = curliness_factor if name == "curliness" else factor
+        run_factor = curliness_factor if name == "curliness" else factor if factor is not None else SD_CALIBRATION.get(name, SD_CALIBRATION_OTHER)
         cap = prior_sd(name)
         free = sds < cap * (1 - 1e-6)
         raw = np.where(free, sds / run_factor, sds)
@@ -61,8 +63,8 @@ def calibrate(table: dict, factor: float, curliness_factor: float = 1.0) -> dict
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("table", type=Path, help="furfit bench fit --json output")
-    parser.add_argument("--factor", type=float, default=SD_CALIBRATION, help=f"the factor the table ran with (default {SD_CALIBRATION})")
-    parser.add_argument("--curliness-factor", type=float, default=1.0, help="the factor the table's curliness sd (the regression's leave-one-out error) ran with (default 1)")
+    parser.add_argument("--factor", type=float, default=None, help=f"the one factor the table ran with for every parameter (default: each one's current factor, {SD_CALIBRATION}, else {SD_CALIBRATION_OTHER})")
+    parser.add_argument("--curliness-factor", type=float, default=CURLINESS_SD_CALIBRATION, help=f"the factor the table's curliness sd (the regression's leave-one-out error) ran with (default {CURLINESS_SD_CALIBRATION})")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     result = calibrate(json.loads(args.table.read_text()), args.factor, args.curliness_factor)

@@ -42,3 +42,17 @@ def bunny_path() -> Path:
     if not BUNNY.exists():
         pytest.skip(f"Stanford bunny not found at {BUNNY} (only in the project's CI/dev checkout)")
     return BUNNY
+
+
+@pytest.fixture
+def fake_fts(tmp_path, monkeypatch):
+    """A .fts path whose loading by ``furfit render``/``view`` returns a small synthetic type set."""
+    from _gl_helpers import synthetic_typeset
+
+    from furfit._cli import _render
+
+    path = tmp_path / "a.fts"
+    path.write_bytes(b"placeholder")
+    typeset = synthetic_typeset(shells=6, size=32, hairs=30)
+    monkeypatch.setattr(_render, "load_typeset", lambda p: typeset)
+    return path

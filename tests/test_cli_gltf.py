@@ -26,15 +26,6 @@ def run(capsys, *argv):
     return code, (json.loads(out) if code == 0 else None), err
 
 
-@pytest.fixture
-def fake_fts(tmp_path, monkeypatch):
-    path = tmp_path / "a.fts"
-    path.write_bytes(b"placeholder")
-    typeset = synthetic_typeset(shells=6, size=32, hairs=30)
-    monkeypatch.setattr(_render, "load_typeset", lambda p: typeset)
-    return path
-
-
 @pytest.fixture(scope="module")
 def creature_fo(tmp_path_factory):
     path = tmp_path_factory.mktemp("creature") / "creature.fo"

@@ -29,16 +29,6 @@ def cli(argv):
 
 
 @pytest.fixture
-def fake_fts(tmp_path, monkeypatch):
-    """A .fts path whose loading returns a synthetic type set (the generator is issue 2's)."""
-    path = tmp_path / "a.fts"
-    path.write_bytes(b"placeholder")
-    typeset = synthetic_typeset(shells=6, size=32, hairs=30)
-    monkeypatch.setattr(_render, "load_typeset", lambda p: typeset)
-    return path
-
-
-@pytest.fixture
 def fake_model(tmp_path, monkeypatch):
     """A .fo path whose loading returns a synthetic sphere (the .fo reader is issue 3's)."""
     from _gl_helpers import synthetic_model

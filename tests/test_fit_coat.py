@@ -105,11 +105,12 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     assert _judge.colour_delta_e(photo, render) < 1.5
 
 
-def test_the_coat_stage_can_be_skipped():
+def test_the_coat_option_is_on_by_default_and_checked():
+    from furfit import InvalidInput
     from furfit.fit import FitOptions
 
-    assert FitOptions().coat is True
-    with pytest.raises(Exception, match="coat"):
+    assert FitOptions().coat is True and FitOptions(coat=False).coat is False
+    with pytest.raises(InvalidInput, match="coat"):
         FitOptions(coat=1)
 
 

@@ -82,22 +82,25 @@ import furfit.fit as fit
 image = np.random.default_rng(1).uniform(0.2, 0.8, size=(32, 32, 3)).astype(np.float32)
 with fit.CompileCount() as count:
     result = fit.fit_photo(image, key=jax.random.key(0), fit_size=16, screen=1, starts=1, steps=1, rounds=1, curl_samples=0, correction="collisions")
-print(json.dumps({**count.as_dict(), "loss": result.loss}))
+import gc
+from furfit.fit._exported import PersistentStep
+sources = sorted(source for step in gc.get_objects() if isinstance(step, PersistentStep) for source in step.sources.values())
+print(json.dumps({**count.as_dict(), "loss": result.loss, "sources": sources}))
 """
 
 
 @pytest.mark.slow
 def test_a_second_process_compiles_nothing_new(tmp_path):
     """A fit in a fresh process with a warm compile cache: no XLA compilation misses the
-    cache and the solver is not traced again (a few minutes on 2 cores: most of it the
-    first process's compile)."""
+    cache and every step is loaded from its export, none traced again."""
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
     env.pop("FURFIT_NO_CACHE", None)
     runs = [json.loads(subprocess.run([sys.executable, "-c", _TINY_FIT], env=env, capture_output=True, text=True, check=True).stdout.splitlines()[-1]) for _ in range(2)]
     first, second = runs
     assert first["cache_misses"] > 0
     assert second["cache_misses"] == 0
-    assert second["trace_seconds"] < 0.2 * first["trace_seconds"]
+    assert first["sources"] and set(first["sources"]) == {"exported"}
+    assert len(second["sources"]) == len(first["sources"]) and set(second["sources"]) == {"loaded"}
     assert second["loss"] == pytest.approx(first["loss"], rel=1e-5)
 
 

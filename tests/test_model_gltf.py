@@ -308,3 +308,41 @@ def test_a_gltf_with_an_external_buffer(rod_file, tmp_path):
     with pytest.raises(FurfitError, match="rod.bin") as caught:
         load_gltf(path)
     assert "\n" not in str(caught.value)
+
+
+def _edited_structure(rod_file, tmp_path, name, edit):
+    import pygltflib
+
+    gltf = pygltflib.GLTF2.load_from_bytes(rod_file.read_bytes())
+    edit(gltf)
+    path = tmp_path / name
+    path.write_bytes(b"".join(gltf.save_to_bytes()))
+    return path
+
+
+def test_a_cycle_or_a_twice_parented_node_is_a_corrupt_file(rod_file, tmp_path):
+    """A node hierarchy that is not a tree would make the walks up it endless: refused first."""
+
+    def cycle(gltf):  # the rod's joints: base (1) holds tip (2); now tip holds base too
+        gltf.nodes[2].children = [1]
+
+    def twice(gltf):
+        child = next(c for node in gltf.nodes for c in (node.children or []))
+        gltf.nodes.append(type(gltf.nodes[0])(children=[child]))
+
+    with pytest.raises(CorruptFile, match="form a cycle"):
+        load_gltf(_edited_structure(rod_file, tmp_path, "cycle.glb", cycle))
+    with pytest.raises(CorruptFile, match="already has a parent"):
+        load_gltf(_edited_structure(rod_file, tmp_path, "twice.glb", twice))
+
+
+def test_an_accessor_count_is_limited_before_anything_is_allocated(rod_file, tmp_path, monkeypatch):
+    from furfit import ResourceLimit
+
+    def huge(gltf):
+        gltf.accessors[0].count = 10**12
+        gltf.accessors[0].bufferView = None
+
+    monkeypatch.setenv("FURFIT_MAX_MESH_VERTICES", "1000000")
+    with pytest.raises(ResourceLimit, match="accessor 0 has 1,000,000,000,000 vertices"):
+        load_gltf(_edited_structure(rod_file, tmp_path, "huge.glb", huge))

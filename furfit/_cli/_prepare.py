@@ -98,7 +98,7 @@ def _vector3(text: str) -> tuple[float, float, float]:
 
 
 def run(args) -> dict:
-    from ..model import animated_creature, demo_creature, load_gltf, load_mesh, prepare_mesh, save_fo, with_fur
+    from ..model import animated_creature, demo_creature, load_gltf, load_mesh, prepare_gltf, prepare_mesh, save_fo, with_fur
 
     if args.output.suffix.lower() != ".fo":
         raise InvalidInput(f"output {args.output} must end in .fo")
@@ -128,8 +128,7 @@ def run(args) -> dict:
         mesh = load_mesh(args.mesh) if gltf is None else gltf.mesh
         notes = () if gltf is None else gltf.notes
         load_seconds = time.perf_counter() - started
-        model, report = prepare_mesh(
-            mesh,
+        prepare = dict(
             sfact=args.scale,
             length=lengths or None,
             fur_type=args.fur_type,
@@ -139,11 +138,10 @@ def run(args) -> dict:
             mass=1.0 if args.mass is None else args.mass,
             skin_texture=f"{args.output.stem}_skin.png" if mesh.image is not None else None,
         )
-        if gltf is not None and gltf.rig is not None:
-            from ..model import bind_rig
-
-            rig, bound = bind_rig(gltf.rig, mesh.positions, model.positions)
-            model, notes = model.replace(rig=rig), notes + bound
+        if gltf is None:
+            model, report = prepare_mesh(mesh, **prepare)
+        else:
+            model, report, notes = prepare_gltf(gltf, **prepare)
     written = time.perf_counter()
     save_fo(model, args.output)
     result = {

@@ -13,7 +13,7 @@ colour's render in closed form, per channel
 
     render_c = root_c · B_root + tip_c · B_tip + band_c · B_band + skin_c · B_skin,
 
-and the colours are solved per channel by bounded least squares (a few ms) on the photo's
+and the colours are solved per channel by bounded least squares on the photo's
 *distribution* of that channel: its quantiles and its mean (the photo is not registered to
 any render, so pixels cannot be compared one by one). The structural values (the lengths
 over the stack, brightness spread, band, skin cover), which are not linear, are chosen

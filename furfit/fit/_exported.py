@@ -21,6 +21,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 #: Sub-folder of JAX's compile cache folder holding the serialized steps.
 FOLDER = "furfit-exported"
@@ -48,7 +49,9 @@ def export_folder() -> Path | None:
 
 
 def _spec(leaf) -> jax.ShapeDtypeStruct:
-    leaf = leaf if isinstance(leaf, jax.Array) else jnp.asarray(leaf)
+    if isinstance(leaf, (jax.Array, np.ndarray, np.generic)):  # read, not copied to the device
+        return jax.ShapeDtypeStruct(np.shape(leaf), jax.dtypes.canonicalize_dtype(leaf.dtype))
+    leaf = jnp.asarray(leaf)
     return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype)
 
 
@@ -79,7 +82,8 @@ class PersistentStep:
         return step(*args)
 
     def _step(self, folder: Path, signature, specs) -> Callable:
-        text = "\n".join((code_digest(), self.name, self.identity, repr(signature)))
+        # The backend and x64 too: a cache folder shared by CPU and GPU runs keeps one step each.
+        text = "\n".join((code_digest(), jax.default_backend(), str(jax.config.jax_enable_x64), self.name, self.identity, repr(signature)))
         path = folder / f"{self.name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.jaxexport"
         if path.is_file():
             try:
@@ -88,11 +92,14 @@ class PersistentStep:
                 return self._jit(exported)
             except Exception:  # a truncated or foreign file: export it again below  # noqa: BLE001
                 pass
-        # The digest pins the JAX version, so the custom calls' cross-version compatibility
-        # (LAPACK's, in the solver's QR) that export checks for is not needed.
-        targets = sorted(set(re.findall(r"stablehlo\.custom_call @(\w+)", self.jitted.lower(*specs).as_text())))
-        checks = [jax.export.DisabledSafetyCheck.custom_call(target) for target in targets]
-        exported = jax.export.export(self.jitted, disabled_checks=checks)(*specs)
+        try:
+            exported = jax.export.export(self.jitted)(*specs)
+        except ValueError:
+            # A custom call without a cross-version guarantee (LAPACK's, in the solver's QR):
+            # the digest pins the JAX version, so the check is not needed; lowered again only here.
+            targets = sorted(set(re.findall(r"stablehlo\.custom_call @(\w+)", self.jitted.lower(*specs).as_text())))
+            checks = [jax.export.DisabledSafetyCheck.custom_call(target) for target in targets]
+            exported = jax.export.export(self.jitted, disabled_checks=checks)(*specs)
         try:
             from .._io import write_bytes_atomic
 

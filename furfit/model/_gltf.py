@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._errors import CorruptFile, InvalidInput
+from .._errors import CorruptFile, InvalidInput, check_limit
 from ._mesh import FurModel, MeshInput, PrepareReport, load_mesh, prepare_mesh
-from ._skin import PATHS, Animation, Channel, Rig, decompose, normalise_weights, trs_matrices
+from ._skin import PATHS, Animation, Channel, Rig, _order, decompose, normalise_weights, trs_matrices
 
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
@@ -62,10 +62,11 @@ def load_gltf(path: str | os.PathLike) -> GltfMesh:
         raise CorruptFile(f"{source}: malformed glTF ({type(error).__name__}: {str(error)[:120] or 'bad reference'})") from None
 
 
-def prepare_gltf(path: str | os.PathLike, **prepare) -> tuple[FurModel, PrepareReport, tuple[str, ...]]:
-    """:func:`load_gltf` then :func:`~furfit.model.prepare_mesh` (keywords ``prepare``)
-    on the bind pose, the rig bound to the prepared vertices; (model, report, notes)."""
-    read = load_gltf(path)
+def prepare_gltf(path: "str | os.PathLike | GltfMesh", **prepare) -> tuple[FurModel, PrepareReport, tuple[str, ...]]:
+    """:func:`load_gltf` (unless ``path`` is already its result) then
+    :func:`~furfit.model.prepare_mesh` (keywords ``prepare``) on the bind pose, the rig
+    bound to the prepared vertices; (model, report, notes)."""
+    read = path if isinstance(path, GltfMesh) else load_gltf(path)
     model, report = prepare_mesh(read.mesh, **prepare)
     if read.rig is None:
         return model, report, read.notes
@@ -139,7 +140,7 @@ def _accessor(source: Path, gltf, blobs, index: int, *, floats: bool = True) -> 
     if accessor.sparse is not None:
         raise InvalidInput(f"{source}: accessor {index} is sparse; furfit reads dense accessors only")
     dtype, width = np.dtype(_COMPONENTS[accessor.componentType]), _WIDTHS[accessor.type]
-    count = int(accessor.count)
+    count = check_limit("mesh_vertices", int(accessor.count), what=f"{source.name} accessor {index}")  # before any allocation
     if accessor.bufferView is None:
         return np.zeros((count, width), dtype)
     view = gltf.bufferViews[accessor.bufferView]
@@ -147,6 +148,8 @@ def _accessor(source: Path, gltf, blobs, index: int, *, floats: bool = True) -> 
     start = (view.byteOffset or 0) + (accessor.byteOffset or 0)
     item = dtype.itemsize * width
     stride = view.byteStride or item
+    if stride < item:
+        raise CorruptFile(f"{source}: accessor {index}'s byte stride {stride} is smaller than its {item}-byte element")
     end = start + stride * (count - 1) + item if count else start
     if start < 0 or end > (view.byteOffset or 0) + view.byteLength or end > len(blob):
         raise CorruptFile(f"{source}: accessor {index} reads past its buffer (bytes {start:,}..{end:,} of {len(blob):,})")
@@ -173,7 +176,13 @@ def _read(source: Path, gltf) -> GltfMesh:
     parent = np.full(len(nodes), -1)
     for index, node in enumerate(nodes):
         for child in node.children or []:
+            if not 0 <= child < len(nodes) or parent[child] >= 0 or child == index:
+                raise CorruptFile(f"{source}: node {index} lists child {child}, which is not a node or already has a parent")
             parent[child] = index
+    try:
+        _order(parent)  # the walks up the hierarchy below end only on a tree
+    except InvalidInput:
+        raise CorruptFile(f"{source}: its nodes' children form a cycle") from None
     skinned = [i for i, node in enumerate(nodes) if node.mesh is not None and node.skin is not None]
     if not skinned:
         mesh = load_mesh(source)

@@ -784,6 +784,8 @@ class ModelRenderer:
         A name the rig lacks raises InvalidInput listing the clips there."""
         if name is None:
             self.animation, self.pose, self._joint_matrices = None, None, None
+            if self._whisker_vbo is not None:  # back to the bind pose's roots and directions
+                self._whisker_vbo.write(self.whiskers.instances(self.geometry.positions, self._whisker_width).tobytes())
             return
         rig = self.geometry.rig
         if rig is None:
@@ -819,7 +821,7 @@ class ModelRenderer:
         p0, p1, p2 = (heights[:, geometry.triangles[:, c]] for c in range(3))  # (3 heights, F, 3) each
         a, b = p1 - p0, p2 - p0
         normal = np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                           a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip  (np.cross is twice as slow)
+                           a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip  (written out: cheaper than np.cross on small rows)
         if self.camera.orthographic:
             to_eye = np.broadcast_to(self.camera.rotation()[2], normal.shape)
         else:
