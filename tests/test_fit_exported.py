@@ -47,6 +47,20 @@ def test_a_step_is_exported_once_and_loaded_by_a_new_one(folder):
     assert len(list(folder.iterdir())) == 3
 
 
+def test_a_step_takes_keys_numpy_arrays_and_python_numbers(folder):
+    """The fit's steps take a PRNG key (an extended dtype), numpy arrays and floats."""
+
+    def noisy(key, x, scale):
+        return x * scale + jax.random.normal(key, x.shape)
+
+    key, x = jax.random.key(3), np.linspace(0.0, 1.0, 4, dtype=np.float64)
+    expected = np.asarray(noisy(key, jnp.asarray(x), 2.0))
+    for made in ("exported", "loaded"):
+        step = PersistentStep("noisy", noisy, "test")
+        np.testing.assert_allclose(np.asarray(step(key, x, 2.0)), expected, rtol=1e-6)
+        assert list(step.sources.values()) == [made]
+
+
 def test_a_damaged_file_is_exported_again(folder):
     a, b = jnp.eye(3, dtype=jnp.float32), jnp.ones(3, jnp.float32)
     PersistentStep("solve", _solve, "test")(a, b)

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from .._errors import InvalidInput
+from .._errors import FitFailed, InvalidInput
 from ._common import add_command, number, progress
 from ._fit import _add_fit_options, _options, _photo_paths
 
@@ -113,6 +113,9 @@ def run_bench(args) -> dict:
                 warm_seconds = time.perf_counter() - t0
                 timed = _batch.fit_batch(paths[workers:], scratch / f"out-{workers}", scheduler=client, seed=args.seed, **_options(args))
             seconds = [row["seconds"] for row in timed.rows.values() if row["status"] == _batch.FITTED]
+            if not seconds:  # nothing to time: say why instead of a table of zeros
+                errors = [row.get("error") for row in (*warm.rows.values(), *timed.rows.values()) if row.get("error")]
+                raise FitFailed(f"bench batch: every photo failed with {workers} worker{'s' * (workers > 1)}; the first: {errors[0] if errors else 'no error recorded'}")
             table["runs"].append(
                 {
                     "workers": workers, "warm_up_seconds": warm_seconds, "warm_up_failed": warm.failed,

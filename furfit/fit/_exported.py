@@ -49,8 +49,10 @@ def export_folder() -> Path | None:
 
 
 def _spec(leaf) -> jax.ShapeDtypeStruct:
-    if isinstance(leaf, (jax.Array, np.ndarray, np.generic)):  # read, not copied to the device
-        return jax.ShapeDtypeStruct(np.shape(leaf), jax.dtypes.canonicalize_dtype(leaf.dtype))
+    if isinstance(leaf, jax.Array):  # a PRNG key's extended dtype included
+        return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype)
+    if isinstance(leaf, (np.ndarray, np.generic)):  # read, not copied to the device
+        return jax.ShapeDtypeStruct(leaf.shape, jax.dtypes.canonicalize_dtype(leaf.dtype))
     leaf = jnp.asarray(leaf)
     return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype)
 
