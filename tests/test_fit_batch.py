@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from furfit import _io
 from furfit._cli import main
 from furfit.fit import _batch
 
@@ -222,7 +223,7 @@ def test_batch_on_two_workers_survives_a_corrupt_photo_and_a_killed_worker(clust
     # Nothing half-written: each photo's folder complete, no staging folder left.
     assert sorted(p.name for p in out.iterdir()) == sorted([*GOOD, _batch.TABLE_CSV, _batch.TABLE_JSONL])
     for name in GOOD:
-        assert sorted(p.name for p in (out / name).iterdir()) == sorted((*_batch.RESULT_FILES, _batch.MARKER))
+        assert sorted(p.name for p in (out / name).iterdir()) == sorted((*_batch.RESULT_FILES, _batch.MARKER, _io.MARKER))  # the last: atomic_directory's output marker
     # Each worker compiled the fit once, not once per photo.
     compiles: dict = {}
     for row in rows.values():
@@ -237,9 +238,9 @@ def test_batch_on_two_workers_survives_a_corrupt_photo_and_a_killed_worker(clust
             import jax
 
             from furfit._images import load_image
-            from furfit.fit import _photo
+            from furfit.fit import fit_photo
 
-            result = _photo.fit_photo(load_image(path, min_size=16), key=jax.random.key(seed), settings=settings, **options)
+            result = fit_photo(load_image(path, min_size=16), key=jax.random.key(seed), settings=settings, **options)
             return {"values": {name: float(result.values[name]) for name in result.free}, "loss": result.loss, "result": result.result}
 
         return _batch._fitter_thread().submit(fit).result()
