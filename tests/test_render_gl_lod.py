@@ -226,3 +226,33 @@ def test_fur_programs_link_only_what_their_draws_read(gl_ctx, model, typesets):
         finally:
             renderer.release()
     assert redness[1] > redness[0] + 0.15  # the red coat shows
+
+
+def test_front_faces_match_a_float64_reference(gl_ctx, model, typesets):
+    """The predicted back faces (one compiled float32 call) are those of a direct float64
+    evaluation: back-facing by more than CULL_MARGIN at the skin, halfway up and at the tips
+    under the frame's forces (eq. 3.16's bend), perspective and orthographic."""
+    from furfit.model._bend import bend_offset
+    from furfit.render._gl_model import _CULL_HEIGHTS, CULL_MARGIN, front_faces
+
+    renderer = _renderer(gl_ctx, model, typesets)
+    try:
+        geometry = renderer.geometry
+        corners = geometry.skin_vertices["position"].astype(np.float64)
+        vertex = geometry.fur_vertices["vertex"][: len(corners)]
+        args = (geometry.direction[vertex], renderer.forces[vertex], geometry.length[vertex])
+        up = [np.asarray(bend_offset(*args[:2], u, args[2], renderer.bend), np.float64) for u in _CULL_HEIGHTS]
+        p = np.stack([corners, *(corners + d for d in up)])[:, geometry.triangles]  # (heights, F, 3 corners, 3)
+        normal = np.cross(p[:, :, 1] - p[:, :, 0], p[:, :, 2] - p[:, :, 0])
+        for orthographic in (False, True):
+            renderer.camera.orthographic = orthographic
+            eye = renderer.camera.rotation()[2] if orthographic else renderer.camera.eye_position()
+            to_eye = np.broadcast_to(eye, normal.shape) if orthographic else eye - p.mean(axis=2)
+            cosine = np.einsum("hfi,hfi->hf", normal, to_eye) / np.linalg.norm(normal, axis=-1) / np.linalg.norm(to_eye, axis=-1)
+            want = (cosine > -CULL_MARGIN).any(axis=0)
+            got = front_faces(corners, *args, geometry.triangles, eye, renderer.bend, orthographic=orthographic)
+            borderline = (np.abs(cosine + CULL_MARGIN) < 1e-4).any(axis=0)
+            np.testing.assert_array_equal(got[~borderline], want[~borderline])
+            assert 0.2 < want.mean() < 0.9
+    finally:
+        renderer.release()

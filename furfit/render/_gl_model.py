@@ -80,6 +80,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 from typing import Sequence
 
@@ -359,6 +360,7 @@ class ModelGeometry:
 
         fins, self.fin_indices, self.edges = self._fins(edges, faces, face_tex, tex, shells, inverse.reshape(-1, 3), len(keys))
         self.fur_vertices = np.concatenate([shells, fins])
+        self.edge_ends = (np.ascontiguousarray(self.edges[:, 0]), np.ascontiguousarray(self.edges[:, 1]))
         self._pose_fields()
         edge_types = self.fur_type[self.edges[:, :2]]
         self.type_edges = [(edge_types == k).any(axis=1) for k in range(1, MAX_TYPES + 1)]
@@ -462,22 +464,24 @@ def select_fins(geometry: ModelGeometry, camera: OrbitCamera) -> np.ndarray:
     silhouette test, less the fins whose eq. 3.2 alpha (listing form, 1 − |3 T·V|) is 0 at
     both ends, which would draw nothing."""
     tips = geometry.edge_tips
+    n1, n2 = geometry.edge_normals
+    v0, v1 = geometry.edge_ends
     if camera.orthographic:
         back = camera.rotation()[2]
-        to_eye = np.broadcast_to(back, tips.shape)
-        distance = -(tips @ back)
-        ends = np.broadcast_to(back, (len(geometry.positions), 3))
+        silhouette = (n1 @ back) * (n2 @ back) < SILHOUETTE_THRESHOLD
+        distance2 = -(tips @ back)  # not a square here: any key ordered as the distance is
+        visible = np.abs(geometry.direction @ back.astype(np.float32)) < 1.0 / 3.0
     else:
         eye = camera.eye_position()
         offset = tips - eye
-        distance = np.linalg.norm(offset, axis=1)
-        to_eye = -offset / np.maximum(distance, 1e-12)[:, None]
-        ends = _unit(eye - geometry.positions)
-    n1, n2 = geometry.edge_normals
-    silhouette = np.einsum("ei,ei->e", n1, to_eye) * np.einsum("ei,ei->e", n2, to_eye) < SILHOUETTE_THRESHOLD
-    visible = np.abs(np.einsum("vi,vi->v", geometry.direction, ends)) < 1.0 / 3.0
-    chosen = np.flatnonzero(silhouette & visible[geometry.edges[:, :2]].any(axis=1))
-    return chosen[np.argsort(-distance[chosen], kind="stable")]
+        distance2 = np.einsum("ei,ei->e", offset, offset)
+        # (N1·V)(N2·V) < t with V = −offset/|offset|, times |offset|²: no square roots.
+        silhouette = np.einsum("ei,ei->e", n1, offset) * np.einsum("ei,ei->e", n2, offset) < SILHOUETTE_THRESHOLD * distance2
+        ends = eye - geometry.positions
+        cosine = np.einsum("vi,vi->v", geometry.direction, ends)
+        visible = 9.0 * cosine * cosine < np.einsum("vi,vi->v", ends, ends)  # |T·V| < 1/3, squared
+    chosen = np.flatnonzero(silhouette & (visible[v0] | visible[v1]))
+    return chosen[np.argsort(-distance2[chosen], kind="stable")]
 
 
 class FurDynamics:
@@ -530,13 +534,17 @@ def lod_level(pixels_per_layer: float, *, bias: float = 0.0) -> float:
 def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, list[tuple[int, float]]]:
     """(fin span, [(layer, coverage), ...]) for level of detail ``level``: at level λ the
     step is s = 2^⌊λ⌋ and every s-th layer is drawn standing for s layers — its alpha a
-    becomes 1 − (1 − a)^coverage with coverage s, so the fur's coverage is kept as layers
-    drop; in the last :data:`LOD_BLEND` of a level the layers that the next level drops fade
-    (coverage s(1 − t)) while the ones it keeps thicken (s(1 + t)), t from 0 to 1
-    (smoothstep), so that nothing pops. The fin span is s: at level 0 the sub-fins are drawn
-    layer by layer; from level 1 on :meth:`ModelRenderer.render` draws each fin as one quad
-    before the type's shells (the same fin map; only the blending order with the shells
-    changes). Layers in drawing order, up to the last one a shell or sub-fin needs."""
+    becomes 1 − (1 − a)^s (coverage s), so the fur's coverage is kept as layers drop; in the
+    last :data:`LOD_BLEND` of a level the layers that the next level drops fade (coverage
+    s(1 − t)) while the ones it keeps thicken (s(1 + t)), t from 0 to 1 (smoothstep), so that
+    nothing pops. ``fur.frag`` draws this without a ``pow``: with b = (1 − a)^s (by
+    squaring), a kept layer lets b(1 − t(1 − b)) through (b to b², i.e. coverage s to 2s)
+    and a dropped one has alpha (1 − t)(1 − b) (coverage s to 0), both linear in t; the pair
+    lets through b² at both ends and at most 0.037 more in between. The fin span
+    is s: at level 0 the sub-fins are drawn layer by layer; from level 1 on
+    :meth:`ModelRenderer.render` draws each fin as one quad before the type's shells (the
+    same fin map; only the blending order with the shells changes). Layers in drawing
+    order, up to the last one a shell or sub-fin needs."""
     whole = int(math.floor(level + 1e-9))
     step = 2**whole
     t = float(np.clip((level - whole - (1.0 - LOD_BLEND)) / LOD_BLEND, 0.0, 1.0))
@@ -549,16 +557,28 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     return step, plan
 
 
-def shell_offsets(direction: np.ndarray, force: np.ndarray, length: np.ndarray, bend: BendCoefficients) -> np.ndarray:
-    """(len(_CULL_HEIGHTS), N, 3) float64: eq. 3.16's shell displacement (``bend_offset``,
-    as ``fur.vert`` computes it) of N vertices at each of the culling test heights."""
-    return np.asarray(_shell_offsets(direction, force, length, bend), np.float64)
+def front_faces(corners, direction, force, length, triangles, eye, bend: BendCoefficients, *, orthographic: bool) -> np.ndarray:
+    """(F,) bool: the triangles (F, 3) over GL vertices at ``corners`` (G, 3) that face the
+    eye within :data:`CULL_MARGIN` at the skin or at one of :data:`_CULL_HEIGHTS` up their
+    hairs (``direction`` (G, 3), ``force`` (G, 3), ``length`` (G,)), displaced by eq. 3.16's
+    ``bend_offset`` as ``fur.vert`` does; ``eye`` (3,) the eye's position, or the unit
+    direction to it when ``orthographic``. One compiled call (float32)."""
+    args = (corners, direction, force, length, triangles, eye)
+    return np.asarray(_front_faces(*(np.asarray(x, np.int32 if i == 4 else np.float32) for i, x in enumerate(args)), bend, orthographic))
 
 
-@jax.jit
-def _shell_offsets(direction, force, length, bend):
-    u = jnp.asarray(_CULL_HEIGHTS)[:, None]
-    return bend_offset(direction[None], force[None], u, length[None], bend)
+@functools.partial(jax.jit, static_argnums=7)
+def _front_faces(corners, direction, force, length, triangles, eye, bend, orthographic):
+    u = jnp.asarray(_CULL_HEIGHTS, corners.dtype)[:, None]
+    up = bend_offset(direction[None], force[None], u, length[None], bend)
+    heights = jnp.concatenate([corners[None], corners[None] + up])  # (heights, G, 3)
+    p0, p1, p2 = (heights[:, triangles[:, c]] for c in range(3))  # (heights, F, 3) each
+    normal = jnp.cross(p1 - p0, p2 - p0)
+    to_eye = jnp.broadcast_to(eye, normal.shape) if orthographic else eye - (p0 + p1 + p2) / 3.0
+    facing = jnp.sum(normal * to_eye, axis=-1)
+    # facing > −margin |normal| |to_eye|, squared: no square roots
+    scale2 = jnp.sum(normal * normal, axis=-1) * jnp.sum(to_eye * to_eye, axis=-1)
+    return jnp.any((facing > 0.0) | (facing * facing < CULL_MARGIN**2 * scale2), axis=0)
 
 
 def joint_texture(ctx, matrices: np.ndarray, texture=None):
@@ -814,22 +834,11 @@ class ModelRenderer:
         geometry = self.frame_geometry
         if not self.cull_hidden:
             return np.ones(geometry.face_count, bool)
-        corners = geometry.skin_vertices["position"].astype(np.float64)
+        corners = geometry.skin_vertices["position"]
         model_vertex = geometry.fur_vertices["vertex"][: len(corners)]
-        up = shell_offsets(geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex], self.bend)
-        heights = np.concatenate([corners[None], corners[None] + up])  # (3 heights, G, 3)
-        p0, p1, p2 = (heights[:, geometry.triangles[:, c]] for c in range(3))  # (3 heights, F, 3) each
-        a, b = p1 - p0, p2 - p0
-        normal = np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                           a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)  # fmt: skip  (written out: cheaper than np.cross on small rows)
-        if self.camera.orthographic:
-            to_eye = np.broadcast_to(self.camera.rotation()[2], normal.shape)
-        else:
-            to_eye = self.camera.eye_position() - (p0 + p1 + p2) / 3.0
-        facing = np.einsum("lfi,lfi->lf", normal, to_eye)
-        # facing > −margin |normal| |to_eye|, squared: no square roots
-        scale2 = np.einsum("lfi,lfi->lf", normal, normal) * np.einsum("lfi,lfi->lf", to_eye, to_eye)
-        return ((facing > 0.0) | (facing * facing < CULL_MARGIN**2 * scale2)).any(axis=0)
+        eye = self.camera.rotation()[2] if self.camera.orthographic else self.camera.eye_position()
+        return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
+                           geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic)  # fmt: skip
 
     def _type_length_pixels(self, k: int, height: int) -> float:
         """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
@@ -1103,7 +1112,8 @@ class ModelRenderer:
                             self._fur_uniforms(covered.program, k, view_projection, eye)
                             set_uniform(covered.program, "fin_span", fin_span)
                         shell_vao = covered
-                        set_uniform(covered.program, "coverage_extra", coverage - 1.0)
+                        set_uniform(covered.program, "coverage_squarings", int(round(math.log2(span))))
+                        set_uniform(covered.program, "coverage_blend", coverage / span - 1.0)
                     set_uniform(shell_vao.program, "first_layer", layer)
                     shell_vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room, instances=self.subshells)
                     self.last_triangles += int(shell_counts[layer]) // 3

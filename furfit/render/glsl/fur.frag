@@ -13,7 +13,12 @@
 
 uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
 #ifdef LOD_COVERAGE
-uniform float coverage_extra;        // level of detail: this layer stands for 1 + extra layers' coverage
+// Level of detail: this layer stands for s = 2^coverage_squarings layers, (1 - a)^s by squaring;
+// in a level's transition (t = |coverage_blend|) a layer the next level keeps (blend > 0)
+// thickens to 2s layers' coverage and one it drops (blend < 0) fades to none, both linearly
+// in t (see lod_plan): no pow per fragment.
+uniform int coverage_squarings;      // 0 .. 3
+uniform float coverage_blend;        // in (-1, 1)
 #endif
 #ifdef HAIR_COLOURS
 uniform sampler2DArray colour_layers; // RGBA8 hair colour of a coat (layer S: the fin's)
@@ -47,7 +52,12 @@ void main() {
     float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
     if (alpha <= 0.0) discard;
 #ifdef LOD_COVERAGE
-    alpha = 1.0 - pow(1.0 - min(alpha, 0.9999), 1.0 + coverage_extra);
+    float clear = 1.0 - min(alpha, 0.9999);
+    clear = coverage_squarings > 0 ? clear * clear : clear;
+    clear = coverage_squarings > 1 ? clear * clear : clear;
+    clear = coverage_squarings > 2 ? clear * clear : clear;
+    // kept: 1 - a' = clear (1 - t (1 - clear)), clear to clear^2; dropped: a' = (1 - t) (1 - clear), to 0
+    alpha = (1.0 - clear) * (1.0 + coverage_blend * (coverage_blend >= 0.0 ? clear : 1.0));
 #endif
 #ifdef HAIR_COLOURS
     vec3 hair = texture(colour_layers, tex).rgb;
