@@ -57,16 +57,27 @@ def test_skinning_matches_the_per_influence_reference():
     matrices[:, :3, :3] += 0.3 * rng.normal(size=(J, 3, 3))
     matrices[:, :3, 3] = rng.normal(size=(J, 3))
     joints, weights, _ = normalise_weights(rng.integers(0, J, (V, 4)), rng.uniform(0, 1, (V, 4)))
-    positions, normals = rng.normal(size=(V, 3)), rng.normal(size=(V, 3))
-    moved, turned = skin_vertices(matrices, joints, weights, positions, normals)
+    positions, directions, normals = rng.normal(size=(V, 3)), rng.normal(size=(V, 3)), rng.normal(size=(V, 3))
+    moved, turned, turned_normals = skin_vertices(matrices, joints, weights, positions, directions, normals=normals)
     expected = np.zeros((V, 3))
     linear = np.zeros((V, 3))
+    blended = np.zeros((V, 3, 3))
     for k in range(4):
         chosen = matrices[joints[:, k]]
         expected += weights[:, k, None] * (np.einsum("vij,vj->vi", chosen[:, :3, :3], positions) + chosen[:, :3, 3])
-        linear += weights[:, k, None] * np.einsum("vij,vj->vi", chosen[:, :3, :3], normals)
+        linear += weights[:, k, None] * np.einsum("vij,vj->vi", chosen[:, :3, :3], directions)
+        blended += weights[:, k, None, None] * chosen[:, :3, :3]
     np.testing.assert_allclose(moved, expected, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(turned, linear / np.linalg.norm(linear, axis=1, keepdims=True), atol=1e-5)
+    # Normals by the inverse transpose (these matrices scale unevenly): still unit and
+    # perpendicular to every tangent turned with the surface.
+    inverse_transpose = np.einsum("vij,vj->vi", np.linalg.inv(blended).transpose(0, 2, 1), normals)
+    np.testing.assert_allclose(turned_normals, inverse_transpose / np.linalg.norm(inverse_transpose, axis=1, keepdims=True), atol=1e-5)
+    tangents = np.cross(normals, rng.normal(size=(V, 3)))
+    _, turned_tangents = skin_vertices(matrices, joints, weights, positions, tangents)
+    np.testing.assert_allclose(np.einsum("vi,vi->v", turned_normals, turned_tangents), 0.0, atol=1e-5)
+    _, normals_by_linear_part = skin_vertices(matrices, joints, weights, positions, normals)
+    assert np.abs(np.einsum("vi,vi->v", normals_by_linear_part, turned_tangents)).max() > 0.1  # the linear part tilts them
 
 
 def test_joint_chain_turns_the_child_about_its_own_joint():

@@ -31,7 +31,7 @@ def _camera(renderer):
 
 def _posed(model, clip, time):
     rig = model.rig
-    positions, normals, direction = skin_vertices(rig.joint_matrices(clip, time), rig.joints, rig.weights, model.positions, model.normals, model.direction)
+    positions, direction, normals = skin_vertices(rig.joint_matrices(clip, time), rig.joints, rig.weights, model.positions, model.direction, normals=model.normals)
     return model.replace(positions=positions, normals=normals, direction=direction, rig=None)
 
 
@@ -172,3 +172,78 @@ def test_the_viewer_cycles_animations_and_picks_on_the_pose(gl_ctx, creature, ty
         np.testing.assert_array_equal(vw.drawn_positions(renderer, renderer.geometry), renderer.pose.positions)
     finally:
         app.release()
+
+
+def _radius(model) -> float:
+    return float(np.linalg.norm(model.positions - model.positions.mean(axis=0), axis=1).max())
+
+
+def _squash(model, factor=0.35):
+    """Every joint's skinning matrix a squash to ``factor`` of the height about the model's
+    lowest point, with a turn about y: a non-uniform scale, where normals need the inverse
+    transpose; the feet stay on the floor."""
+    center = 0.5 * (model.positions.min(axis=0) + model.positions.max(axis=0))
+    center[1] = model.positions[:, 1].min()
+    c, s = np.cos(0.4), np.sin(0.4)
+    linear = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ np.diag([1.0, factor, 1.0])
+    matrix = np.eye(4)
+    matrix[:3, :3], matrix[:3, 3] = linear, center - linear @ center
+    return np.tile(matrix, (len(model.rig.names), 1, 1))
+
+
+def test_skinned_normals_light_the_skin_as_the_cpu_pose_does(gl_ctx, creature, typesets):
+    """Under a strong squash the shaders' normals (skin.vert: the skin matrix's cofactor,
+    glsl/skinning.glsl) light the skin as the CPU's inverse-transpose normals do; turned by
+    the skin matrix itself they would be tilted towards the squash axis."""
+    matrices = _squash(creature)
+    rig = creature.rig
+    positions, direction, normals = skin_vertices(matrices, rig.joints, rig.weights, creature.positions, creature.direction, normals=creature.normals)
+    skinned = ModelRenderer(gl_ctx, creature, typesets, dynamics=False, lod=False)
+    static = ModelRenderer(gl_ctx, creature.replace(positions=positions, normals=normals, direction=direction, rig=None), typesets, dynamics=False, lod=False)
+    try:
+        images = []
+        for renderer in (skinned, static):
+            renderer.camera = _camera(skinned)
+            renderer.show_shells = renderer.show_fins = renderer.show_whiskers = False
+            renderer.step(0.0)
+        skinned.set_joint_matrices(matrices)
+        images = [renderer.render_image(SIZE) for renderer in (skinned, static)]
+        skinned.set_joint_matrices(np.tile(np.eye(4), (len(matrices), 1, 1)))
+        rest = skinned.render_image(SIZE)
+    finally:
+        skinned.release()
+        static.release()
+    difference = np.abs(images[0] - images[1]).max(axis=-1)
+    assert difference.mean() < 1e-3 and np.quantile(difference, 0.999) < 0.05
+    assert np.abs(images[0] - rest).max(axis=-1).mean() > 20 * difference.mean()
+
+
+def test_the_shadow_of_a_posed_creature_follows_the_pose(gl_ctx, creature, typesets):
+    """The shadow pass skins too: the squashed creature's shadow on the floor is the
+    CPU-posed mesh's (drawn static), not the bind pose's."""
+    matrices = _squash(creature)
+    rig = creature.rig
+    positions, direction, normals = skin_vertices(matrices, rig.joints, rig.weights, creature.positions, creature.direction, normals=creature.normals)
+    posed = creature.replace(positions=positions, normals=normals, direction=direction, rig=None)
+    cast, model_pixels = {}, {}
+    for name, model in (("skinned", creature), ("static", posed), ("bind", creature)):
+        renderer = ModelRenderer(gl_ctx, model, typesets, dynamics=False, lod=False, shadows=True)
+        try:
+            center = creature.positions.mean(axis=0)  # the same camera and light for all three
+            renderer.camera = OrbitCamera.framing(center, 1.2 * _radius(creature), yaw=0.3, pitch=0.6)
+            renderer.light = np.array([*(center + np.array([3.0, 6.0, -2.0])), 1.0])
+            renderer.step(0.0)
+            if name == "skinned":
+                renderer.set_joint_matrices(matrices)
+            lit = renderer.render_image(SIZE)
+            renderer.show_skin = renderer.show_shells = renderer.show_fins = renderer.show_whiskers = False
+            empty_floor = renderer.render_image(SIZE)  # nothing casts
+            renderer.shadows, renderer.show_skin, renderer.show_shells, renderer.show_fins = False, True, True, True
+            model_pixels[name] = np.abs(renderer.render_image(SIZE) - 1.0).max(axis=-1) > 0.02  # on the white background
+        finally:
+            renderer.release()
+        cast[name] = (empty_floor - lit).mean(axis=-1) > 0.1
+    floor_only = ~(model_pixels["skinned"] | model_pixels["static"] | model_pixels["bind"])
+    iou = lambda a, b: (a & b & floor_only).sum() / max((a | b)[floor_only].sum(), 1)  # noqa: E731
+    assert (cast["skinned"] & floor_only).sum() > 30
+    assert iou(cast["skinned"], cast["static"]) > 0.8 > 0.6 > iou(cast["skinned"], cast["bind"])

@@ -221,18 +221,25 @@ def skin_vertices(
     weights: Float[np.ndarray, "V 4"],
     positions: Float[np.ndarray, "V 3"],
     *vectors: Float[np.ndarray, "V 3"],
+    normals: Float[np.ndarray, "V 3"] | None = None,
 ) -> tuple[np.ndarray, ...]:
-    """Linear blend skinning: (positions (V, 3), then each of ``vectors`` turned by the
-    blended linear part and renormalised), float32. ``matrices`` from
-    :meth:`Rig.joint_matrices`; vectorised over vertices (no Python loop)."""
+    """Linear blend skinning: (positions (V, 3), then each of ``vectors`` (directions along
+    or off the surface: hair, tangents) turned by the blended linear part A, then, if given,
+    ``normals`` turned by A⁻ᵀ (as A's cofactor matrix det(A)·A⁻ᵀ, sign corrected: the inverse
+    transpose keeps them perpendicular to the surface under a non-uniform scale), each
+    renormalised; float32. ``matrices`` from :meth:`Rig.joint_matrices`; vectorised over vertices (no Python loop)."""
     blend = np.einsum("vk,vkij->vij", np.asarray(weights, np.float64), np.asarray(matrices, np.float64)[np.asarray(joints)])
     linear = blend[:, :3, :3]
     moved = np.einsum("vij,vj->vi", linear, np.asarray(positions, np.float64)) + blend[:, :3, 3]
-    out = [moved.astype(np.float32)]
-    for vector in vectors:
-        turned = np.einsum("vij,vj->vi", linear, np.asarray(vector, np.float64))
-        out.append((turned / np.maximum(np.linalg.norm(turned, axis=1, keepdims=True), 1e-12)).astype(np.float32))
-    return tuple(out)
+    turned = [np.einsum("vij,vj->vi", linear, np.asarray(vector, np.float64)) for vector in vectors]
+    if normals is not None:
+        # Cofactor matrix: columns a1 × a2, a2 × a0, a0 × a1 of A's columns a0, a1, a2.
+        a0, a1, a2 = linear[:, :, 0], linear[:, :, 1], linear[:, :, 2]
+        cofactor = np.stack([np.cross(a1, a2), np.cross(a2, a0), np.cross(a0, a1)], axis=-1)
+        cofactor[np.einsum("vi,vi->v", a0, cofactor[:, :, 0]) < 0] *= -1.0  # det(A) < 0 (a mirror): A⁻ᵀ's direction
+        turned.append(np.einsum("vij,vj->vi", cofactor, np.asarray(normals, np.float64)))
+    unit = [(t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)).astype(np.float32) for t in turned]
+    return (moved.astype(np.float32), *unit)
 
 
 def normalise_weights(joints, weights) -> tuple[np.ndarray, np.ndarray, dict]:

@@ -349,6 +349,8 @@ class ModelGeometry:
         skin["position"], skin["normal"] = shells["position"], self.normals[gl_vertex]
         skin["fur_uv"], skin["colour_uv"], skin["type"] = fur_uv, colour_uv, shells["type"]
         self.skin_vertices = skin
+        self.corner_vertex = gl_vertex  # (G,) the model vertex of each GL vertex
+        self.corner_positions = skin["position"]  # (G, 3): the bind pose's, a frame's pose in posed()
 
         corner_types = self.fur_type[faces]
         self.type_faces = [np.flatnonzero((corner_types == k).any(axis=1)) for k in range(1, MAX_TYPES + 1)]
@@ -393,9 +395,7 @@ class ModelGeometry:
         bind pose's, which the shaders skin."""
         posed = copy.copy(self)
         posed.positions, posed.normals, posed.direction = positions, normals, direction
-        corners = self.fur_vertices["vertex"][: len(self.skin_vertices)]
-        posed.skin_vertices = self.skin_vertices.copy()
-        posed.skin_vertices["position"], posed.skin_vertices["normal"] = positions[corners], normals[corners]
+        posed.corner_positions = positions[self.corner_vertex]
         posed._pose_fields()
         return posed
 
@@ -815,12 +815,20 @@ class ModelRenderer:
         self._apply_pose()
 
     def _apply_pose(self) -> None:
-        """Pose the model at ``animation_time`` (joint matrices and the CPU-skinned geometry)."""
+        """Pose the model at ``animation_time`` of the playing clip."""
+        self.set_joint_matrices(self.geometry.rig.joint_matrices(self.animation, self.animation_time))
+
+    def set_joint_matrices(self, matrices: np.ndarray) -> None:
+        """Pose a skinned model with skinning matrices (J, 4, 4) K_j = G_j·IBM_j (what
+        :meth:`Rig.joint_matrices` gives for a clip's time): the shaders' joint texture and
+        the CPU-skinned geometry of the frame (:meth:`ModelGeometry.posed`)."""
         from ..model import skin_vertices
 
         geometry, rig = self.geometry, self.geometry.rig
-        self._joint_matrices = rig.joint_matrices(self.animation, self.animation_time)
-        positions, normals, direction = skin_vertices(self._joint_matrices, rig.joints, rig.weights, geometry.positions, geometry.normals, geometry.direction)
+        if rig is None:
+            raise InvalidInput("the model has no skeleton to pose")
+        self._joint_matrices = np.asarray(matrices, np.float64)
+        positions, direction, normals = skin_vertices(self._joint_matrices, rig.joints, rig.weights, geometry.positions, geometry.direction, normals=geometry.normals)
         self.pose = geometry.posed(positions, normals, direction)
 
     @property
@@ -834,8 +842,7 @@ class ModelRenderer:
         geometry = self.frame_geometry
         if not self.cull_hidden:
             return np.ones(geometry.face_count, bool)
-        corners = geometry.skin_vertices["position"]
-        model_vertex = geometry.fur_vertices["vertex"][: len(corners)]
+        corners, model_vertex = geometry.corner_positions, geometry.corner_vertex
         eye = self.camera.rotation()[2] if self.camera.orthographic else self.camera.eye_position()
         return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
                            geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic)  # fmt: skip

@@ -115,7 +115,7 @@ void main() {
     v_hair = hair;
 #ifdef SKINNING
     v_tangent_u = safe_normalize(mat3(skin) * in_tangent_u);
-    v_tangent_v = safe_normalize(mat3(skin) * in_tangent_v);
+    v_tangent_v = safe_normalize((fin ? skin_normal_matrix(skin) : mat3(skin)) * in_tangent_v);  // a fin's is its plane's normal
 #else
     v_tangent_u = in_tangent_u;
     v_tangent_v = in_tangent_v;

@@ -25,7 +25,7 @@ void main() {
 #ifdef SKINNING
     mat4 skin = skin_matrix();  // an animated model (issue 19)
     vec3 position = (skin * vec4(in_position, 1.0)).xyz;
-    vec3 normal = mat3(skin) * in_normal;
+    vec3 normal = skin_normal_matrix(skin) * in_normal;
 #else
     vec3 position = in_position;
     vec3 normal = in_normal;
