@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 from jaxtyping import Float, Int
+from scipy.spatial.transform import Rotation, Slerp
 
 from .._errors import InvalidInput
 
@@ -277,16 +278,10 @@ def normalise_weights(joints, weights) -> tuple[np.ndarray, np.ndarray, dict]:
 def trs_matrices(trs: Float[np.ndarray, "J 10"]) -> Float[np.ndarray, "J 4 4"]:
     """(J, 4, 4) float64 T·R·S from rows (translation 3, quaternion x y z w, scale 3)."""
     trs = np.asarray(trs, np.float64)
-    x, y, z, w = (trs[:, 3 + k] for k in range(4))
-    norm = np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    rotation = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)  # fmt: skip
+    if (np.linalg.norm(trs[:, 3:7], axis=1) == 0.0).any():
+        raise InvalidInput("a rotation quaternion is zero")
     out = np.zeros((len(trs), 4, 4))
-    out[:, :3, :3] = rotation * trs[:, None, 7:10]
+    out[:, :3, :3] = Rotation.from_quat(trs[:, 3:7]).as_matrix() * trs[:, None, 7:10]
     out[:, :3, 3] = trs[:, :3]
     out[:, 3, 3] = 1.0
     return out
@@ -300,32 +295,12 @@ def decompose(matrix: Float[np.ndarray, "4 4"]) -> np.ndarray:
     if np.linalg.det(m[:3, :3]) < 0:
         scale[0] = -scale[0]
     r = m[:3, :3] / np.where(np.abs(scale) > 1e-12, scale, 1.0)
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > 0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
-    return np.concatenate([m[:3, 3], np.asarray(q) / np.linalg.norm(q), scale])
+    return np.concatenate([m[:3, 3], Rotation.from_matrix(r).as_quat(), scale])
 
 
 def _slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
-    dot = float(a @ b)
-    if dot < 0.0:  # the shorter way round
-        b, dot = -b, -dot
-    if dot > 0.9995:
-        q = a + t * (b - a)
-    else:
-        angle = np.arccos(dot)
-        q = (np.sin((1 - t) * angle) * a + np.sin(t * angle) * b) / np.sin(angle)
-    return q / np.linalg.norm(q)
+    """The rotation a fraction ``t`` of the shorter way from quaternion ``a`` to ``b``."""
+    return Slerp([0.0, 1.0], Rotation.from_quat([a, b]))(t).as_quat()
 
 
 def _order(parents: np.ndarray) -> np.ndarray:
