@@ -33,7 +33,7 @@ from furfit._cli._fit import enable_compilation_cache  # noqa: E402
 from furfit.fit import _problem  # noqa: E402
 
 #: Functions of the fitter's modules timed besides its compiled steps.
-TIMED_FUNCTIONS = ("screen_starts", "refine_rounds", "regress_curliness", "gl_renders", "solve_exposure")
+TIMED_FUNCTIONS = ("screen_starts", "refine_rounds", "regress_curliness", "gl_renders", "solve_exposure", "amortised_points", "features", "gauss_newton", "fit_coat", "collision_outcomes")
 
 
 def fitter_modules() -> list:
@@ -127,12 +127,12 @@ def main(argv=None) -> int:
     parser.add_argument("--photo", default=furfit.fit.BUNDLED_PHOTOS[0], choices=furfit.fit.BUNDLED_PHOTOS)
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("options", nargs="*", metavar="OPTION=VALUE", help="fit options (integers), e.g. curl_samples=16")
+    parser.add_argument("options", nargs="*", metavar="OPTION=VALUE", help="fit options (integers, true/false or words), e.g. curl_samples=16 start=screen coat=false")
     args = parser.parse_args(argv)
     options = {}
     for item in args.options:
         name, _, value = item.partition("=")
-        options[name] = int(value)
+        options[name] = int(value) if value.lstrip("-").isdigit() else {"true": True, "false": False}.get(value.lower(), value)
     enable_compilation_cache()
     timer = StageTimer()
     instrument(timer)

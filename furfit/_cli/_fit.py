@@ -38,10 +38,15 @@ def _fix(text: str) -> tuple[str, object]:
 
 
 def _add_fit_options(parser, *, fit_size: bool = True) -> None:
-    parser.add_argument("--starts", type=number(1, 64, int), default=2, metavar="K", help="refined starts, the screen's best K (default 2)")
-    parser.add_argument("--screen", type=number(0, 4096, int), default=32, metavar="N", help="quasi-random screen points (default 32)")
+    parser.add_argument(
+        "--start", choices=("amortised", "screen"), default="amortised",
+        help="where the fit starts: the shipped regressor's prediction from the photo's statistics, screened around (default; "
+        "one view of fur only, else the screen), or the global screen of the whole box (the fitter before the regressor)",
+    )  # fmt: skip
+    parser.add_argument("--starts", type=number(1, 64, int), default=None, metavar="K", help="refined starts, the screen's best K (default 2)")
+    parser.add_argument("--screen", type=number(0, 4096, int), default=None, metavar="N", help="screen points: around the regressor's prediction (default 6), or quasi-random over the box with --start screen (default 32)")
     parser.add_argument("--steps", type=number(1, 1000, int), default=6, metavar="N", help="Levenberg-Marquardt steps per round (default 6)")
-    parser.add_argument("--rounds", type=number(1, 20, int), default=2, metavar="N", help="rounds, the correction refreshed before each (default 2)")
+    parser.add_argument("--rounds", type=number(1, 20, int), default=None, metavar="N", help="rounds, the correction refreshed before each (default 1; 2 with --start screen)")
     parser.add_argument(
         "--correction", choices=("gl", "collisions", "none"), default="gl",
         help="what corrects the smooth soft model each round: the fitter's own hairs through the discrete generator and GL "
@@ -214,7 +219,8 @@ def checked_photo(path: Path, crop=None):
 
 
 def _options(args) -> dict:
-    options = dict(starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples, coat=not args.no_coat)
+    options = dict(start=args.start, starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples, coat=not args.no_coat)
+    options = {name: value for name, value in options.items() if value is not None}  # left out: the start's default
     if hasattr(args, "fit_size"):
         options["fit_size"] = args.fit_size
     return options

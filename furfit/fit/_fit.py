@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from typing import Callable, Mapping, Sequence
 
 import jax
@@ -15,7 +16,8 @@ from .._errors import FitFailed, InvalidInput
 from ..model._params import Coat, FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from ..render._shading import LightingWeights
-from . import _stats
+from . import _amortised, _stats
+from ._amortised import amortised_points
 from ._coat import fit_coat
 from ._input import as_image, bundled_photo, crop_image, downsample, fit_shape, starting_point, view_stack
 from ._problem import Problem, compiled_steps, statistic_names
@@ -27,22 +29,40 @@ from ._strokes import STROKE_COHERENCE, stroke_orientation
 from ._uncertainty import CURLINESS_SD_CALIBRATION, gauss_newton, prior_sd
 
 
+#: Each start's defaults for the options left ``None``: the amortised start (the shipped
+#: regressor, :mod:`furfit.fit._amortised`) screens only ``screen`` points around its
+#: prediction and refines one round; the global screen searches the whole box, two
+#: rounds. Curliness is regressed per photo either way: the regressor's own curliness is
+#: no better than the prior's (docs/fitting.md).
+START_DEFAULTS = {
+    "amortised": {"starts": 2, "screen": 6, "rounds": 1, "curl_samples": 32},
+    "screen": {"starts": 2, "screen": 32, "rounds": 2, "curl_samples": 32},
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class FitOptions:
-    """How hard a fit works (see :func:`fit_photo` for each field)."""
+    """How hard a fit works (see :func:`fit_photo` for each field; ``None``: the
+    default of the ``start``, :data:`START_DEFAULTS`)."""
 
-    starts: int = 2
-    screen: int = 32
+    start: str = "amortised"
+    starts: int | None = None
+    screen: int | None = None
     fit_size: int = 64
     steps: int = 6
-    rounds: int = 2
+    rounds: int | None = None
     pools: int = 1
     supersample: int = 2
     correction: str = "gl"
-    curl_samples: int = 32
+    curl_samples: int | None = None
     coat: bool = True
 
     def __post_init__(self):
+        if self.start not in START_DEFAULTS:
+            raise InvalidInput(f"start must be one of {', '.join(START_DEFAULTS)}, got {self.start!r}")
+        for name, value in START_DEFAULTS[self.start].items():  # a field left None takes its start's default
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         def need(name, low, high):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
@@ -122,6 +142,7 @@ class FitResult:
     scale: dict | None = None  # how the photo's scale (pixels_per_texel) was set, and what that leaves open
     coat: Coat | None = None  # the coat stage's coat (furfit.fit._coat); None: the thesis's colour model
     coat_fit: dict | None = None  # the coat stage's record: its candidates' values and losses, its seconds
+    start: dict | None = None  # how the starts were found: "amortised" (with the regressor's prediction) or "screen" (and why)
 
     @property
     def params(self) -> FurParams:
@@ -187,6 +208,7 @@ class FitResult:
             curliness_sd=self.curl_regression[-1]["sd"] if self.curl_regression else None,
             strokes=self.strokes,
             coat_fit=self.coat_fit,
+            start=self.start,
         )
         return out
 
@@ -232,6 +254,11 @@ def fit_photos(
     settings = FIT_SETTINGS if settings is None else settings
     report = progress or (lambda stage, done, total: None)
     views, crops = _crops(images, view, views, crop)
+    amortised, start_note = None, None
+    if opts.start == "amortised":
+        amortised, start_note = _amortised_start(views, what, free, weights, settings)
+        if amortised is None:  # the fit the regressor does not cover: the global screen, its defaults
+            opts = FitOptions.from_options({**options, "start": "screen"})
     by_shape: dict[tuple[int, int], list[int]] = {}
     for i, stack in enumerate(crops):
         shape = fit_shape(stack.shape[1:3], opts.fit_size) if len(views) == 1 else tuple(stack.shape[1:3])
@@ -240,7 +267,7 @@ def fit_photos(
     results: list[FitResult | None] = [None] * len(crops)
     done = 0
     for shape, members in by_shape.items():
-        group = _fit_group(shape, [crops[i] for i in members], views, free, fixed, weights, settings, what != "fur", opts, keys, report)
+        group = _fit_group(shape, [crops[i] for i in members], views, free, fixed, weights, settings, what != "fur", opts, keys, report, amortised, start_note)
         for i, result in zip(members, group):
             results[i] = result
         done += len(members)
@@ -272,9 +299,34 @@ def _crops(images, view, views, crop) -> tuple[tuple, list[np.ndarray]]:
 _FITTED: set = set()
 
 
-def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, opts, keys, report) -> list[FitResult]:
+def _amortised_start(views, what, free, weights, settings):
+    """(the shipped regressor, ``None``) when it covers this fit — one default-angled
+    ``PatchView`` of fur with the default light, weights and generator — else (``None``,
+    why not: the fit falls back to the global screen)."""
+    view = views[0]
+    default = PatchView()
+    checks = [
+        (len(views) == 1, "several views"),
+        (isinstance(view, PatchView), "not a flat patch"),
+        (what == "fur", f"what={what!r}"),
+        ("view_elevation" not in free and abs(float(view.view_elevation) - float(default.view_elevation)) < 1e-6, "a view elevation other than the regressor's"),
+        (np.allclose(np.asarray(view.light_direction), np.asarray(default.light_direction)) and weights == LightingWeights(), "a light or lighting weights other than the regressor's"),
+        (dataclasses.replace(settings, variance_range=FIT_SETTINGS.variance_range) == FIT_SETTINGS, "generator settings other than FIT_SETTINGS"),
+    ]
+    for ok, why in checks:
+        if not ok:
+            return None, {"start": "screen", "why": f"the amortised start does not cover this fit ({why})"}
+    try:
+        return _amortised.load_regressor(), {"start": "amortised"}
+    except _amortised.RegressorMismatch as error:
+        warnings.warn(f"{error}; screening instead", stacklevel=3)
+        return None, {"start": "screen", "why": str(error)}
+
+
+def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, opts, keys, report, amortised=None, start_note=None) -> list[FitResult]:
     """Fit the images ``crops`` (stacks of one fit ``shape``) together: one problem, one
-    compilation, their screens and refinements batched."""
+    compilation, their screens and refinements batched. ``amortised``: the regressor
+    whose prediction the screen looks around (:func:`amortised_points`)."""
     fit_key, noise_key, sobol_key = keys
     sobol_seed = int(jax.random.randint(sobol_key, (), 0, 2**31 - 1))
     # Curliness is left to a regression on soft samples with the discrete generator's
@@ -304,9 +356,22 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
     # read at the crop's own size: downsampling to the fit size blurs them.
     strokes = [stroke_orientation(stack[0]) for stack in crops]
     placing = ["comb_azimuth" in solver_free and coherence >= STROKE_COHERENCE for _, coherence in strokes]
+    points, starts_info = None, [dict(start_note or {"start": "screen"}) for _ in crops]
+    if amortised is not None:
+        points = []
+        for j, stack in enumerate(crops):
+            zoom_features = shape[1] / fit_shape(stack.shape[1:3], _amortised.FEATURE_SIZE)[1]  # fit-image over feature-image pixels
+            xs, sides, predicted = amortised_points(
+                amortised, _amortised.features(stack[0]), solver_free, fulls[j], zoom=zoom_features, view=problem.view,
+                stroke=strokes[j][0] if placing[j] else None, count=opts.screen, seed=sobol_seed + j,
+            )
+            points.append((xs, sides))
+            predicted["pixels_per_texel"] /= zoom[j]  # reported in crop pixels
+            starts_info[j]["predicted"] = predicted
     x0s, scales, whitens, _, floors = screen_starts(
         problem, compiled, opts, fit_key, noise_key, sobol_seed, targets, fulls, base_vectors,
         [angle if use else None for (angle, _), use in zip(strokes, placing)], lambda j: report("screen points", j * (opts.screen + 1), len(crops) * (opts.screen + 1)),
+        points=points, spread=None if amortised is None else amortised.spread,
     )
     fit = refine_rounds(problem, compiled, opts, fit_key, np.stack(x0s), targets, scales, whitens, fulls, base_vectors, regressing, report)
     results = []
@@ -314,7 +379,9 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
         noise = {"target": targets[j], "scales": scales[j], "whiten": whitens[j]}
         stroke = {"angle": strokes[j][0], "coherence": strokes[j][1], "placed_comb_azimuth": placing[j]}
         noise["floor"] = floors[j]
-        results.append(_result(problem, compiled, fit, j, free, fixed, fulls[j], bases[j], fit_images[j], zoom[j], noise, stroke, stack.shape[1:3], fit_key, regressing, opts))
+        result = _result(problem, compiled, fit, j, free, fixed, fulls[j], bases[j], fit_images[j], zoom[j], noise, stroke, stack.shape[1:3], fit_key, regressing, opts)
+        result.start = starts_info[j]
+        results.append(result)
     return results
 
 

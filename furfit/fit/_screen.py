@@ -93,7 +93,7 @@ def pick_starts(losses: np.ndarray, sides: np.ndarray, starts: int) -> np.ndarra
 
 
 
-def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_vectors, strokes, report):
+def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls, base_vectors, strokes, report, *, points=None, spread=None):
     """Score the screen's quasi-random points against each target with the smooth model:
     per target the best ``opts.starts`` points, the statistic scales, the whitening and
     the best screen loss. Targets with the same known values share their screen renders.
@@ -117,24 +117,34 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
 
     Returns (starts, scales, whitenings, screen losses, seed floors): the seed floor of a
     target is the loss between two of those GL hair pools of one point, with its scales
-    and whitening — what a perfect fit's loss would be (NaN without GL)."""
+    and whitening — what a perfect fit's loss would be (NaN without GL).
+
+    ``points``: per target its own (xs, sides) instead of the quasi-random box (the
+    amortised start's, :func:`~furfit.fit._amortised.amortised_points`); ``spread``: the
+    statistics' spread over the box (the regressor's training samples) instead of over
+    the points — a few points near the answer do not span it."""
     correction = effective_correction(problem, opts.correction)
     ctx = correction_context(correction)
     x0s, scales, whitens, best_losses, floors = [], [], [], [], []
     cache: dict = {}
     groups = _stats.group_index(statistic_names(problem))
     for j in range(len(targets)):
-        xs, sides = screen_points(problem, opts.screen, seed, fulls[j], stroke=strokes[j])
+        xs, sides = screen_points(problem, opts.screen, seed, fulls[j], stroke=strokes[j]) if points is None else points[j]
         full, base = jnp.asarray(fulls[j]), jnp.asarray(base_vectors[j])
-        signature = (fulls[j].tobytes(), base_vectors[j].tobytes(), strokes[j])
+        signature = (fulls[j].tobytes(), base_vectors[j].tobytes(), strokes[j], xs.tobytes())
         if signature not in cache:
             cache[signature] = np.asarray(compiled.screen(key, jnp.asarray(xs), full, base))
         stats = cache[signature]
-        spread = stats.std(axis=0) + 1e-6
-        rough = np.mean(((stats - targets[j]) / spread) ** 2, axis=-1)
+        spread_samples = stats if spread is None else None
+        box = (stats.std(axis=0) if spread is None else np.asarray(spread)) + 1e-6
+        rough = np.mean(((stats - targets[j]) / box) ** 2, axis=-1)
         near = np.argsort(np.where(np.isfinite(rough), rough, np.inf), kind="stable")[: max(2, min(8, len(xs)))]
         repeat = np.asarray(compiled.screen(noise_key, jnp.asarray(xs[near]), full, base))
-        scale = np.asarray(_stats.statistic_scales(np.stack([stats[near], repeat], axis=1), spread_samples=stats, groups=groups))
+        def scales_of(samples):
+            """statistic_scales with the box's spread: the points' own, or the given one."""
+            return np.asarray(_stats.statistic_scales(samples, spread_samples=spread_samples, spread=spread, groups=groups))
+
+        scale = scales_of(np.stack([stats[near], repeat], axis=1))
         whiten = np.eye(len(scale), dtype=np.float32)
         floor = np.nan
         if correction == "gl":
@@ -142,7 +152,7 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
                 np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, jax.random.fold_in(noise_key, i), np.asarray(problem.values(jnp.asarray(xs[i]), full)), base_vectors[j], pools=4, ctx=ctx))))
                 for i in near[:2]
             ])
-            scale = np.maximum(scale, np.asarray(_stats.statistic_scales(gl, spread_samples=stats, groups=groups)))
+            scale = np.maximum(scale, scales_of(gl))
             whiten = whitening((gl - gl.mean(axis=1, keepdims=True)).reshape(-1, gl.shape[-1]) / scale, dof=gl.shape[0] * (gl.shape[1] - 1)).astype(np.float32)
             pairs = [(p, a, b) for p in range(gl.shape[0]) for a in range(gl.shape[1]) for b in range(a + 1, gl.shape[1])]
             floor = float(np.mean([np.mean((whiten @ ((gl[p, a] - gl[p, b]) / scale)) ** 2) for p, a, b in pairs]))

@@ -342,6 +342,7 @@ def statistic_scales(
     samples: Float[Array, "points seeds n"],
     *,
     spread_samples: Float[Array, "m n"] | None = None,
+    spread: Float[Array, " n"] | None = None,
     groups: np.ndarray | None = None,
     noise_floor: float = 0.5,
     spread_floor: float = 0.02,
@@ -353,7 +354,8 @@ def statistic_scales(
     ``noise`` the statistic's seed-to-seed standard deviation (pooled over points; needs
     seeds ≥ 2), ``noise_g`` the median noise of its group and ``spread_g`` the median,
     over its group, of the statistics' spread across all points (or across
-    ``spread_samples``, statistics at other parameter points, when given). So each
+    ``spread_samples``, statistics at other parameter points, when given; or ``spread``
+    itself, the statistics' standard deviation over such points). So each
     residual is in units of seed-to-seed noise — the weights of a per-seed (diagonal)
     covariance — and the two floors keep statistics with (near) zero noise, such as the
     dark quantiles of an image that is mostly background, from dominating the loss.
@@ -365,8 +367,10 @@ def statistic_scales(
     if groups.shape != (samples.shape[-1],):
         raise InvalidInput(f"groups must give one group per statistic ({samples.shape[-1]}), got shape {groups.shape}")
     noise = jnp.sqrt(jnp.mean(jnp.var(samples, axis=1, ddof=1), axis=0))
-    pool = samples.reshape(-1, samples.shape[-1]) if spread_samples is None else jnp.asarray(spread_samples)
-    spread = jnp.std(pool, axis=0)
+    if spread is None:
+        pool = samples.reshape(-1, samples.shape[-1]) if spread_samples is None else jnp.asarray(spread_samples)
+        spread = jnp.std(pool, axis=0)
+    spread = jnp.asarray(spread)
     group_noise = jnp.zeros_like(noise)
     group_spread = jnp.zeros_like(spread)
     for g in np.unique(groups):
