@@ -139,3 +139,23 @@ def test_bench_cli_reports_each_process_cpu_and_compiles(monkeypatch):
     assert [row["cache_misses"] for row in table["rows"]] == [40, 0, 0]
     assert all(row["cpu_seconds"] >= 0.0 and row["wall_seconds"] >= 0.0 for row in table["rows"])
     assert table["later_median_cpu_seconds"] is not None and table["cold_cache"] is True
+
+
+def test_coat_colours_compile_once_per_bucket_of_hair_counts():
+    """A type set's coat colours (the generator's ``_coat_colours``, run on every fit's
+    coat stage) are those of ``hair_colour`` for any hair count, and two counts of one
+    512-hair bucket share one compilation: eager ops on each photo's own hair count were
+    compiled anew in every process (the cache misses of ``furfit bench cli``)."""
+    from furfit.model import _generator
+    from furfit.model._params import Coat, hair_colour
+
+    coat = Coat(band_width=0.35, band_position=0.7)
+    rng = np.random.default_rng(0)
+    heights = np.arange(16, dtype=np.float32) / 16
+    sizes = []
+    for count in (527, 611):
+        lengths, brightness = rng.uniform(0.1, 1.0, count).astype(np.float32), rng.uniform(0.3, 1.0, count).astype(np.float32)
+        reference = _generator._byte(np.asarray(hair_colour(coat, heights[None, :] / np.maximum(lengths[:, None], 1e-6), brightness[:, None])))
+        np.testing.assert_array_equal(_generator._coat_colours(coat, heights, lengths, brightness), reference)
+        sizes.append(_generator._hair_colour._cache_size())
+    assert sizes[0] == sizes[1]

@@ -585,10 +585,18 @@ def fur_weight(lengths: np.ndarray, params: FurParams, settings: GeneratorSettin
     return min(1.0, volume / settings.size**2)
 
 
+_hair_colour = jax.jit(hair_colour)
+
+
 def _coat_colours(coat, heights, lengths, brightness) -> np.ndarray:
     """(hair, level, 3) colour bytes of guard hairs at ``heights`` (fractions of the stack)."""
-    relative = np.asarray(heights, np.float32)[None, :] / np.maximum(np.asarray(lengths, np.float32)[:, None], np.float32(1e-6))
-    return _byte(np.asarray(hair_colour(coat, relative, np.asarray(brightness, np.float32)[:, None])))
+    # Padded to a multiple of 512 hairs and jitted: called eagerly on each type set's own
+    # hair count, its ops compiled anew in every process (issue 17: the misses of bench cli).
+    n = len(lengths)
+    pad = -(-max(n, 1) // 512) * 512 - n
+    lengths, brightness = (np.pad(np.asarray(a, np.float32), (0, pad), constant_values=1.0) for a in (lengths, brightness))
+    relative = np.asarray(heights, np.float32)[None, :] / np.maximum(lengths[:, None], np.float32(1e-6))
+    return _byte(np.asarray(_hair_colour(coat, relative, brightness[:, None]))[:n])
 
 
 class _Undercoat:
