@@ -360,9 +360,11 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
     if amortised is not None:
         points = []
         for j, stack in enumerate(crops):
-            zoom_features = shape[1] / fit_shape(stack.shape[1:3], _amortised.FEATURE_SIZE)[1]  # fit-image over feature-image pixels
+            feature_shape = fit_shape(stack.shape[1:3], _amortised.FEATURE_SIZE)
+            # At the feature size the fit's own statistics are the features (no second trace).
+            feature = targets[j] if tuple(shape) == tuple(feature_shape) else _amortised.features(stack[0])
             xs, sides, predicted = amortised_points(
-                amortised, _amortised.features(stack[0]), solver_free, fulls[j], zoom=zoom_features, view=problem.view,
+                amortised, feature, solver_free, fulls[j], zoom=shape[1] / feature_shape[1], view=problem.view,
                 stroke=strokes[j][0] if placing[j] else None, count=opts.screen, seed=sobol_seed + j,
             )
             points.append((xs, sides))
