@@ -108,6 +108,8 @@ def test_amortised_points_put_the_prediction_first_and_each_way_along_the_stroke
     free = _fit.free_parameters("fur")
     full = _space.default_vector(PatchView(), _fit.LightingWeights(), FIT_SETTINGS)
     xs, sides, predicted = _amortised.amortised_points(start, _amortised.features(image), free, full, zoom=2.0, view=PatchView(), stroke=0.3, count=4, seed=0)
+    known = tuple(name for name in free if name != "comb_azimuth")
+    assert len(_amortised.amortised_points(start, _amortised.features(image), known, full, zoom=2.0, view=PatchView(), stroke=None, count=4, seed=0)[0]) == 5  # the prediction once
     assert xs.shape == (6, len(free)) and list(sides) == [0, 1, 0, 1, 0, 1]
     ppt = free.index("pixels_per_texel")
     value = float(_space.BOUNDS["pixels_per_texel"].to_value(xs[0, ppt]))

@@ -214,12 +214,13 @@ def load_regressor(path: str | None = None) -> AmortisedStart:
 
 
 def amortised_points(start: AmortisedStart, feature: np.ndarray, free: tuple[str, ...], full: np.ndarray, *, zoom: float, view, stroke: float | None, count: int, seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
-    """The amortised screen of one photo: (xs (2 + count, f) solver variables, sides,
-    predicted values). The first two points are the regressor's prediction with the comb
-    azimuth each way along the photo's strokes (``stroke``: :func:`comb_azimuth_candidates`
-    at the predicted tilt and length, the way nearer the predicted azimuth first; without
-    strokes the predicted azimuth and its opposite); the other ``count`` are drawn around
-    it with the regressor's held-out error (``sd``), half each way. Values that are not
+    """The amortised screen of one photo around the regressor's prediction: (xs (exact +
+    count, f) solver variables, sides, predicted values). With the comb azimuth free the
+    first two points are the prediction with the azimuth each way along the photo's
+    strokes (``stroke``: :func:`comb_azimuth_candidates` at the predicted tilt and
+    length, the way nearer the predicted azimuth first; without strokes the predicted
+    azimuth and its opposite), else the prediction alone; the other ``count`` are drawn
+    around it with the regressor's held-out error (``sd``), alternating ways. Values that are not
     free keep ``full``'s; the predicted scale (FEATURE_SIZE-image pixels) is multiplied by
     ``zoom`` (fit-image pixels over feature-image pixels)."""
     from ._strokes import comb_azimuth_candidates
@@ -238,16 +239,18 @@ def amortised_points(start: AmortisedStart, feature: np.ndarray, free: tuple[str
     else:
         ways = np.array([x["comb_azimuth"], x["comb_azimuth"] + math.pi])
     rng = np.random.default_rng(seed)
+    ways_free = "comb_azimuth" in free
+    exact = 2 if ways_free else 1  # the prediction itself, each way (one point when the comb is known)
     rows, sides = [], []
-    for i in range(2 + count):
-        side = i % 2
+    for i in range(exact + count):
+        side = i % 2 if ways_free else 0
         row = []
         for name in free:
             if name == "comb_azimuth":
-                azimuth = ways[side] + (0.0 if i < 2 else rng.normal(0.0, 0.5 * start.sd.get("comb_azimuth", 0.3)))
+                azimuth = ways[side] + (0.0 if i < exact else rng.normal(0.0, 0.5 * start.sd.get("comb_azimuth", 0.3)))
                 row.append(float(BOUNDS[name].to_free(azimuth)))
             elif name in STRUCTURE:
-                row.append(x[name] + (0.0 if i < 2 else rng.normal(0.0, start.sd.get(name, 0.3))))
+                row.append(x[name] + (0.0 if i < exact else rng.normal(0.0, start.sd.get(name, 0.3))))
             else:
                 row.append(float(BOUNDS[name].to_free(full[NAMES.index(name)])))
         rows.append(row)

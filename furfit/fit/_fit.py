@@ -22,7 +22,7 @@ from ._coat import fit_coat
 from ._input import as_image, bundled_photo, crop_image, downsample, fit_shape, starting_point, view_stack
 from ._problem import Problem, compiled_steps, statistic_names
 from ._refine import CORRECTIONS, refine_rounds, solve_exposure
-from ._screen import screen_starts
+from ._screen import screen_points, screen_starts
 from ._solver import rank_starts, result_name
 from ._space import BOUNDS, FIT_SETTINGS, FUR, NAMES, Base, check_fixed, colours, free_parameters
 from ._strokes import STROKE_COHERENCE, stroke_orientation
@@ -30,9 +30,9 @@ from ._uncertainty import CURLINESS_SD_CALIBRATION, gauss_newton, prior_sd
 
 
 #: Each start's defaults for the options left ``None``: the amortised start (the shipped
-#: regressor, :mod:`furfit.fit._amortised`) screens only ``screen`` points around its
-#: prediction and refines one round; the global screen searches the whole box, two
-#: rounds. Curliness is regressed per photo either way: the regressor's own curliness is
+#: regressor, :mod:`furfit.fit._amortised`) screens its prediction, ``screen // 2``
+#: points around it and ``screen - screen // 2`` of the box, and refines one round; the
+#: global screen searches ``screen`` points of the box, two rounds. Curliness is regressed per photo either way: the regressor's own curliness is
 #: no better than the prior's (docs/fitting.md).
 START_DEFAULTS = {
     "amortised": {"starts": 2, "screen": 6, "rounds": 1, "curl_samples": 32},
@@ -365,8 +365,12 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
             feature = targets[j] if tuple(shape) == tuple(feature_shape) else _amortised.features(stack[0])
             xs, sides, predicted = amortised_points(
                 amortised, feature, solver_free, fulls[j], zoom=shape[1] / feature_shape[1], view=problem.view,
-                stroke=strokes[j][0] if placing[j] else None, count=opts.screen, seed=sobol_seed + j,
+                stroke=strokes[j][0] if placing[j] else None, count=opts.screen // 2, seed=sobol_seed + j,
             )
+            # Half the points from the global screen's box: where the prediction is far off
+            # (a fur unlike the training design), the box still offers a start.
+            box, box_sides = screen_points(problem, opts.screen - opts.screen // 2, sobol_seed, fulls[j], stroke=strokes[j][0] if placing[j] else None)
+            xs, sides = np.concatenate([xs, box[1:]]), np.concatenate([sides, box_sides[1:]])
             points.append((xs, sides))
             predicted["pixels_per_texel"] /= zoom[j]  # reported in crop pixels
             starts_info[j]["predicted"] = predicted
