@@ -53,10 +53,19 @@ PHOTOS = (
     HeldOutCrop("chelsea-cheek-left", "chelsea", (0, 180, 96, 80), (96, 180, 96, 80)),
     HeldOutCrop("grass-top-left", "grass", (0, 0, 96, 96), (96, 0, 96, 96)),
     HeldOutCrop("grass-bottom-right", "grass", (416, 416, 96, 96), (320, 416, 96, 96)),
+    # The second held-out set (NEW_HELD_OUT), chosen 17 Dec 2026 15:30 UTC before the
+    # fine-strand work on the coat stage, apart from every crop and neighbour here and in
+    # bench/coat_tuning.py; measured once, at the end.
+    HeldOutCrop("chelsea-under-eye-left", "chelsea", (112, 152, 44, 28), (156, 152, 44, 28)),
+    HeldOutCrop("grass-right-upper", "grass", (400, 96, 96, 96), (400, 192, 96, 96)),
+    HeldOutCrop("grass-top-middle", "grass", (200, 0, 96, 96), (296, 0, 96, 96)),
     HeldOutCrop("chelsea-crown", "chelsea", (112, 0, 96, 80), (16, 0, 96, 80), held_out=False),
     HeldOutCrop("chelsea-forehead", "chelsea", (200, 0, 96, 80), (200, 80, 96, 80), held_out=False),
     HeldOutCrop("grass", "grass", (200, 200, 96, 96), (296, 200, 96, 96), held_out=False),
 )
+
+#: The second held-out set's names (see above).
+NEW_HELD_OUT = ("chelsea-under-eye-left", "grass-right-upper", "grass-top-middle")
 
 
 def source_photo(name: str) -> Float[np.ndarray, "h w 3"]:
