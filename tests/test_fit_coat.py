@@ -69,6 +69,28 @@ def test_a_coat_render_is_linear_in_its_colours(gl_ctx):
     np.testing.assert_allclose(composed, direct, atol=4 / 255)
 
 
+@pytest.mark.usefixtures("gl_ctx")
+def test_a_coat_render_is_linear_in_its_brightness_spread(gl_ctx):
+    """What the stage's brightness round rests on (``fit_coat``): a hair's colour layer is
+    colour · (1 − s·U), the bottom layer root · (1 − s/2), so the render at spread s is the
+    renders at s₀ and 1 interpolated, within the layers' byte rounding."""
+    from furfit.fit import FIT_SETTINGS
+
+    settings = dataclasses.replace(FIT_SETTINGS, size=64, max_hairs=200)
+    params = FurParams(0.8, 0.5, 0.3)
+    view = PatchView(height=48, width=48, pixels_per_texel=0.75, fur_length=30.0, fur_colour=np.ones(3, np.float32), skin_colour=np.zeros(3, np.float32))
+
+    def render(spread):
+        coat = Coat(length_mean=0.5, length_spread=0.3, brightness_spread=spread, band_width=0.35, root_colour=(1, 0, 0), tip_colour=(0, 1, 0), band_colour=(0, 0, 1))
+        return render_patch_gl(generate_typeset(0, params, settings=dataclasses.replace(settings, coat=coat)), view, ctx=gl_ctx)
+
+    low, top = render(0.4), render(1.0)
+    for spread in (0.0, 0.7):
+        direct = render(spread)
+        assert np.abs(direct - low).max() > 0.05  # the spread shows
+        np.testing.assert_allclose(low + (spread - 0.4) / 0.6 * (top - low), direct, atol=4 / 255)
+
+
 @pytest.fixture(scope="module")
 def coat_fit():
     """A tiny fit of a real photo crop (the bundled crown, its top-left 32 × 32) with the
@@ -93,7 +115,10 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     photo, result = coat_fit
     assert result.coat is not None and result.settings.coat == result.coat
     record = result.coat_fit
-    assert record["loss"] == min(c["loss"] for c in record["candidates"]) and len(record["candidates"]) == 1 + sum(map(len, _coat.ROUNDS))
+    assert record["loss"] == min(c["loss"] for c in record["candidates"])
+    # One candidate a change, the brightness round one a spread (the chosen one's is tried already).
+    assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else len(r) for r in _coat.ROUNDS)
+    assert record["chosen"] in [c["values"] for c in record["candidates"]]
     summary = json.loads(json.dumps(result.as_dict()))  # JSON-able, coat and all
     assert Coat.from_dict(summary["values"]["coat"]) == result.coat
     assert summary["values"]["exposure"] == 1.0 and min(summary["values"]["fur_colour"]) >= 1.0
@@ -132,3 +157,17 @@ def test_bench_fit_reports_a_coat_targets_values_fitted_against_true():
     assert errors["brightness_spread"] == pytest.approx([0.4, 0.3]) and errors["band_width"] == [0.35, 0.0]
     mae = _bench._coat_mae([{"coat": errors}])
     assert mae["root_colour"] == pytest.approx(0.0, abs=1e-7) and mae["tip_colour"] == pytest.approx(0.2 / 3) and mae["band_width"] == pytest.approx(0.35)
+
+
+def test_the_batch_table_has_the_coat_columns(coat_fit):
+    """``furfit batch``'s table (furfit.fit._batch): the coat stage's colours, structural
+    values and seconds beside the fitted parameters; empty without a coat."""
+    from furfit.fit import _batch
+
+    _, result = coat_fit
+    columns = _batch._result_columns(result)
+    assert columns["root_colour_r"] == pytest.approx(result.coat.root_colour[0]) and columns["length_mean"] == pytest.approx(result.coat.length_mean)
+    assert columns["coat_seconds"] == pytest.approx(result.coat_fit["seconds"])
+    assert set(_batch.COAT_COLUMNS) <= set(columns) and set(_batch.COAT_COLUMNS) <= set(_batch.table_columns([columns]))
+    bare = _batch._result_columns(dataclasses.replace(result, coat=None, coat_fit=None))
+    assert not set(_batch.COAT_COLUMNS) & set(bare)

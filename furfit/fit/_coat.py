@@ -16,16 +16,26 @@ colour's render in closed form, per channel
 and the colours are solved per channel by bounded least squares on the photo's
 *distribution* of that channel: its quantiles and its mean (the photo is not registered to
 any render, so pixels cannot be compared one by one). The structural values (the lengths
-over the stack, brightness spread, band, skin cover), which are not linear, are chosen
-from a handful of candidates by the fitter's own statistics (:mod:`furfit.fit._stats`, on
-the GL render, whitened as the fit's loss is) — never by the judge of
-:mod:`furfit.fit._judge`. The candidates and the colour objective were chosen on the
-tuning crops of ``bench/coat_tuning.py`` only.
+over the stack, sub-shells, an undercoat of fine strands and finer guard hairs,
+brightness spread, band, skin cover), which are not linear, are chosen from a handful of
+candidates by the fitter's own statistics (:mod:`furfit.fit._stats`, on the GL render,
+whitened as the fit's loss is) — never by the judge of :mod:`furfit.fit._judge`. The
+candidates and the colour objective were chosen on the tuning crops of
+``bench/coat_tuning.py`` and the bundled crops only.
 
-The stage leaves density, thickness, curliness, comb, scale and lighting as the fit set
-them; it sets the fit's fur colour to the coat's gain (the renderers multiply the colour
-layers by it), the exposure to 1 (the colours carry the brightness), and the fur length
-(the stack height) where a candidate rescales it.
+Why fine strands here and not in the structural fit: eq. 4.1 caps a type set at
+``max_hairs`` (1500) hairs however dense, so a shell's share of covered texels,
+≈ N·π(6t)²/size², is at most ≈ 0.12 for thickness 0.3 and ≈ 0.5 for 0.9, at any scale:
+a photo with no skin showing pushes the structural fit to thick hairs. The coat's
+undercoat (a second population, no collision test) and the opaque bottom layer cover the
+skin, so beneath them finer, denser guard hairs become possible.
+
+The stage leaves curliness, comb, scale and lighting as the fit set them; it sets the
+fit's fur colour to the coat's gain (the renderers multiply the colour layers by it), the
+exposure to 1 (the colours carry the brightness), the fur length (the stack height)
+where a candidate rescales it, and density and thickness where a candidate draws finer
+guard hairs (``thickness_factor``, ``density_factor``); the sub-shells it chose are in
+``coat_fit["chosen"]`` (``gl_render`` and the fit folder's ``subshells`` draw them).
 """
 
 from __future__ import annotations
@@ -51,13 +61,27 @@ MAX_PIXELS = 2048
 MAX_COLOUR = 8.0
 #: The structural candidates, tried in rounds: each round varies one group of values
 #: from the best so far (``fur_length_factor`` scales the fit's stack height; a coat's
-#: lengths are fractions of the stack). The first is the thesis's lengths, U[0, ½].
+#: lengths are fractions of the stack; the other drawing values are :data:`DRAWING`'s).
+#: The first is the thesis's lengths, U[0, ½], drawn as the thesis does (one geometric
+#: shell a layer). Then: the lengths; sub-shells (continuous strokes for lying hair,
+#: ``render_patch_gl(subshells=m)``; no new type set); fine strands (:data:`UNDERCOAT`
+#: beneath the guard hairs, and with them finer and denser guard hairs); the brightness
+#: spread (``BRIGHTNESS`` marks the round that scores :data:`SPREADS` without a type set
+#: each: a render is linear in the spread, see :func:`fit_coat`); the agouti band.
 START = {"length_mean": 0.25, "length_spread": 0.25, "fur_length_factor": 1.0, "brightness_spread": 0.4, "skin_cover": 1.0, "band_width": 0.0, "band_position": 0.7}
+BRIGHTNESS = "brightness"
+#: The fine strands' undercoat: up to 4000 hairs (all drawn), 0.15 × max_radius, up to
+#: 0.4 of the stack.
+UNDERCOAT = {"undercoat_hairs": 4000, "undercoat_density": 1.0, "undercoat_thickness": 0.15, "undercoat_length": 0.4}
 ROUNDS = (
     ({"length_mean": 0.5, "length_spread": 0.3, "fur_length_factor": 0.5}, {"length_mean": 0.6, "length_spread": 0.35, "fur_length_factor": 1.0}),
-    ({"brightness_spread": 0.1}, {"brightness_spread": 0.7}),
+    ({"subshells": 2}, {"subshells": 4}),
+    (UNDERCOAT, {**UNDERCOAT, "thickness_factor": 0.6, "density_factor": 2.5}),
+    BRIGHTNESS,
     ({"band_width": 0.35},),
 )
+#: The brightness spreads the brightness round scores.
+SPREADS = (0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,23 +92,37 @@ class CoatCandidate:
     colours: dict  # root_colour, tip_colour, band_colour, skin_colour: RGB, unbounded above
     loss: float
     render: np.ndarray  # (H, W, 3) the composed render at the crop's size
+    bases: np.ndarray = dataclasses.field(repr=False)  # (4, H, W, 3) its channel bases
 
 
-def channel_bases(result, typeset, *, fur_length: float, skin_shows: bool = True, ctx=None) -> np.ndarray:
+#: A candidate's values that are not the coat's: how it draws the fit's structure.
+DRAWING = {"fur_length_factor": 1.0, "subshells": 1, "thickness_factor": 1.0, "density_factor": 1.0}
+
+
+def candidate_params(result, values: dict):
+    """The fur parameters a candidate draws: the fit's, thickness and density scaled by
+    its ``thickness_factor`` and ``density_factor`` (clipped to [0, 1])."""
+    from ..model import FurParams
+
+    params = result.params
+    scaled = {"thickness": params.thickness * values.get("thickness_factor", 1.0), "density": params.density * values.get("density_factor", 1.0)}
+    return FurParams(**{**{name: getattr(params, name) for name in FurParams.NAMES}, **{k: float(np.clip(v, 0.0, 1.0)) for k, v in scaled.items()}})
+
+
+def channel_bases(result, typeset, *, fur_length: float, skin_shows: bool = True, subshells: int = 1, ctx=None) -> np.ndarray:
     """(4, H, W, 3): the (root, tip, band, skin) unit images of ``typeset`` (a coat type set
     drawn with root (1, 0, 0), tip (0, 1, 0), band (0, 0, 1)) in ``result``'s fitted scene
-    at the photo crop's scale, stack height ``fur_length`` texels: each a grey image
-    repeated on the three channels. ``skin_shows`` False (a coat of skin cover 1: shell 0
-    is opaque) skips the skin's render, which is then black."""
-    from ..render._gl import render_patch_gl
-    from ._renders import _render_at
-
-    view = dataclasses.replace(result.view(), fur_length=float(fur_length), exposure=1.0)
-    weights, bend = result.weights, result.problem.bend
+    at the photo crop's scale (:func:`~furfit.fit.gl_render`), stack height ``fur_length``
+    texels, ``subshells`` geometric shells per layer: each a grey image repeated on the
+    three channels. ``skin_shows`` False (a coat of skin cover 1: shell 0 is opaque) skips
+    the skin's render, which is then black."""
+    from ._renders import gl_render
 
     def draw(fur, skin):
-        scene = dataclasses.replace(view, fur_colour=np.asarray(fur, np.float32), skin_colour=np.asarray(skin, np.float32))
-        return _render_at(result, scene, lambda v: render_patch_gl(typeset, v, weights=weights, bend=bend, ctx=ctx))
+        values = {**result.values, "fur_length": float(fur_length), "exposure": 1.0, "fur_colour": list(fur), "skin_colour": list(skin)}
+        # A result with a coat draws its values' colours, exposure and length (FitResult.view).
+        scene = dataclasses.replace(result, values=values, coat=result.coat or Coat())
+        return gl_render(typeset, scene, ctx=ctx, subshells=subshells)
 
     hair = draw((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
     skin = draw((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0] if skin_shows else np.zeros_like(hair[..., 0])
@@ -159,41 +197,93 @@ def _loss(result, render: np.ndarray) -> float:
     return float(np.mean((result.whiten @ residual) ** 2))
 
 
-def _try(result, photo, values: dict, *, seed, ctx) -> CoatCandidate:
+#: The unit colours of the channel bases' type sets (root red, tip green, band blue).
+UNIT = {"root_colour": (1.0, 0.0, 0.0), "tip_colour": (0.0, 1.0, 0.0), "band_colour": (0.0, 0.0, 1.0)}
+
+
+#: A candidate's values that change only how its type set is drawn, not the type set.
+RENDER_ONLY = ("fur_length_factor", "subshells")
+
+
+def _bases(result, values: dict, *, seed, ctx, typesets: dict, seconds: dict) -> np.ndarray:
+    """The channel bases of a candidate's ``values`` (one GL render of its discrete type
+    set, taken from ``typesets`` when a candidate with the same type set made it); adds
+    its seconds to ``seconds``."""
     from ..model import generate_typeset
 
-    coat = _coat(values, {"root_colour": (1.0, 0.0, 0.0), "tip_colour": (0.0, 1.0, 0.0), "band_colour": (0.0, 0.0, 1.0)})
-    typeset = generate_typeset(seed, result.params, settings=dataclasses.replace(result.settings, coat=coat))
-    bases = channel_bases(result, typeset, fur_length=result.values["fur_length"] * values["fur_length_factor"], skin_shows=values["skin_cover"] < 1.0, ctx=ctx)
+    clock = time.perf_counter()
+    name = tuple(sorted((k, v) for k, v in values.items() if k not in RENDER_ONLY))
+    if name not in typesets:
+        settings = dataclasses.replace(result.settings, coat=_coat(values, UNIT))
+        typesets[name] = generate_typeset(seed, candidate_params(result, values), settings=settings)
+        seconds["typesets"] = seconds.get("typesets", 0.0) + time.perf_counter() - clock
+    clock = time.perf_counter()
+    fur_length = result.values["fur_length"] * values["fur_length_factor"]
+    bases = channel_bases(result, typesets[name], fur_length=fur_length, skin_shows=values["skin_cover"] < 1.0, subshells=int(values["subshells"]), ctx=ctx)
+    seconds["renders"] = seconds.get("renders", 0.0) + time.perf_counter() - clock
+    return bases
+
+
+
+def _score(result, photo, values: dict, bases: np.ndarray, seconds: dict) -> CoatCandidate:
+    """A candidate with its colours solved on ``bases`` and its loss on the fit's
+    statistics; adds its seconds to ``seconds``."""
+    clock = time.perf_counter()
     colours = solve_colours(bases, photo)
     render = np.clip(np.einsum("khwc,kc->hwc", bases, colours), 0.0, 1.0)
+    seconds["colours"] = seconds.get("colours", 0.0) + time.perf_counter() - clock
+    clock = time.perf_counter()
+    loss = _loss(result, render)
+    seconds["statistics"] = seconds.get("statistics", 0.0) + time.perf_counter() - clock
     names = ("root_colour", "tip_colour", "band_colour", "skin_colour")
-    return CoatCandidate(dict(values), {name: colours[k] for k, name in enumerate(names)}, _loss(result, render), render)
+    return CoatCandidate(dict(values), {name: colours[k] for k, name in enumerate(names)}, loss, render, bases)
 
 
 def _coat(values: dict, colours: dict) -> Coat:
     """The :class:`Coat` of a candidate's structural ``values`` and the three hair ``colours``."""
-    return Coat(**{name: values[name] for name in ("length_mean", "length_spread", "brightness_spread", "skin_cover", "band_width", "band_position")}, **colours)
+    scalars = {name: values[name] for name in Coat.SCALARS if name in values}
+    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)))
 
 
-def fit_coat(result, photo, *, seed: int = 0, ctx=None):
+def fit_coat(result, photo, *, seed=None, ctx=None):
     """``result`` (a :class:`~furfit.fit.FitResult` of a one-view patch fit of ``photo``,
     the (H, W, 3) crop it fitted) with its coat fitted (see the module docstring): a new
     result whose :attr:`~furfit.fit.FitResult.coat`, ``values`` (``coat``,
     ``fur_colour`` the gain, ``skin_colour``, ``exposure`` 1, ``fur_length``) and
-    ``coat_fit`` (every candidate's values and loss, the stage's seconds) say what was
-    chosen. ``seed``: the type sets' (the colours carry over to any seed's: they match
-    distributions, not pixels)."""
+    ``coat_fit`` (every candidate's values and loss, the chosen one, the stage's seconds)
+    say what was chosen. ``seed``: the candidates' type sets' key or integer seed
+    (default: the fit's own key), the one ``write_fit`` should draw the fitted type set
+    with (``furfit fit --seed S`` passes ``jax.random.key(S)`` to both).
+
+    The brightness round draws one type set, at spread 1, beside the best so far (spread
+    s₀): a hair's colour layer is ``colour · (1 − s·U)``, linear in s, and so is the bottom
+    layer's ``root · (1 − s/2)``, so every spread's bases are
+    ``B(s₀) + (s − s₀)/(1 − s₀) · (B(1) − B(s₀))`` (up to the layers' byte rounding)."""
     t0 = time.perf_counter()
+    seconds = {}  # by part: type sets, GL renders, colour solves, statistics
+    seed = result.key if seed is None else seed
     photo = without_shading(np.asarray(photo, np.float32))
+
+    typesets = {}
+
+    def tried_with(values, bases=None):
+        values = {**DRAWING, **values}
+        candidate = _score(result, photo, values, _bases(result, values, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds) if bases is None else bases, seconds)
+        tried.append(candidate)
+        return candidate
+
     tried = []
-    best = _try(result, photo, START, seed=seed, ctx=ctx)
-    tried.append(best)
+    best = tried_with(START)
     for options in ROUNDS:
         centre = best
-        for change in options:
-            candidate = _try(result, photo, {**centre.values, **change}, seed=seed, ctx=ctx)
-            tried.append(candidate)
+        if options == BRIGHTNESS:
+            low = centre.values["brightness_spread"]  # START's, below 1: no round before this one changes it
+            top = _bases(result, {**centre.values, "brightness_spread": 1.0}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds)
+            changes = [({"brightness_spread": s}, centre.bases + (s - low) / (1.0 - low) * (top - centre.bases)) for s in SPREADS if s != low]
+        else:
+            changes = [(change, None) for change in options]
+        for change, bases in changes:
+            candidate = tried_with({**centre.values, **change}, bases)
             best = candidate if candidate.loss < best.loss else best
     colours = best.colours
     gain = max(1.0, float(max(np.max(colours[name]) for name in ("root_colour", "tip_colour", "band_colour"))))
@@ -202,14 +292,17 @@ def fit_coat(result, photo, *, seed: int = 0, ctx=None):
     # Under an opaque bottom layer the photo says nothing of the skin: keep it as the fit drew it.
     skin = colours["skin_colour"] if values["skin_cover"] < 1.0 else np.asarray(result.values["skin_colour"]) * float(result.values["exposure"])
     fitted = dict(result.values)
+    params = candidate_params(result, values)
     fitted.update(
         fur_colour=[gain] * 3, skin_colour=[float(c) for c in np.clip(skin, 0.0, 1.0)], exposure=1.0,
         fur_length=float(result.values["fur_length"] * values["fur_length_factor"]), coat=coat.as_dict(),
+        density=params.density, thickness=params.thickness,
     )  # fmt: skip
     record = {
         "loss": best.loss,
+        "chosen": dict(values),
         "candidates": [{"values": c.values, "loss": c.loss} for c in tried],
         "seconds": time.perf_counter() - t0,
+        "seconds_by_part": seconds,
     }
     return dataclasses.replace(result, values=fitted, coat=coat, coat_fit=record)
-

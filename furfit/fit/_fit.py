@@ -246,7 +246,7 @@ def fit_photos(
         done += len(members)
         report("photos", done, len(crops))
     if opts.coat and what == "fur" and len(views) == 1 and opts.correction == "gl":  # the stage renders by GL
-        results = [fit_coat(result, stack[0], seed=0) for result, stack in zip(results, crops)]
+        results = [fit_coat(result, stack[0], seed=key) for result, stack in zip(results, crops)]
     seconds = (time.perf_counter() - t0) / len(crops)
     for result in results:
         result.seconds = seconds

@@ -36,13 +36,21 @@ def soft_render(result: FitResult, height: int | None = None, width: int | None 
     return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
 
 
-def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None) -> np.ndarray:
+def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None, subshells: int | None = None) -> np.ndarray:
     """The GL render (``render_patch_gl``) of ``typeset`` — the discrete type set at the
-    fit — in the fitted scene at the photo crop's scale (default size: the crop's)."""
+    fit — in the fitted scene at the photo crop's scale (default size: the crop's), with
+    ``subshells`` geometric shells per layer (default: the coat stage's choice, else 1)."""
     from ..render._gl import render_patch_gl
 
     weights = result.weights
-    return _render_at(result, result.view(height, width), lambda view: render_patch_gl(typeset, view, weights=weights, bend=result.problem.bend, ctx=ctx))
+    subshells = fitted_subshells(result) if subshells is None else subshells
+    return _render_at(result, result.view(height, width), lambda view: render_patch_gl(typeset, view, weights=weights, bend=result.problem.bend, ctx=ctx, subshells=subshells))
+
+
+def fitted_subshells(result: FitResult) -> int:
+    """The geometric shells per texture layer the fit is drawn with: the coat stage's
+    choice (``coat_fit["chosen"]["subshells"]``), else 1 (the thesis's drawing)."""
+    return int(((result.coat_fit or {}).get("chosen") or {}).get("subshells", 1))
 
 
 def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25) -> dict[str, tuple[np.ndarray, np.ndarray]]:

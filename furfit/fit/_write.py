@@ -14,7 +14,7 @@ import numpy as np
 from .._images import labelled_panels, save_png
 from .._io import write_bytes_atomic, write_text_atomic
 from ..model import generate_typeset, save_typeset
-from ._renders import gl_render, loss_slices, soft_render
+from ._renders import fitted_subshells, gl_render, loss_slices, soft_render
 
 
 def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, crop_box=None) -> dict:
@@ -30,6 +30,8 @@ def write_fit(folder: Path, result, photo, *, seed: int, ctx=None, source=None, 
     write_bytes_atomic(folder / "loss.png", loss_figure(result))
     summary = result.as_dict()
     summary.update(photo=None if source is None else str(source), crop=None if crop_box is None else list(crop_box), typeset_seed=seed)
+    if fitted_subshells(result) != 1:  # the bundle's drawing (docs/fitted-bundle.md); absent means 1
+        summary["subshells"] = fitted_subshells(result)
     write_text_atomic(folder / "fitted.json", json.dumps(summary, indent=2, default=lambda v: np.asarray(v).tolist()))
     return summary
 
