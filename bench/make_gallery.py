@@ -79,8 +79,8 @@ class Gallery:
     """The run's state: folders, the quick flag, type sets and models already made (each
     made once, its command still listed under every image that needs it)."""
 
-    def __init__(self, out: Path, work: Path, *, quick: bool, timeout: float):
-        self.out, self.work, self.quick, self.timeout = out, work, quick, timeout
+    def __init__(self, out: Path, work: Path, *, quick: bool, timeout: float, fits: Path | None = None):
+        self.out, self.work, self.quick, self.timeout, self.fits = out, work, quick, timeout, fits
         self.replacements = {str(work): "work", str(out.resolve()): _relative(out), f"{REPO}/": "", f"{REPO.parent}/": "../"}  # docs name ../shared/…, never this machine
         self.commands: list[str] = []
         self.made: dict[str, list[str]] = {}
@@ -351,9 +351,14 @@ def _fit_step(entry) -> None:
         for path, box in ((crop, entry.box), (neighbour, entry.neighbour)):
             save_png(_as_pil(_judge.cut(source, box)), path)
         g.commands.append(f"# {_relative_work(g, crop)} and {_relative_work(g, neighbour)}: skimage.data.{entry.source}() cut at {entry.box} and {entry.neighbour} by bench/make_gallery.py")
-        folder = g.work / f"fit-{entry.name}"
-        quick = ["--screen", "4", "--starts", "1", "--steps", "1", "--rounds", "1", "--fit-size", "32"] if g.quick else []
-        result = g.furfit("fit", crop, *quick, "-o", folder, timeout=max(g.timeout, 1800.0))
+        kept = g.fits / entry.name if g.fits is not None else None
+        if kept is not None and (kept / "fitted.json").is_file():  # `furfit bench photos --keep`: the same default fit, seed 0
+            folder, result = kept, json.loads((kept / "fitted.json").read_text())
+            g.commands.append(f"furfit bench photos --json --keep {_relative_work(g, g.fits)}  # its fit folder {entry.name}/ is `furfit fit {_relative_work(g, crop)} -o …` (seed 0, default options)")
+        else:
+            folder = g.work / f"fit-{entry.name}"
+            quick = ["--screen", "4", "--starts", "1", "--steps", "1", "--rounds", "1", "--fit-size", "32"] if g.quick else []
+            result = g.furfit("fit", crop, *quick, "-o", folder, timeout=max(g.timeout, 1800.0))
         still = g.work / f"creature-{entry.name}.png"
         size = "160x120" if g.quick else "320x240"
         g.furfit("render", g.creature(), "--fit", folder, "--size", size, "--camera", "30,20,2.5", "-o", still)
@@ -482,6 +487,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--quick", action="store_true", help="small, fast images (a smoke run; do not commit them)")
     parser.add_argument("--dry-run", action="store_true", help="list the images and exit")
     parser.add_argument("--work", type=Path, help="scratch folder for type sets, models and fits (default: a temporary folder)")
+    parser.add_argument("--fits", type=Path, help="the fit folders `furfit bench photos --keep DIR` wrote: a photo crop whose DIR/NAME/fitted.json exists is shown from it, not fitted again")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds one furfit command may take (fits: at least 1800)")
     args = parser.parse_args(argv)
     if args.quick and args.out == DEFAULT_OUT:
@@ -507,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="furfit-gallery-") as scratch:
         work = (args.work or Path(scratch)).resolve()
         work.mkdir(parents=True, exist_ok=True)
-        gallery = Gallery(args.out, work, quick=args.quick, timeout=args.timeout)
+        gallery = Gallery(args.out, work, quick=args.quick, timeout=args.timeout, fits=args.fits.resolve() if args.fits else None)
         for entry in chosen:
             print(f"make_gallery: {entry.name} …", file=sys.stderr, flush=True)
             gallery.commands, gallery.renderer = [], None

@@ -106,7 +106,7 @@ def add_bench(bench_subparsers) -> None:
         help="bench: the bench's patch (0.5 pixels a texel, --views); default: one view of the default patch, at the scale `furfit fit` "
         "assumes when none is given (with --nuisance: a photo fitted with nothing else given, issue 17 item 4)",
     )  # fmt: skip
-    parser.add_argument("--views", type=number(1, 2, int), default=2, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default)")
+    parser.add_argument("--views", type=number(1, 2, int), default=None, metavar="N", help="views per target: 1 (the angled patch, as a photo) or 2 (also straight down; default, but 1 with --coat: the coat stage fits one-view photos)")
     parser.add_argument(
         "--lighting", nargs="?", const="both", choices=("patch", "sphere", "both"), default=None,
         help="also validate the lighting-weight fit: on flat patches under four lights, on furry spheres under three, or both (default with no value)",
@@ -353,7 +353,7 @@ def run_bench(args) -> dict:
         if args.identify:
             table = validate.identifiability_table(progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"))
         else:
-            views = (validate.DEFAULT_SCENE,) if args.scene == "default" else (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views]
+            views = (validate.DEFAULT_SCENE,) if args.scene == "default" else (validate.BENCH_VIEW, validate.TOP_VIEW)[: args.views or (1 if args.coat else 2)]
             table = validate.validate(
                 count=args.targets, nuisance=args.nuisance, known=args.known, views=views, seed=args.seed, cramer_rao_seeds=args.cramer_rao_seeds, spread=args.spread, coat_targets=args.coat,
                 progress=lambda stage, done, total: bar.set_postfix_str(f"{stage} {done}/{total}"), **_options(args),

@@ -58,7 +58,13 @@ MARKER = "batch.json"
 RESULT_FILES = ("fitted.json", "fitted.fts", "render.png", "compare.png", "loss.png")
 #: Table columns before the fitted parameters, and after them.
 LEADING_COLUMNS = ("photo", "name", "hash")
-TRAILING_COLUMNS = ("fur_colour_r", "fur_colour_g", "fur_colour_b", "skin_colour_r", "skin_colour_g", "skin_colour_b", "exposure", "loss", "result", "status", "seconds", "worker", "compiled", "error")
+#: The coat stage's columns (empty where it did not run): its colours as the type set holds
+#: them (× ``fur_colour``, the gain, as drawn), its structural values and its seconds.
+COAT_COLUMNS = (
+    *(f"{name}_{channel}" for name in ("root_colour", "tip_colour", "band_colour") for channel in "rgb"),
+    "length_mean", "length_spread", "brightness_spread", "band_width", "coat_seconds",
+)  # fmt: skip
+TRAILING_COLUMNS = ("fur_colour_r", "fur_colour_g", "fur_colour_b", "skin_colour_r", "skin_colour_g", "skin_colour_b", "exposure", *COAT_COLUMNS, "loss", "result", "status", "seconds", "worker", "compiled", "error")
 #: Row ``status`` values.
 FITTED, SKIPPED, FAILED = "fitted", "skipped", "failed"
 #: Seconds between rewrites of the table while the batch runs.
@@ -229,6 +235,12 @@ def _result_columns(result) -> dict:
         for channel, value in zip("rgb", result.values[kind]):
             columns[f"{kind}_{channel}"] = _number(value)
     columns.update(exposure=_number(result.values["exposure"]), loss=_number(result.loss), result=result.result)
+    coat = getattr(result, "coat", None)
+    if coat is not None:
+        for name in ("root_colour", "tip_colour", "band_colour"):
+            columns.update({f"{name}_{channel}": _number(value) for channel, value in zip("rgb", getattr(coat, name))})
+        columns.update({name: _number(getattr(coat, name)) for name in ("length_mean", "length_spread", "brightness_spread", "band_width")})
+        columns["coat_seconds"] = _number((result.coat_fit or {}).get("seconds"))
     return columns
 
 
