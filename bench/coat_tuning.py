@@ -10,7 +10,11 @@ on these crops only; the held-out crops were measured once, at the end.
 
 For each crop: the photo fitted once as ``furfit fit`` does, then the judge's texture
 distance and mean-colour ΔE of the GL render of the fit without the coat stage (the
-thesis's colour model) and with it, beside the crop's floor (its neighbour).
+thesis's colour model) and with it, beside the crop's floor (its neighbour), and the
+judge's ratio of every candidate the stage scored (its composed render: for the tuning
+record only; the stage chooses by the fit's statistics and never sees the judge).
+``--only`` also takes the bundled crops' names (chelsea-crown, chelsea-forehead, grass),
+which may be tuned on; never a held-out crop's.
 """
 
 from __future__ import annotations
@@ -50,10 +54,13 @@ def main() -> None:
     from furfit.model import generate_typeset
     from furfit.render import create_context
 
+    from furfit.fit import _coat
+
     ctx = create_context()
     rows = []
-    for entry in TUNING:
-        if args.only and entry.name not in args.only:
+    bundled = tuple(entry for entry in _judge.PHOTOS if not entry.held_out)
+    for entry in TUNING + bundled:
+        if (args.only is None and entry in bundled) or (args.only and entry.name not in args.only):
             continue
         source = _judge.source_photo(entry.source)
         crop, neighbour = _judge.cut(source, entry.box), _judge.cut(source, entry.neighbour)
@@ -61,12 +68,25 @@ def main() -> None:
         t0 = time.perf_counter()
         thesis = fit_photo(crop, key=jax.random.key(args.seed), coat=False)
         row["fit_seconds"] = time.perf_counter() - t0
-        for stage, result in (("thesis", thesis), ("coat", fit_coat(thesis, crop, seed=args.seed, ctx=ctx))):
+        scored, score = [], _coat._score
+
+        def judged(result, photo, values, bases, seconds):  # the judge of each candidate, recorded beside the stage
+            candidate = score(result, photo, values, bases, seconds)
+            scored.append({"values": values, "loss": candidate.loss, "ratio": _judge.texture_distance(crop, candidate.render) / row["floor"]})
+            return candidate
+
+        _coat._score = judged
+        try:
+            coated = fit_coat(thesis, crop, seed=jax.random.key(args.seed), ctx=ctx)
+        finally:
+            _coat._score = score
+        row["candidates"] = scored
+        for stage, result in (("thesis", thesis), ("coat", coated)):
             render = gl_render(generate_typeset(args.seed, result.params, settings=result.settings), result, ctx=ctx)
             row[stage] = {"distance": _judge.texture_distance(crop, render), "colour_delta_e": _judge.colour_delta_e(crop, render)}
             row[stage]["ratio"] = row[stage]["distance"] / row["floor"]
             if result.coat_fit:
-                row[stage] |= {"seconds": result.coat_fit["seconds"], "chosen": result.coat_fit["candidates"][[c["loss"] for c in result.coat_fit["candidates"]].index(result.coat_fit["loss"])]["values"], "candidates": result.coat_fit["candidates"]}
+                row[stage] |= {"seconds": result.coat_fit["seconds"], "seconds_by_part": result.coat_fit["seconds_by_part"], "chosen": result.coat_fit["chosen"]}
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
     out = {"seed": args.seed, "load": os.getloadavg(), "rows": rows}
