@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -296,3 +298,24 @@ def test_empty_layers_are_skipped_without_changing_a_pixel(gl_ctx, model):
             assert renderer.last_fin_count > 0 and changed(used).mean() > 0.1
     finally:
         renderer.release()
+
+
+def test_a_fresh_render_process_reuses_what_the_last_one_compiled(tmp_path):
+    """``furfit render`` keeps JAX's compiled functions (the back-face test's jit …) in the
+    persistent compile cache, as ``furfit fit`` does (the command line turns it on for every
+    command before JAX is imported; FURFIT_NO_CACHE=1 is the one switch): a first process
+    writes them, a second one loads them and compiles nothing new."""
+    from furfit.model import FurParams, GeneratorSettings, demo_creature, generate_typeset, save_fo, save_typeset
+
+    save_fo(demo_creature(), tmp_path / "m.fo")
+    save_typeset(generate_typeset(0, FurParams(0.7, 0.5, 0.3), settings=GeneratorSettings(size=32, max_hairs=40, shells=4)), tmp_path / "a.fts")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1]), "JAX_PLATFORMS": "cpu", "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    for name in ("FURFIT_NO_CACHE", "JAX_COMPILATION_CACHE_DIR"):
+        env.pop(name, None)
+    command = [sys.executable, "-m", "furfit", "render", str(tmp_path / "m.fo"), "--types", str(tmp_path / "a.fts"), "--size", "64x48", "-o", str(tmp_path / "out.png")]
+    entries = []
+    for _ in range(2):
+        result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0, result.stderr
+        entries.append(sorted(path.name for path in (tmp_path / "cache" / "furfit" / "jax").iterdir()))
+    assert entries[0] and entries[1] == entries[0]
