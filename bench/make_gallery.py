@@ -437,7 +437,10 @@ def page(records: dict[str, dict], notes: dict[str, str], *, image_dir: str, run
         "python bench/make_gallery.py",
         "```",
         "",
-        "It took 6.5 minutes on the machine below, 4.5 of them for the three fits. (`--only NAME …` redoes some "
+        "The photo fits take most of its time (one default `furfit fit` a crop, 2–7 minutes each on this shared machine); "
+        "`--fits DIR` shows the fit folders that `furfit bench photos --json --keep DIR` wrote instead of fitting again, as the fit "
+        "images below were made (`python bench/make_gallery.py --work W --fits W/fits --only fit-…`: the same default fit, seed 0). "
+        "(`--only NAME …` redoes some "
         "images, `--dry-run` lists them, `--quick --out DIR` makes small fast versions elsewhere for a smoke test.) Under each image are the commands that made it, exactly as run (each also given `--json`, whose output "
         "the script reads); `work/` is the script's scratch folder for type sets, models and fits. Images side by side "
         "were composited by the script (Pillow).",
