@@ -539,8 +539,12 @@ def fit_photo(
     points"``, ``"solver steps"`` (per start), ``"curliness samples"``, ``"scoring"`` (the
     points each start reached, scored on the final objective) and ``"photos"``.
 
-    ``options`` (:class:`FitOptions`): ``starts`` refined starts (the screen's best),
-    ``screen`` quasi-random screen points, ``fit_size`` the longest side of the image the
+    ``options`` (:class:`FitOptions`; a count left out takes its ``start``'s default,
+    :data:`START_DEFAULTS`): ``start`` where the screen looks — ``"amortised"`` (default:
+    around the shipped regressor's prediction from the photo's statistics, half the
+    points from the box; one default-angled view of fur only, any other fit screens) or
+    ``"screen"`` (the whole box); ``starts`` refined starts (the screen's best),
+    ``screen`` screen points, ``fit_size`` the longest side of the image the
     statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
     collision correction refreshed before each), ``pools`` hair pools per render,
     ``supersample`` samples per pixel side, ``correction`` what the smooth soft model is
