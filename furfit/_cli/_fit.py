@@ -148,8 +148,9 @@ def enable_compilation_cache() -> Path | None:
 
 
 #: Seconds the first fit of a size spends tracing and compiling on the 2-core reference
-#: machine (docs/fitting.md, "Speed"): with an empty compile cache, and loading from it.
-COMPILE_SECONDS = {"cold": 60, "cached": 10}
+#: machine (docs/fitting.md, "Time per photo"): with an empty compile cache, and loading
+#: from it (a process's wall time less the fit's warm time, on a quiet machine).
+COMPILE_SECONDS = {"cold": 120, "cached": 30}
 
 
 class StageBars:
