@@ -69,7 +69,7 @@ def _amortised_start(views, settings=FIT_SETTINGS):
 
 
 def test_options_left_out_take_their_starts_defaults():
-    assert _fit.FitOptions().start == "amortised"
+    assert _fit.FitOptions().start == "screen"  # the amortised start lost density accuracy on the one-view bench
     for start, defaults in _fit.START_DEFAULTS.items():
         opts = _fit.FitOptions(start=start)
         assert {name: getattr(opts, name) for name in defaults} == defaults
@@ -128,7 +128,7 @@ def test_a_fit_from_the_amortised_start_improves_on_its_prediction():
     truth = FurParams(0.6, 0.7, 0.4)
     view = PatchView(height=32, width=32, pixels_per_texel=0.5)
     image = reference_images(TEST_SEED + 20, truth, [view], settings=FIT_SETTINGS)[0]
-    result = _fit.fit_photo(image, key=jax.random.key(0), fixed={"pixels_per_texel": 0.5}, fit_size=32, steps=3, screen=2, curl_samples=12, coat=False)
+    result = _fit.fit_photo(image, key=jax.random.key(0), start="amortised", fixed={"pixels_per_texel": 0.5}, fit_size=32, steps=3, screen=2, curl_samples=12, coat=False)
     assert result.start["start"] == "amortised"
     assert result.loss <= result.screen_loss
     predicted = result.start["predicted"]

@@ -39,14 +39,14 @@ def _fix(text: str) -> tuple[str, object]:
 
 def _add_fit_options(parser, *, fit_size: bool = True) -> None:
     parser.add_argument(
-        "--start", choices=("amortised", "screen"), default="amortised",
-        help="where the fit starts: the shipped regressor's prediction from the photo's statistics, screened around (default; "
-        "one view of fur only, else the screen), or the global screen of the whole box (the fitter before the regressor)",
+        "--start", choices=("amortised", "screen"), default="screen",
+        help="where the fit starts: the global screen of the whole box (default), or the shipped regressor's prediction from the "
+        "photo's statistics, screened around, one round (faster; one view of fur only, else the screen; docs/fitting.md measures both)",
     )  # fmt: skip
     parser.add_argument("--starts", type=number(1, 64, int), default=None, metavar="K", help="refined starts, the screen's best K (default 2)")
-    parser.add_argument("--screen", type=number(0, 4096, int), default=None, metavar="N", help="screen points: around the regressor's prediction (default 6), or quasi-random over the box with --start screen (default 32)")
+    parser.add_argument("--screen", type=number(0, 4096, int), default=None, metavar="N", help="screen points: quasi-random over the box (default 32), or with --start amortised around the regressor's prediction and over the box (default 6)")
     parser.add_argument("--steps", type=number(1, 1000, int), default=6, metavar="N", help="Levenberg-Marquardt steps per round (default 6)")
-    parser.add_argument("--rounds", type=number(1, 20, int), default=None, metavar="N", help="rounds, the correction refreshed before each (default 1; 2 with --start screen)")
+    parser.add_argument("--rounds", type=number(1, 20, int), default=None, metavar="N", help="rounds, the correction refreshed before each (default 2; 1 with --start amortised)")
     parser.add_argument(
         "--correction", choices=("gl", "collisions", "none"), default="gl",
         help="what corrects the smooth soft model each round: the fitter's own hairs through the discrete generator and GL "

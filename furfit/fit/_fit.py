@@ -45,7 +45,7 @@ class FitOptions:
     """How hard a fit works (see :func:`fit_photo` for each field; ``None``: the
     default of the ``start``, :data:`START_DEFAULTS`)."""
 
-    start: str = "amortised"
+    start: str = "screen"
     starts: int | None = None
     screen: int | None = None
     fit_size: int = 64
@@ -540,10 +540,10 @@ def fit_photo(
     points each start reached, scored on the final objective) and ``"photos"``.
 
     ``options`` (:class:`FitOptions`; a count left out takes its ``start``'s default,
-    :data:`START_DEFAULTS`): ``start`` where the screen looks — ``"amortised"`` (default:
-    around the shipped regressor's prediction from the photo's statistics, half the
+    :data:`START_DEFAULTS`): ``start`` where the screen looks — ``"amortised"`` (around the shipped regressor's prediction from the photo's statistics, half the
     points from the box; one default-angled view of fur only, any other fit screens) or
-    ``"screen"`` (the whole box); ``starts`` refined starts (the screen's best),
+    ``"screen"`` (default: the whole box; the amortised start is not the default
+    because on the one-view synthetic bench it lost density accuracy, docs/fitting.md); ``starts`` refined starts (the screen's best),
     ``screen`` screen points, ``fit_size`` the longest side of the image the
     statistics see, ``steps`` Levenberg–Marquardt steps per round, ``rounds`` rounds (the
     collision correction refreshed before each), ``pools`` hair pools per render,
