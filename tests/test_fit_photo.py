@@ -127,10 +127,16 @@ def test_refinement_improves_on_the_screen(fits):
         assert result.starts[0]["values"] != {}
 
 
-def test_exposure_is_solved_not_fitted(fits):
-    """The statistics ignore exposure; the fit matches the mean luminance afterwards."""
+def test_exposure_is_solved_not_fitted(fits, gl_ctx):
+    """The statistics ignore exposure; the fit matches the mean luminance afterwards — in
+    the render the fit ships (``render.png``: the fitted type set through GL, with the coat
+    stage's colours, which are solved against GL renders)."""
+    from furfit.model import generate_typeset
+
     images, results = fits
-    render = _renders.soft_render(results[0], 32, 32)
+    result = results[0]
+    typeset = generate_typeset(0, result.params, settings=result.settings)
+    render = _renders.gl_render(typeset, result, height=32, width=32, ctx=gl_ctx)
     luma = np.asarray(_stats.LUMA)
     assert float(np.mean(render @ luma)) == pytest.approx(float(np.mean(images[0] @ luma)), rel=0.15)
 
