@@ -871,6 +871,8 @@ class ModelRenderer:
             defines += self.textures[k].defines + ("LOD_COVERAGE",) * coverage
         if kind.endswith("_depth"):  # the shadow pass: depth only (fur keeps its alpha test)
             fragment, defines = ("floor.frag" if kind == "skin_depth" else "fur.frag"), ()
+        if kind in ("fur", "fur_depth") and self.subshells == 1:
+            defines += ("LAYER_A_DRAW",)  # layer and shell height from uniforms, not varyings
         skinned = self._joint_matrices is not None and self._weights_vbo is not None and kind in ("skin", "skin_depth", "fur", "fur_depth")
         defines += ("SKINNING",) * skinned
         key = (kind, k, self.floor if not kind.endswith("_depth") else False, defines)
@@ -919,9 +921,11 @@ class ModelRenderer:
         import moderngl
 
         set_uniform(vao.program, "first_layer", layer)
+        set_uniform(vao.program, "drawing_fins", 1)
         self.ctx.disable(moderngl.CULL_FACE)
         vao.render(moderngl.TRIANGLES, vertices=count)
         self.ctx.enable(moderngl.CULL_FACE)
+        set_uniform(vao.program, "drawing_fins", 0)
         self.last_triangles += count // 3
 
     def _fur_uniforms(self, prog, k: int, view_projection, eye) -> None:

@@ -31,9 +31,14 @@ uniform float exposure;
 uniform LightingWeights weights;
 #endif
 
-in vec2 v_uv;
-flat in float v_layer;
-in vec3 v_state;
+in vec4 v_fur;  // (u, v in the layer; existence e; fin fade), see fur.vert
+#ifdef LAYER_A_DRAW
+uniform int shells;         // S: the fin map is layer S
+uniform int first_layer;    // the shell drawn (shells: its height is first_layer / S)
+uniform int drawing_fins;   // 1 while the draw is fins (their height is v_fur.y)
+#else
+flat in vec2 v_layer;       // (texture-array layer; a shell's height, -1 on fins)
+#endif
 in vec3 v_colour;
 #ifdef PER_PIXEL
 in vec3 v_tangent_u;
@@ -41,15 +46,22 @@ in vec3 v_tangent_v;
 in vec3 v_hair;
 in vec3 v_to_light;
 in vec3 v_to_eye;
-flat in float v_fin;
 #endif
 
 out vec4 frag_colour;
 
 void main() {
-    vec3 tex = vec3(v_uv, v_layer);
+#ifdef LAYER_A_DRAW
+    bool fin = drawing_fins != 0;
+    vec3 tex = vec3(v_fur.xy, float(fin ? shells : first_layer));
+    float h = fin ? v_fur.y : float(first_layer) / float(shells);
+#else
+    bool fin = v_layer.y < 0.0;
+    vec3 tex = vec3(v_fur.xy, v_layer.x);
+    float h = fin ? v_fur.y : v_layer.y;
+#endif
     vec4 texel = texture(shell_maps, tex);
-    float alpha = v_state.y <= existence_threshold(v_state.x, texel.g) ? texel.b * v_state.z : 0.0;
+    float alpha = h <= existence_threshold(v_fur.z, texel.g) ? texel.b * v_fur.w : 0.0;
     if (alpha <= 0.0) discard;
 #ifdef LOD_COVERAGE
     float clear = 1.0 - min(alpha, 0.9999);
@@ -68,7 +80,7 @@ void main() {
     // hair_tangent normalises its result, so decode_normal's own normalisation would change nothing.
     vec3 n = (texture(normal_maps, tex).rgb - 0.5) * 2.0;
     vec3 T = hair_tangent(n, v_tangent_u, v_tangent_v, v_hair);
-    vec3 lit = fur_light(T, v_to_light, v_to_eye, v_state.y, density, weights, light_colour, v_fin > 0.5);
+    vec3 lit = fur_light(T, v_to_light, v_to_eye, h, density, weights, light_colour, fin);
     frag_colour = vec4(v_colour * lit * hair * exposure, alpha);
 #else
     frag_colour = vec4(v_colour * hair, alpha);

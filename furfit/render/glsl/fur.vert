@@ -6,6 +6,8 @@
 // row) with hair, and the zero-height sub-fin of layer 0, is moved outside the clip
 // volume: dropped before rasterisation, not drawn empty.
 // Bend: eqs. 2.12, 3.14-3.16 through shading.glsl's bend_offset (coefficients a uniform).
+// LAYER_A_DRAW (the model, one layer and one geometric shell a draw): the fragment program
+// takes the layer and a shell's height from the draw's uniforms instead of a varying.
 //
 // Two lightings, chosen when the program is linked:
 // * default, the appendix listing's: the light (eqs. 2.1-2.4, 3.3, 3.4, 5.1) is computed
@@ -56,9 +58,11 @@ in float in_type;       // the model vertex's fur type, 0 = bald
 in float in_kind;       // 0 shell vertex, 1 top of a sub-fin, 2 bottom of a sub-fin
 in int in_vertex;       // model vertex index, for the force
 
-out vec2 v_uv;          // (u, v) in the layer: shells fur uv, fins (x along the fin, height)
-flat out float v_layer; // texture-array layer: shell l, or S (the fin map)
-out vec3 v_state;       // (existence e, height h = layer fraction, fin fade)
+// Few varyings: llvmpipe sets up and interpolates every one for each triangle and pixel block.
+out vec4 v_fur;         // ((u, v) in the layer: shells fur uv, fins (x along the fin, height h); existence e; fin fade)
+#ifndef LAYER_A_DRAW
+flat out vec2 v_layer;  // (texture-array layer: shell l, or S the fin map; a shell's height h, -1 on fins)
+#endif
 out vec3 v_colour;      // per pixel: fur colour (colour map, read per vertex, ch. 3.2.3) * fur_colour;
                         // per vertex: that times the light and the exposure
 #ifdef PER_PIXEL
@@ -67,7 +71,6 @@ out vec3 v_tangent_v;
 out vec3 v_hair;        // bent hair direction at this height (eq. 3.16's derivative)
 out vec3 v_to_light;    // unit, per vertex: over one triangle it turns by < 1/50 rad, so the
 out vec3 v_to_eye;      // interpolated vector's length differs from 1 by < 1e-4
-flat out float v_fin;
 #endif
 
 void main() {
@@ -105,9 +108,10 @@ void main() {
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
     float fade = fin ? clamp(1.0 - abs(3.0 * dot(direction, V)), 0.0, 1.0) : 1.0;
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
-    v_state = vec3(existence, u, fade);
-    v_uv = fin ? vec2(in_fur_uv.x, u) : in_fur_uv;
-    v_layer = fin ? float(shells) : float(layer);
+    v_fur = vec4(fin ? vec2(in_fur_uv.x, u) : in_fur_uv, existence, fade);
+#ifndef LAYER_A_DRAW
+    v_layer = vec2(fin ? float(shells) : float(layer), fin ? -1.0 : u);
+#endif
     // Per vertex: fur colour maps are smooth (the thesis even dropped exact colour mapping,
     // ch. 3.2.3), and a per-fragment read would cost a texture fetch on every shell fragment.
     v_colour = fur_colour * textureLod(colour_map, in_colour_uv, 0.0).rgb;
@@ -122,7 +126,6 @@ void main() {
 #endif
     v_to_light = L;
     v_to_eye = V;
-    v_fin = fin ? 1.0 : 0.0;
 #else
 #ifdef SHADOW_MAP
     v_colour *= fur_light(hair, L, V, u, density, weights, light_colour * shadow_visibility(p), fin) * exposure;
