@@ -319,3 +319,20 @@ def test_a_fresh_render_process_reuses_what_the_last_one_compiled(tmp_path):
         assert result.returncode == 0, result.stderr
         entries.append(sorted(path.name for path in (tmp_path / "cache" / "furfit" / "jax").iterdir()))
     assert entries[0] and entries[1] == entries[0]
+
+
+def test_faces_are_drawn_in_surface_order(model):
+    """The faces' drawing order (a Z-order curve over their centres, for llvmpipe's vertex
+    cache) is a permutation of the faces in which consecutive faces lie close together."""
+    from furfit.render._gl_model import morton_order
+
+    geometry = ModelGeometry(model)
+    order = geometry.face_order
+    np.testing.assert_array_equal(np.sort(order), np.arange(geometry.face_count))
+    np.testing.assert_array_equal(order[geometry.face_rank], np.arange(geometry.face_count))
+    centres = geometry.positions[model.faces].mean(axis=1)
+    step = np.linalg.norm(np.diff(centres[order], axis=0), axis=1).mean()
+    shuffled = np.linalg.norm(np.diff(centres[np.random.default_rng(0).permutation(len(centres))], axis=0), axis=1).mean()
+    assert step < 0.3 * shuffled
+    points = np.array([[0.9, 0.9, 0.9], [0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(morton_order(points), [1, 2, 0, 3])

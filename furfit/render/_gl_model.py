@@ -367,6 +367,10 @@ class ModelGeometry:
         edge_types = self.fur_type[self.edges[:, :2]]
         self.type_edges = [(edge_types == k).any(axis=1) for k in range(1, MAX_TYPES + 1)]
         self.center = 0.5 * (self.positions.min(axis=0) + self.positions.max(axis=0)).astype(np.float64)
+        # The order faces are drawn in: near each other on the surface, so that llvmpipe's
+        # vertex cache (direct-mapped, per segment of ~1,000 indices) shades each corner ~once.
+        self.face_order = morton_order(p.mean(axis=1))
+        self.face_rank = np.argsort(self.face_order)
         self.radius = float(np.linalg.norm(self.positions - self.center, axis=1).max() + self.length.max()) or 1.0
         # A skinned model (issue 19): each GL vertex's joints and weights, for glsl/skinning.glsl.
         self.rig = getattr(model, "rig", None)
@@ -424,6 +428,18 @@ class ModelGeometry:
         b0, b1, t0, t1 = 0, 1, 2, 3
         pattern = np.array([b0, b1, t1, b0, t1, t0], dtype=np.uint32)
         return fins.reshape(-1), (base + pattern).astype(np.uint32), edges
+
+
+def morton_order(points: np.ndarray) -> np.ndarray:
+    """(N,) the indices of ``points`` (N, 3) along a Z-order (Morton) curve over their
+    bounding box, 10 bits an axis: points near each other in space come near each other."""
+    low, extent = points.min(axis=0), np.ptp(points, axis=0)
+    cells = np.clip((points - low) / np.where(extent > 0, extent, 1.0) * 1023.0, 0, 1023).astype(np.int64)
+    code = np.zeros(len(points), np.int64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
+    return np.argsort(code, kind="stable")
 
 
 def surface_tangents(positions: np.ndarray, uv: np.ndarray, normals: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -748,24 +764,26 @@ class ModelRenderer:
         self._fur_vbo = self._keep(ctx.buffer(geometry.fur_vertices.tobytes()))
         self._skin_vbo = self._keep(ctx.buffer(geometry.skin_vertices.tobytes()))
         self._skin_ibo = self._keep(ctx.buffer(geometry.triangles.tobytes()))
-        # Per type: [room for every fin of the type | room for its shell triangles], both
-        # written each frame. A type's faces are kept ordered by how many layers they draw
-        # (most first), so that layer l draws a prefix of the frame's shell triangles.
+        # Per type: [room for every fin of the type | room for each layer's shell triangles],
+        # written each frame. A type's faces are kept in surface order (``face_order``) and
+        # each layer draws those of the frame's faces with more layers than it, in that order;
+        # the shadow pass's faces are ordered by how many layers they draw (most first), so
+        # that layer l draws a prefix of them.
         self._type_ibos, self._type_faces, self._shadow_ibos = [], [], []
         gl_uv = geometry.fur_vertices["fur_uv"][: len(geometry.skin_vertices)]
         for k in range(MAX_TYPES):
             faces = geometry.type_faces[k]
+            faces = faces[np.argsort(geometry.face_rank[faces])]
             if k < len(self.textures) and len(faces):
                 layers = self.textures[k].face_layers(gl_uv[geometry.triangles[faces]])
-                order = np.argsort(-layers, kind="stable")
-                faces, layers = faces[order], layers[order]
             else:
                 layers = np.full(len(faces), self.shell_count)
             fin_room = int(geometry.type_edges[k].sum()) * 6
-            buffer = self._keep(ctx.buffer(reserve=max((fin_room + 3 * len(faces)) * 4, 4)))
+            buffer = self._keep(ctx.buffer(reserve=max((fin_room + 3 * len(faces) * self.shell_count) * 4, 4)))
             self._type_ibos.append((buffer, fin_room))
             self._type_faces.append((faces, layers))
-            self._shadow_ibos.append(self._keep(ctx.buffer(geometry.triangles[faces].tobytes() or b"\0" * 4)))
+            by_layers = np.argsort(-layers, kind="stable")
+            self._shadow_ibos.append(self._keep(ctx.buffer(geometry.triangles[faces[by_layers]].tobytes() or b"\0" * 4)))
         self._skin_all_ibo = self._keep(ctx.buffer(geometry.triangles.tobytes()))
         low, high = geometry.positions.min(axis=0).astype(np.float64), geometry.positions.max(axis=0).astype(np.float64)
         reach = 2.5 * geometry.radius
@@ -1047,7 +1065,8 @@ class ModelRenderer:
             self._colour_map.use(1)
             set_uniform(vao.program, "skin_map", 1)
             set_uniform(vao.program, "skin_colour", self.skin_colour)
-            skin = self.geometry.triangles[drawn]
+            order = self.geometry.face_order
+            skin = self.geometry.triangles[order[drawn[order]]]
             self._skin_ibo.write(skin.tobytes())
             vao.render(moderngl.TRIANGLES, vertices=skin.size)
             self.last_triangles += len(skin)
@@ -1093,17 +1112,21 @@ class ModelRenderer:
             faces, face_layers = self._type_faces[k]
             keep = drawn[faces] if self.show_shells else np.zeros(len(faces), bool)
             shells = self.geometry.triangles[faces[keep]]
-            if len(shells):
-                buffer.write(shells.tobytes(), offset=fin_room * 4)
-            # Layer l draws the faces with more than l layers: a prefix, as faces are ordered.
             face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
-            shell_counts = 3 * (face_layers[None, :] > np.arange(max(textures.layers, 1))[:, None]).sum(axis=1)
-            if not len(fin_indices) and not shell_counts.any():
+            span, shell_plan = plans[k]
+            # Layer l draws the frame's faces with more than l layers, in surface order.
+            shell_ranges, offset = {}, fin_room
+            for layer, coverage in shell_plan:
+                layer_shells = shells[face_layers > layer] if coverage > 0.0 and layer < textures.shell_layers else shells[:0]
+                if len(layer_shells):
+                    buffer.write(layer_shells.tobytes(), offset=offset * 4)
+                    shell_ranges[layer] = (offset, layer_shells.size)
+                    offset += layer_shells.size
+            if not len(fin_indices) and not shell_ranges:
                 continue
             vao = self._vao("fur", k)
             prog = vao.program
             self._fur_uniforms(prog, k, view_projection, eye)
-            span, shell_plan = plans[k]
             # From level 1 on each fin is one quad up to the fin map's last hair row, drawn
             # before the type's shells (the thesis's per-layer interleave kept at level 0).
             whole_fins = span > 1
@@ -1115,7 +1138,7 @@ class ModelRenderer:
             for layer, coverage in shell_plan:
                 if not whole_fins and len(fin_indices) and layer >= 1 and layer - span < textures.fin_layers - 1:
                     self._draw_fins(vao, len(fin_indices), layer)
-                if coverage > 0.0 and layer < textures.shell_layers and shell_counts[layer]:
+                if layer in shell_ranges:
                     shell_vao = vao
                     if coverage != 1.0:
                         if covered is None:
@@ -1126,8 +1149,9 @@ class ModelRenderer:
                         set_uniform(covered.program, "coverage_squarings", int(round(math.log2(span))))
                         set_uniform(covered.program, "coverage_blend", coverage / span - 1.0)
                     set_uniform(shell_vao.program, "first_layer", layer)
-                    shell_vao.render(moderngl.TRIANGLES, vertices=int(shell_counts[layer]), first=fin_room, instances=self.subshells)
-                    self.last_triangles += int(shell_counts[layer]) // 3
+                    first, count = shell_ranges[layer]
+                    shell_vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=self.subshells)
+                    self.last_triangles += count // 3
         ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
         ctx.disable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
