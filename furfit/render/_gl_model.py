@@ -56,7 +56,12 @@ ends are not selected; the fur colour map is read per vertex and the skin reads 
 pores in one fetch; what only some draws need (a coat's colour layers, the level of
 detail's raised coverage) is linked in by a define, as llvmpipe runs both sides of a
 uniform branch. Triangles cost too (llvmpipe sets each up on one thread; culled ones
-pass through the pipeline as well), hence ``cull_hidden`` above and the level of detail.
+pass through the pipeline as well), hence ``cull_hidden`` above and the level of detail;
+and so do their vertices and varyings: faces are drawn in surface order
+(:func:`morton_order`, each shell layer its own index list), so that llvmpipe's small
+vertex cache shades a shared corner about once, and a model's fur programs
+(``LAYER_A_DRAW``) take the layer and a shell's height from uniforms, passing two
+varyings where the flat patch's instanced layers need three.
 
 Level of detail (``lod``, on by default; :func:`lod_level`, :func:`lod_plan`): per fur
 type, every 2nd, 4th or 8th layer by the fur's projected length, each drawn layer's alpha
@@ -552,8 +557,9 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     step is s = 2^⌊λ⌋ and every s-th layer is drawn standing for s layers — its alpha a
     becomes 1 − (1 − a)^s (coverage s), so the fur's coverage is kept as layers drop; in the
     last :data:`LOD_BLEND` of a level the layers that the next level drops fade (coverage
-    s(1 − t)) while the ones it keeps thicken (s(1 + t)), t from 0 to 1 (smoothstep), so that
-    nothing pops. ``fur.frag`` draws this without a ``pow``: with b = (1 − a)^s (by
+    s(1 − t)) while the ones it keeps thicken (s(1 + t)), t rising linearly from 0 to 1, so
+    that nothing pops (linear: the image changes at one rate across the blend, where a
+    smoothstep's peak rate is 1.5 times that). ``fur.frag`` draws this without a ``pow``: with b = (1 − a)^s (by
     squaring), a kept layer lets b(1 − t(1 − b)) through (b to b², i.e. coverage s to 2s)
     and a dropped one has alpha (1 − t)(1 − b) (coverage s to 0), both linear in t; the pair
     lets through b² at both ends and at most 0.037 more in between. The fin span
@@ -564,7 +570,6 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     whole = int(math.floor(level + 1e-9))
     step = 2**whole
     t = float(np.clip((level - whole - (1.0 - LOD_BLEND)) / LOD_BLEND, 0.0, 1.0))
-    t = t * t * (3.0 - 2.0 * t)
     last = max(shell_layers, fin_layers + step - 1)
     plan = []
     for layer in range(0, last, step):
