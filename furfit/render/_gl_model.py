@@ -17,9 +17,10 @@ then shells".
 What is not drawn (``cull_hidden``, on by default; every rule drops only triangles that
 would add no pixel): a shell triangle above the highest layer with hair in its fur-uv
 footprint (:meth:`TypeSetTextures.face_layers`: the alpha test would discard all of it);
-skin and shell triangles that GL would cull anyway — back-facing at the skin, halfway up
-and at the hair tips under this frame's forces, with a small margin — so that llvmpipe,
-which sets up culled triangles on one thread like drawn ones, never sees them.
+skin and shell triangles that GL would cull anyway — a skin triangle back-facing at the
+skin, a shell triangle back-facing there and at the test heights (halfway up, the tips)
+up to the highest shell drawn, under this frame's forces, with a small margin — so that
+llvmpipe, which sets up culled triangles on one thread like drawn ones, never sees them.
 
 Fins (ch. 3.2.1): each frame every mesh edge is tested with eq. 3.1,
 (N1·V)(N2·V) < 0.3 with V from the eye to the midpoint of the edge's hair tips (the
@@ -578,14 +579,16 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     return step, plan
 
 
-def front_faces(corners, direction, force, length, triangles, eye, bend: BendCoefficients, *, orthographic: bool) -> np.ndarray:
+def front_faces(corners, direction, force, length, triangles, eye, bend: BendCoefficients, *, orthographic: bool, per_height: bool = False) -> np.ndarray:
     """(F,) bool: the triangles (F, 3) over GL vertices at ``corners`` (G, 3) that face the
     eye within :data:`CULL_MARGIN` at the skin or at one of :data:`_CULL_HEIGHTS` up their
     hairs (``direction`` (G, 3), ``force`` (G, 3), ``length`` (G,)), displaced by eq. 3.16's
     ``bend_offset`` as ``fur.vert`` does; ``eye`` (3,) the eye's position, or the unit
-    direction to it when ``orthographic``. One compiled call (float32)."""
+    direction to it when ``orthographic``. ``per_height``: (1 + len(_CULL_HEIGHTS), F), the
+    test at the skin and at each height apart. One compiled call (float32)."""
     args = (corners, direction, force, length, triangles, eye)
-    return np.asarray(_front_faces(*(np.asarray(x, np.int32 if i == 4 else np.float32) for i, x in enumerate(args)), bend, orthographic))
+    facing = np.asarray(_front_faces(*(np.asarray(x, np.int32 if i == 4 else np.float32) for i, x in enumerate(args)), bend, orthographic))
+    return facing if per_height else facing.any(axis=0)
 
 
 @functools.partial(jax.jit, static_argnums=7)
@@ -599,7 +602,7 @@ def _front_faces(corners, direction, force, length, triangles, eye, bend, orthog
     facing = jnp.sum(normal * to_eye, axis=-1)
     # facing > −margin |normal| |to_eye|, squared: no square roots
     scale2 = jnp.sum(normal * normal, axis=-1) * jnp.sum(to_eye * to_eye, axis=-1)
-    return jnp.any((facing > 0.0) | (facing * facing < CULL_MARGIN**2 * scale2), axis=0)
+    return (facing > 0.0) | (facing * facing < CULL_MARGIN**2 * scale2)
 
 
 def joint_texture(ctx, matrices: np.ndarray, texture=None):
@@ -860,15 +863,16 @@ class ModelRenderer:
         return self.geometry if self.pose is None else self.pose
 
     def _drawn_faces(self) -> np.ndarray:
-        """(F,) bool: the faces whose skin or shell triangles GL might not cull this frame —
-        front-facing (within :data:`CULL_MARGIN`) at the skin, halfway up or at the tips."""
+        """(1 + len(_CULL_HEIGHTS), F) bool: the faces GL might not cull this frame —
+        front-facing (within :data:`CULL_MARGIN`) at the skin (row 0), halfway up and at the
+        tips (:func:`front_faces` per height)."""
         geometry = self.frame_geometry
         if not self.cull_hidden:
-            return np.ones(geometry.face_count, bool)
+            return np.ones((1 + len(_CULL_HEIGHTS), geometry.face_count), bool)
         corners, model_vertex = geometry.corner_positions, geometry.corner_vertex
         eye = self.camera.rotation()[2] if self.camera.orthographic else self.camera.eye_position()
         return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
-                           geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic)  # fmt: skip
+                           geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True)  # fmt: skip
 
     def _type_length_pixels(self, k: int, height: int) -> float:
         """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
@@ -1071,7 +1075,7 @@ class ModelRenderer:
             set_uniform(vao.program, "skin_map", 1)
             set_uniform(vao.program, "skin_colour", self.skin_colour)
             order = self.geometry.face_order
-            skin = self.geometry.triangles[order[drawn[order]]]
+            skin = self.geometry.triangles[order[drawn[0][order]]]  # facing at the skin
             self._skin_ibo.write(skin.tobytes())
             vao.render(moderngl.TRIANGLES, vertices=skin.size)
             self.last_triangles += len(skin)
@@ -1115,10 +1119,14 @@ class ModelRenderer:
             if len(fin_indices):
                 buffer.write(fin_indices.tobytes())
             faces, face_layers = self._type_faces[k]
-            keep = drawn[faces] if self.show_shells else np.zeros(len(faces), bool)
+            span, shell_plan = plans[k]
+            # Shells facing the eye at the skin or at a test height up to the top shell drawn
+            # (which is at most (top + 1) / S up the hair, sub-shells included).
+            top = max([layer for layer, coverage in shell_plan if coverage > 0.0 and layer < textures.shell_layers], default=0)
+            heights = 1 + next((i + 1 for i, h in enumerate(_CULL_HEIGHTS) if h >= (top + 1) / self.shell_count), len(_CULL_HEIGHTS))
+            keep = drawn[:heights, faces].any(axis=0) if self.show_shells else np.zeros(len(faces), bool)
             shells = self.geometry.triangles[faces[keep]]
             face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
-            span, shell_plan = plans[k]
             # Layer l draws the frame's faces with more than l layers, in surface order.
             shell_ranges, offset = {}, fin_room
             for layer, coverage in shell_plan:
