@@ -9,7 +9,8 @@ REV's ``furfit/render/_gl_model.py`` and ``glsl/`` (``git show``) are loaded bes
 working tree's, each renderer in its own GL context (programs are cached per context). Both
 draw the bench's frame as ``furfit bench viewer`` does (the camera orbiting, dynamics on,
 wind (0.6, 0, 0.2)), from the same start, the same number of frames each round; the
-first image of each is compared (max and mean |Δ| in 1/255). Printed per round and as
+first image of each is compared (max and mean |Δ| in 1/255), and the vertex shader
+invocations and triangles of one frame counted (a GL pipeline-statistics query). Printed per round and as
 medians: wall-clock and process CPU ms a frame, with ``--floor`` also each one's fill-rate
 floor, and the load average before and after.
 """
@@ -64,6 +65,23 @@ def shaders_from(folder: Path):
         gl.GLSL_DIR = previous
 
 
+def vertex_shader_invocations(renderer, fbo) -> int:
+    """GL_VERTEX_SHADER_INVOCATIONS (ARB_pipeline_statistics_query, through libOpenGL) of one
+    more render of the renderer's current frame."""
+    import ctypes
+
+    lib = ctypes.CDLL("libOpenGL.so.0")
+    query, result = ctypes.c_uint(), ctypes.c_uint64()
+    renderer.render(fbo)  # makes its context current
+    lib.glGenQueries(1, ctypes.byref(query))
+    lib.glBeginQuery(0x82F0, query)  # GL_VERTEX_SHADER_INVOCATIONS
+    renderer.render(fbo)
+    lib.glEndQuery(0x82F0)
+    lib.glGetQueryObjectui64v(query, 0x8866, ctypes.byref(result))  # GL_QUERY_RESULT: waits for it
+    lib.glDeleteQueries(1, ctypes.byref(query))
+    return int(result.value)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("rev", help="the git revision to compare with the working tree")
@@ -92,6 +110,10 @@ def main() -> None:
                 fbo = r.framebuffer(size)
                 first = r.render_image(size)
             sides[name] = (ctx, r, fbo, glsl, first, r.camera)
+        for name, (ctx, r, fbo, glsl, _, _) in sides.items():
+            with shaders_from(glsl):
+                invocations = vertex_shader_invocations(r, fbo)
+            print(f"{name}: {invocations:,} vertex shader invocations and {r.last_triangles:,} triangles submitted in the first frame", flush=True)
         a, b = (sides[n][4] for n in sides)
         d = np.abs(a.astype(np.float64) - b.astype(np.float64)) * 255.0
         print(f"first frame, working tree vs {args.rev}: max {d.max():.0f}/255, mean {d.mean():.4f}/255, pixels changed {(d.max(axis=2) > 0.5).sum()}", flush=True)
