@@ -35,14 +35,14 @@ LINEAR, NEAREST = moderngl.LINEAR, moderngl.NEAREST
 VARIANTS = {
     "current": ({}, (LINEAR, LINEAR), False),
     "nearest": ({}, (NEAREST, NEAREST), False),
-    "texelFetch": ({FETCH: "ivec2 size = textureSize(shell_maps, 0).xy; vec4 texel = texelFetch(shell_maps, ivec3(min(ivec2(fract(v_uv) * vec2(size)), size - 1), int(v_layer)), 0);"}, (LINEAR, LINEAR), False),
+    "texelFetch": ({FETCH: "ivec2 size = textureSize(shell_maps, 0).xy; vec4 texel = texelFetch(shell_maps, ivec3(min(ivec2(fract(tex.xy) * vec2(size)), size - 1), int(tex.z)), 0);"}, (LINEAR, LINEAR), False),
     "textureLod0": ({FETCH: "vec4 texel = textureLod(shell_maps, tex, 0.0);"}, (LINEAR, LINEAR), False),
     "mip_linear_nearest": ({}, (moderngl.LINEAR_MIPMAP_NEAREST, LINEAR), False),
     "mip_shells_only": ({}, (moderngl.LINEAR_MIPMAP_NEAREST, LINEAR), True),
     "mip_nearest_linear": ({}, (moderngl.NEAREST_MIPMAP_LINEAR, LINEAR), False),
     "mip_trilinear": ({}, (moderngl.LINEAR_MIPMAP_LINEAR, LINEAR), False),
     # exact: eq. 3.5's threshold is at most 2e (dominance <= 1), so above it no texel can exist
-    "early_discard": ({FETCH: "if (v_state.y > 2.0 * v_state.x + 1e-5 || v_state.z <= 0.0) discard;\n    " + FETCH}, (LINEAR, LINEAR), False),
+    "early_discard": ({FETCH: "if (h > 2.0 * v_fur.z + 1e-5 || v_fur.w <= 0.0) discard;\n    " + FETCH}, (LINEAR, LINEAR), False),
     "floor": ({}, (LINEAR, LINEAR), False),  # floor.frag: the fill-rate floor, for scale
 }
 
