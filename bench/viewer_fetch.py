@@ -70,7 +70,7 @@ def main() -> None:
         r.floor = floor
         _time_frames(ctx, r, fbo, 2)
     drawn, fins = r._drawn_faces(), gm.select_fins(r.frame_geometry, r.camera)
-    r._drawn_faces = lambda: drawn
+    r._drawn_faces = lambda *heights: drawn
     gm.select_fins = lambda geometry, camera: fins
 
     replacements, source = {}, gl.glsl_source

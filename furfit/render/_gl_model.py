@@ -579,21 +579,23 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     return step, plan
 
 
-def front_faces(corners, direction, force, length, triangles, eye, bend: BendCoefficients, *, orthographic: bool, per_height: bool = False) -> np.ndarray:
+def front_faces(corners, direction, force, length, triangles, eye, bend: BendCoefficients, *, orthographic: bool,
+                per_height: bool = False, heights: tuple[float, ...] = _CULL_HEIGHTS) -> np.ndarray:  # fmt: skip
     """(F,) bool: the triangles (F, 3) over GL vertices at ``corners`` (G, 3) that face the
-    eye within :data:`CULL_MARGIN` at the skin or at one of :data:`_CULL_HEIGHTS` up their
-    hairs (``direction`` (G, 3), ``force`` (G, 3), ``length`` (G,)), displaced by eq. 3.16's
-    ``bend_offset`` as ``fur.vert`` does; ``eye`` (3,) the eye's position, or the unit
-    direction to it when ``orthographic``. ``per_height``: (1 + len(_CULL_HEIGHTS), F), the
-    test at the skin and at each height apart. One compiled call (float32)."""
+    eye within :data:`CULL_MARGIN` at the skin or at one of ``heights`` (layer fractions,
+    default :data:`_CULL_HEIGHTS`) up their hairs (``direction`` (G, 3), ``force`` (G, 3),
+    ``length`` (G,)), displaced by eq. 3.16's ``bend_offset`` as ``fur.vert`` does; ``eye``
+    (3,) the eye's position, or the unit direction to it when ``orthographic``.
+    ``per_height``: (1 + len(heights), F), the test at the skin and at each height apart.
+    One compiled call (float32)."""
     args = (corners, direction, force, length, triangles, eye)
-    facing = np.asarray(_front_faces(*(np.asarray(x, np.int32 if i == 4 else np.float32) for i, x in enumerate(args)), bend, orthographic))
+    facing = np.asarray(_front_faces(*(np.asarray(x, np.int32 if i == 4 else np.float32) for i, x in enumerate(args)), bend, orthographic, tuple(heights)))
     return facing if per_height else facing.any(axis=0)
 
 
-@functools.partial(jax.jit, static_argnums=7)
-def _front_faces(corners, direction, force, length, triangles, eye, bend, orthographic):
-    u = jnp.asarray(_CULL_HEIGHTS, corners.dtype)[:, None]
+@functools.partial(jax.jit, static_argnums=(7, 8))
+def _front_faces(corners, direction, force, length, triangles, eye, bend, orthographic, heights):
+    u = jnp.asarray(heights, corners.dtype)[:, None]
     up = bend_offset(direction[None], force[None], u, length[None], bend)
     heights = jnp.concatenate([corners[None], corners[None] + up])  # (heights, G, 3)
     p0, p1, p2 = (heights[:, triangles[:, c]] for c in range(3))  # (heights, F, 3) each
@@ -862,17 +864,17 @@ class ModelRenderer:
         """The geometry of this frame: the pose while an animation plays, else the model's."""
         return self.geometry if self.pose is None else self.pose
 
-    def _drawn_faces(self) -> np.ndarray:
-        """(1 + len(_CULL_HEIGHTS), F) bool: the faces GL might not cull this frame —
-        front-facing (within :data:`CULL_MARGIN`) at the skin (row 0), halfway up and at the
-        tips (:func:`front_faces` per height)."""
+    def _drawn_faces(self, heights: tuple[float, ...] = _CULL_HEIGHTS) -> np.ndarray:
+        """(1 + len(heights), F) bool: the faces GL might not cull this frame — front-facing
+        (within :data:`CULL_MARGIN`) at the skin (row 0) and at each of ``heights`` up the
+        hair (:func:`front_faces` per height)."""
         geometry = self.frame_geometry
         if not self.cull_hidden:
-            return np.ones((1 + len(_CULL_HEIGHTS), geometry.face_count), bool)
+            return np.ones((1 + len(heights), geometry.face_count), bool)
         corners, model_vertex = geometry.corner_positions, geometry.corner_vertex
         eye = self.camera.rotation()[2] if self.camera.orthographic else self.camera.eye_position()
         return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
-                           geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True)  # fmt: skip
+                           geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True, heights=heights)  # fmt: skip
 
     def _type_length_pixels(self, k: int, height: int) -> float:
         """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
@@ -1054,13 +1056,17 @@ class ModelRenderer:
         ctx.depth_mask = True
         ctx.front_face = "ccw"
 
-        drawn = self._drawn_faces()
         self.last_triangles = 0
-        plans = []
+        plans, cull_rows = [], []
         for k, textures in enumerate(self.textures):
             level = lod_level(self._type_length_pixels(k, height) / self.shell_count, bias=self.lod_bias) if self.lod else 0.0
             self.last_lod[k] = level
             plans.append(lod_plan(level, textures.shell_layers, textures.fin_layers))
+            # Shells face the eye if they do at the skin or at a test height up to the top
+            # shell drawn (at most (top + 1) / S up the hair, sub-shells included).
+            top = max([layer for layer, coverage in plans[-1][1] if coverage > 0.0 and layer < textures.shell_layers], default=0)
+            cull_rows.append(1 + next((i + 1 for i, h in enumerate(_CULL_HEIGHTS) if h >= (top + 1) / self.shell_count), len(_CULL_HEIGHTS)))
+        drawn = self._drawn_faces(_CULL_HEIGHTS[: max(cull_rows, default=1) - 1])  # only the heights some type needs
         if self.shadows:
             self._shadow_pass(plans)
             fbo.use()
@@ -1120,11 +1126,7 @@ class ModelRenderer:
                 buffer.write(fin_indices.tobytes())
             faces, face_layers = self._type_faces[k]
             span, shell_plan = plans[k]
-            # Shells facing the eye at the skin or at a test height up to the top shell drawn
-            # (which is at most (top + 1) / S up the hair, sub-shells included).
-            top = max([layer for layer, coverage in shell_plan if coverage > 0.0 and layer < textures.shell_layers], default=0)
-            heights = 1 + next((i + 1 for i, h in enumerate(_CULL_HEIGHTS) if h >= (top + 1) / self.shell_count), len(_CULL_HEIGHTS))
-            keep = drawn[:heights, faces].any(axis=0) if self.show_shells else np.zeros(len(faces), bool)
+            keep = drawn[: cull_rows[k], faces].any(axis=0) if self.show_shells else np.zeros(len(faces), bool)
             shells = self.geometry.triangles[faces[keep]]
             face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
             # Layer l draws the frame's faces with more than l layers, in surface order.
