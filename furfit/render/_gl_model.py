@@ -8,11 +8,14 @@ the interactive window and ``furfit render``/``furfit bench viewer`` are built o
 Frame order (ch. 5.2.3, fig. 5.7): clear; the skin, opaque, back faces culled, depth
 writes on; the whiskers (depth writes on, so fur in front of them blends over them); then
 for fur types 1, 2, 3 in turn, blending SRC_ALPHA/ONE_MINUS_SRC_ALPHA, depth test LEQUAL
-against the skin and depth writes off (the thesis turned the depth test off entirely,
-which lets far-side fur show through; fur writing no depth keeps its reason, no z-fighting
-between the coincident passes of two types), layer by layer: the sub-fins between shells
-l−1 and l (culling off, sorted far to near), then shell l — the thesis's "per layer, fins
-then shells".
+(the thesis turned the depth test off entirely, which lets far-side fur show through),
+layer by layer: the sub-fins between shells l−1 and l (culling off, sorted far to near),
+then shell l — the thesis's "per layer, fins then shells". The fur writes depth too, so a
+fur fragment that passes eq. 3.5's test hides fur drawn after it and behind it; the thesis
+drew fur without depth writes (fig. 5.7), and so this renderer meant to, but its
+``ctx.depth_mask = False`` did nothing (ModernGL's Context has no such property; the
+framebuffer's ``depth_mask`` does it). Turning the writes off changes the images (see
+docs/viewer.md, "Vertices, varyings and culled triangles"), so it is left as drawn.
 
 What is not drawn (``cull_hidden``, on by default; every rule drops only triangles that
 would add no pixel): a shell triangle above the highest layer with hair in its fur-uv
@@ -990,7 +993,6 @@ class ModelRenderer:
         ctx.viewport = (0, 0, shadow.size, shadow.size)
         shadow.fbo.clear(depth=1.0)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
-        ctx.depth_mask = True
         light_eye = np.append(self.light[:3] - self.geometry.center if self.light[3] > 0.5 else self.light[:3], 0.0)
         light_eye[:3] /= max(np.linalg.norm(light_eye[:3]), 1e-12)
         if self.show_skin:
@@ -1053,7 +1055,6 @@ class ModelRenderer:
         ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         ctx.disable(moderngl.BLEND)
         ctx.depth_func = "<="
-        ctx.depth_mask = True
         ctx.front_face = "ccw"
 
         self.last_triangles = 0
@@ -1116,7 +1117,6 @@ class ModelRenderer:
         else:
             ctx.enable(moderngl.BLEND)
             ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        ctx.depth_mask = False
         for k, textures in enumerate(self.textures):
             buffer, fin_room = self._type_ibos[k]
             type_fins = fins[self.geometry.type_edges[k][fins]]
@@ -1167,7 +1167,6 @@ class ModelRenderer:
                     first, count = shell_ranges[layer]
                     shell_vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=self.subshells)
                     self.last_triangles += count // 3
-        ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
         ctx.disable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
         if fbo is self._own_fbo and self._resolve_fbo is not None:
