@@ -585,6 +585,8 @@ def test_hair_colour_under_jit_vmap_and_against_finite_differences():
         ({"undercoat_length": 0.8}, "undercoat_length"),
         ({"undercoat_density": 0.5}, "undercoat_hairs"),
         ({"undercoat_hairs": -1}, "undercoat_hairs"),
+        ({"guard_hairs": 100_001}, "guard_hairs"),
+        ({"guard_hairs": 1.5}, "guard_hairs"),
         ({"root_colour": (0.5, 1.2, 0.1)}, "root_colour g"),
         ({"tip_colour": (0.5, 0.5)}, "tip_colour"),
         ({"band_width": float("nan")}, "band_width"),
@@ -596,6 +598,19 @@ def test_coat_values_are_range_checked_with_one_line_errors(fields, named):
     with pytest.raises(InvalidInput, match=named) as error:
         Coat(**fields)
     assert "\n" not in str(error.value)
+
+
+def test_a_coat_s_guard_hairs_lift_eq_4_1_s_cap_and_round_trip(coated, tmp_path):
+    """Coat.guard_hairs replaces mh of eq. 4.1 (the settings' max_hairs): d · mh · (1 − 0.7 t)
+    hairs are requested; a coat without it keeps its manifest (no key) and its bytes."""
+    assert "guard_hairs" not in coated.manifest["settings"]["coat"]
+    lifted = _dataclasses.replace(SMALL, coat=_dataclasses.replace(COAT, guard_hairs=3 * SMALL.max_hairs))
+    assert lifted.max_hairs == 3 * SMALL.max_hairs and lifted.coat.guard_hairs == lifted.max_hairs
+    typeset = generate_typeset(3, FURRY, settings=lifted)
+    assert typeset.manifest["hairs_requested"] == requested_hairs(FURRY, 3 * SMALL.max_hairs) > 2 * coated.manifest["hairs_requested"]
+    assert typeset.manifest["hairs_placed"] > coated.manifest["hairs_placed"]
+    save_typeset(typeset, tmp_path / "lifted.fts")
+    assert load_typeset(tmp_path / "lifted.fts").settings == lifted
 
 
 def test_a_coat_in_settings_is_hashable_and_survives_json():

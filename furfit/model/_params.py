@@ -102,6 +102,7 @@ class Coat(eqx.Module):
     brightness_spread: Float[Array, ""] | float = 0.0
     skin_cover: Float[Array, ""] | float = 1.0
     undercoat_hairs: int = eqx.field(static=True, default=0)
+    guard_hairs: int = eqx.field(static=True, default=0)
 
     SCALARS: ClassVar[tuple[str, ...]] = (
         "length_mean", "length_spread", "undercoat_density", "undercoat_length", "undercoat_thickness",
@@ -118,6 +119,8 @@ class Coat(eqx.Module):
     def __check_init__(self):
         if not isinstance(self.undercoat_hairs, int) or isinstance(self.undercoat_hairs, bool) or not 0 <= self.undercoat_hairs <= 100_000:
             raise InvalidInput(f"undercoat_hairs must be an integer in [0, 100000], got {self.undercoat_hairs!r}")
+        if not isinstance(self.guard_hairs, int) or isinstance(self.guard_hairs, bool) or not 0 <= self.guard_hairs <= 100_000:
+            raise InvalidInput(f"guard_hairs must be an integer in [0, 100000] (0: the settings' max_hairs), got {self.guard_hairs!r}")
         concrete = {}
         for name in self.SCALARS:
             value = getattr(self, name)
@@ -148,19 +151,21 @@ class Coat(eqx.Module):
         """This coat with Python floats (hashable: a static part of ``GeneratorSettings``)."""
         values = {name: float(getattr(self, name)) for name in self.SCALARS}
         values |= {name: tuple(float(x) for x in np.asarray(getattr(self, name), np.float64)) for name in self.COLOURS}
-        return Coat(**values, undercoat_hairs=self.undercoat_hairs)
+        return Coat(**values, undercoat_hairs=self.undercoat_hairs, guard_hairs=self.guard_hairs)
 
     def as_dict(self) -> dict:
-        """JSON form (the type set manifest's ``settings['coat']``)."""
+        """JSON form (the type set manifest's ``settings['coat']``); ``guard_hairs`` only
+        when set, so coats without it keep their manifests' bytes."""
         values = self.concrete()
-        return {name: (list(getattr(values, name)) if name in self.COLOURS else getattr(values, name)) for name in (*self.SCALARS, *self.COLOURS)} | {"undercoat_hairs": self.undercoat_hairs}
+        lifted = {"guard_hairs": self.guard_hairs} if self.guard_hairs else {}
+        return {name: (list(getattr(values, name)) if name in self.COLOURS else getattr(values, name)) for name in (*self.SCALARS, *self.COLOURS)} | {"undercoat_hairs": self.undercoat_hairs} | lifted
 
     @classmethod
     def from_dict(cls, data: dict) -> Coat:
         """The inverse of :meth:`as_dict`; unknown keys are an error."""
         if not isinstance(data, dict):
             raise InvalidInput(f"coat must be a mapping of its fields, got {type(data).__name__}")
-        names = {*cls.SCALARS, *cls.COLOURS, "undercoat_hairs"}
+        names = {*cls.SCALARS, *cls.COLOURS, "undercoat_hairs", "guard_hairs"}
         unknown = sorted(set(data) - names)
         if unknown:
             raise InvalidInput(f"unknown coat fields {unknown}")
@@ -217,6 +222,8 @@ class GeneratorSettings:
         need(self.coat is None or isinstance(self.coat, Coat), f"coat must be a Coat or None, got {type(self.coat).__name__}")
         if self.coat is not None:
             object.__setattr__(self, "coat", self.coat.concrete())  # floats: hashable, a static argument
+            if self.coat.guard_hairs:  # the coat's lifted cap is eq. 4.1's mh for every part that reads it
+                object.__setattr__(self, "max_hairs", self.coat.guard_hairs)
 
     @property
     def thesis(self) -> GeneratorSettings:
