@@ -24,7 +24,7 @@ def _bases(rng, shape=(40, 48)):
 def test_solve_colours_recovers_the_colours_of_a_render_of_its_bases():
     rng = np.random.default_rng(3)
     bases = _bases(rng)
-    truth = np.array([[0.6, 0.4, 0.3], [1.2, 0.9, 0.5], [0.2, 0.8, 0.1], [0.3, 0.2, 0.2]])
+    truth = np.array([[0.6, 0.4, 0.3], [1.2, 0.9, 0.5], [0.5, 0.3, 0.15], [0.3, 0.2, 0.2]])  # one coat's hues, brown to cream
     photo = np.einsum("khwc,kc->hwc", bases, truth)
     solved = _coat.solve_colours(bases, photo)
     render = np.einsum("khwc,kc->hwc", bases, solved)
@@ -34,6 +34,24 @@ def test_solve_colours_recovers_the_colours_of_a_render_of_its_bases():
         np.testing.assert_allclose(np.quantile(render[..., c], inner), np.quantile(photo[..., c], inner), atol=0.01)
         assert abs(render[..., c].mean() - photo[..., c].mean()) < 0.003
     assert solved.min() >= 0.0 and solved.max() <= _coat.MAX_COLOUR
+
+
+def test_solve_colours_keeps_every_colour_on_the_photo_s_hues():
+    """Each solved colour's chromaticity (channel over luminance) lies in the range the
+    photo's pixels span (chromaticity_range). Root and band bases alike in distribution
+    let channels matched each on its own trade one for the other (red into the root, blue
+    into the band: a hue no pixel has, the brow's lilac tips); here that solve leaves the
+    range by 0.08."""
+    rng = np.random.default_rng(2)
+    grey = rng.random((4, 40, 48)) ** np.array([1.0, 2.0, 1.0, 3.0])[:, None, None]
+    bases = np.repeat(grey[..., None], 3, axis=-1) * 0.4
+    truth = np.array([[0.5, 0.3, 0.2], [1.1, 0.8, 0.5], [0.5, 0.3, 0.2], [0.3, 0.2, 0.15]])
+    photo = np.clip(np.einsum("khwc,kc->hwc", bases, truth), 0.0, 1.0)
+    solved = _coat.solve_colours(bases, photo)
+    low, high = _coat.chromaticity_range(photo.reshape(-1, 3))
+    chroma = solved / (solved @ np.asarray(_coat._LUMA))[:, None]
+    assert np.all(chroma >= low - 0.01) and np.all(chroma <= high + 0.01)
+    np.testing.assert_allclose(np.einsum("khwc,kc->hwc", bases, solved).reshape(-1, 3).mean(axis=0), photo.reshape(-1, 3).mean(axis=0), atol=0.005)
 
 
 def test_solve_colours_ignores_an_empty_basis_and_keeps_within_bounds():

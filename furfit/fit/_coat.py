@@ -15,7 +15,8 @@ colour's render in closed form, per channel
 
 and the colours are solved per channel by bounded least squares on the photo's
 *distribution* of that channel: its quantiles and its mean (the photo is not registered to
-any render, so pixels cannot be compared one by one). The structural values (the lengths
+any render, so pixels cannot be compared one by one), each colour held to the hues the
+photo has (:func:`solve_colours`). The structural values (the lengths
 over the stack, sub-shells, an undercoat of fine strands and finer guard hairs,
 brightness spread, band, skin cover), which are not linear, are chosen from a handful of
 candidates by the fitter's own statistics (:mod:`furfit.fit._stats`, on the GL render,
@@ -28,14 +29,19 @@ Why fine strands here and not in the structural fit: eq. 4.1 caps a type set at
 ≈ N·π(6t)²/size², is at most ≈ 0.12 for thickness 0.3 and ≈ 0.5 for 0.9, at any scale:
 a photo with no skin showing pushes the structural fit to thick hairs. The coat's
 undercoat (a second population, no collision test) and the opaque bottom layer cover the
-skin, so beneath them finer, denser guard hairs become possible.
+skin, so beneath them finer, denser guard hairs become possible; and the fine-guard
+candidate lifts the cap itself (``Coat.guard_hairs`` = 4 × ``max_hairs``, half the
+thickness: as many texels covered by four times the hairs).
 
 The stage leaves curliness, comb, scale and lighting as the fit set them; it sets the
 fit's fur colour to the coat's gain (the renderers multiply the colour layers by it), the
 exposure to 1 (the colours carry the brightness), the fur length (the stack height)
 where a candidate rescales it, and density and thickness where a candidate draws finer
-guard hairs (``thickness_factor``, ``density_factor``); the sub-shells it chose are in
-``coat_fit["chosen"]`` (``gl_render`` and the fit folder's ``subshells`` draw them).
+guard hairs (``thickness_factor``, ``density_factor``, ``hair_cap_factor``); the
+sub-shells it chose are in ``coat_fit["chosen"]`` (``gl_render`` and the fit folder's
+``subshells`` draw them). The fit's ``sd`` is of the structural fit's values
+(``coat_fit["structural"]``); ``coat_fit["sd_describes"]`` says whether the drawn ones
+(``coat_fit["drawn"]``) are those.
 """
 
 from __future__ import annotations
@@ -65,7 +71,8 @@ MAX_COLOUR = 8.0
 #: The first is the thesis's lengths, U[0, ½], drawn as the thesis does (one geometric
 #: shell a layer). Then: the lengths; sub-shells (continuous strokes for lying hair,
 #: ``render_patch_gl(subshells=m)``; no new type set); fine strands (:data:`UNDERCOAT`
-#: beneath the guard hairs, and with them finer and denser guard hairs); the brightness
+#: beneath the guard hairs, and with them finer and denser guard hairs); fine guard hairs
+#: (:data:`FINE_GUARD`: eq. 4.1's cap lifted); the brightness
 #: spread (``BRIGHTNESS`` marks the round that scores :data:`SPREADS` without a type set
 #: each: a render is linear in the spread, see :func:`fit_coat`); the agouti band.
 START = {"length_mean": 0.25, "length_spread": 0.25, "fur_length_factor": 1.0, "brightness_spread": 0.4, "skin_cover": 1.0, "band_width": 0.0, "band_position": 0.7}
@@ -73,10 +80,14 @@ BRIGHTNESS = "brightness"
 #: The fine strands' undercoat: up to 4000 hairs (all drawn), 0.15 × max_radius, up to
 #: 0.4 of the stack.
 UNDERCOAT = {"undercoat_hairs": 4000, "undercoat_density": 1.0, "undercoat_thickness": 0.15, "undercoat_length": 0.4}
+#: Fine dense guard hairs: eq. 4.1's cap mh lifted 4× (``Coat.guard_hairs``), half as thick,
+#: so as many texels covered by four times the hairs.
+FINE_GUARD = {"hair_cap_factor": 4.0, "thickness_factor": 0.5}
 ROUNDS = (
     ({"length_mean": 0.5, "length_spread": 0.3, "fur_length_factor": 0.5}, {"length_mean": 0.6, "length_spread": 0.35, "fur_length_factor": 1.0}),
     ({"subshells": 2}, {"subshells": 4}),
     (UNDERCOAT, {**UNDERCOAT, "thickness_factor": 0.6, "density_factor": 2.5}),
+    (FINE_GUARD,),
     BRIGHTNESS,
     ({"band_width": 0.35},),
 )
@@ -96,7 +107,7 @@ class CoatCandidate:
 
 
 #: A candidate's values that are not the coat's: how it draws the fit's structure.
-DRAWING = {"fur_length_factor": 1.0, "subshells": 1, "thickness_factor": 1.0, "density_factor": 1.0}
+DRAWING = {"fur_length_factor": 1.0, "subshells": 1, "thickness_factor": 1.0, "density_factor": 1.0, "hair_cap_factor": 1.0}
 
 
 def candidate_params(result, values: dict):
@@ -139,7 +150,12 @@ def solve_colours(bases, photo) -> np.ndarray:
 
     A distribution of a sum has several near-fits, so the photo's luminance is solved
     first from several starts (all colours equal, then each basis alone), and each
-    channel from the best of them, scaled to that channel's mean."""
+    channel from the best of them (luminance w_k per colour), scaled to that channel's
+    mean. Each colour is kept on the photo's hues: channel c of colour k lies in
+    [lo_c, hi_c] · w_k, [lo_c, hi_c] the range of the photo's chromaticities (channel
+    over luminance, :func:`chromaticity_range`). Matched each on its own, the channels
+    let a colour take a hue no pixel has (lilac tips over a brown coat) where another
+    colour makes up the channel's mean."""
     basis = np.asarray(bases, np.float64)[..., 0].reshape(len(bases), -1)  # (4, N)
     used = np.flatnonzero(basis.max(axis=1) > 1e-6)
     basis = basis[used][:, :: -(-basis.shape[1] // MAX_PIXELS)]  # distributions: a regular subsample keeps them
@@ -148,16 +164,40 @@ def solve_colours(bases, photo) -> np.ndarray:
     mean_basis = max(basis.sum(axis=0).mean(), 1e-6)
     starts = [np.full(len(used), 1.0)] + [np.eye(len(used))[k] * len(used) for k in range(len(used))]
     solved = [_solve_channel(basis, luminance, start * luminance.mean() / mean_basis) for start in starts]
-    shape = min(solved, key=lambda fit: fit[1])[0] / max(luminance.mean(), 1e-6)
+    weights = min(solved, key=lambda fit: fit[1])[0]
+    shape = weights / max(luminance.mean(), 1e-6)
+    low, high = chromaticity_range(photo)
     colours = np.zeros((4, 3))
     for c in range(3):
-        colours[used, c] = _solve_channel(basis, photo[:, c], shape * photo[:, c].mean())[0]
+        floor = np.minimum(low[c] * weights, MAX_COLOUR - 1e-6)
+        bounds = (floor, np.clip(high[c] * weights, floor + 1e-9, MAX_COLOUR))
+        colours[used, c] = _solve_channel(basis, photo[:, c], shape * photo[:, c].mean(), bounds=bounds)[0]
     return colours
 
 
-def _solve_channel(basis, pixels, x0) -> tuple[np.ndarray, float]:
-    """(x, cost): the non-negative weights of ``basis`` (K, N) whose combination's quantiles
-    and mean match those of ``pixels``, from ``x0``."""
+#: The photo's chromaticities (channel over luminance) a colour may take: these
+#: quantiles of its pixels', among pixels of luminance ≥ :data:`CHROMA_DARKEST`.
+CHROMA_QUANTILES = (0.02, 0.98)
+CHROMA_DARKEST = 0.05
+
+
+def chromaticity_range(pixels) -> tuple[np.ndarray, np.ndarray]:
+    """(low (3,), high (3,)): the range of ``pixels``' (N, 3) chromaticities, each channel
+    over the luminance (:data:`CHROMA_QUANTILES` of the pixels no darker than
+    :data:`CHROMA_DARKEST`; all pixels when none is) — the hues the photo has."""
+    pixels = np.asarray(pixels, np.float64).reshape(-1, 3)
+    luminance = pixels @ np.asarray(_LUMA, np.float64)
+    lit = luminance >= CHROMA_DARKEST
+    if not lit.any():
+        return np.zeros(3), np.full(3, MAX_COLOUR)
+    chroma = pixels[lit] / luminance[lit, None]
+    low, high = np.quantile(chroma, CHROMA_QUANTILES, axis=0)
+    return low, high
+
+
+def _solve_channel(basis, pixels, x0, *, bounds=(0.0, MAX_COLOUR)) -> tuple[np.ndarray, float]:
+    """(x, cost): the weights of ``basis`` (K, N) within ``bounds`` whose combination's
+    quantiles and mean match those of ``pixels``, from ``x0``."""
     from scipy.optimize import least_squares
 
     ranks = np.clip(np.round(LEVELS * (basis.shape[1] - 1)).astype(int), 0, basis.shape[1] - 1)
@@ -171,7 +211,7 @@ def _solve_channel(basis, pixels, x0) -> tuple[np.ndarray, float]:
         at = np.argsort(x @ basis)[ranks]  # the pixels at those quantiles
         return np.concatenate([basis[:, at].T, MEAN_WEIGHT * basis.mean(axis=1)[None]])
 
-    fit = least_squares(residual, np.clip(x0, 0.0, MAX_COLOUR), jac=jacobian, bounds=(0.0, MAX_COLOUR), method="trf", max_nfev=40)
+    fit = least_squares(residual, np.clip(x0, *bounds), jac=jacobian, bounds=bounds, method="trf", max_nfev=40)
     return fit.x, float(fit.cost)
 
 
@@ -214,7 +254,7 @@ def _bases(result, values: dict, *, seed, ctx, typesets: dict, seconds: dict) ->
     clock = time.perf_counter()
     name = tuple(sorted((k, v) for k, v in values.items() if k not in RENDER_ONLY))
     if name not in typesets:
-        settings = dataclasses.replace(result.settings, coat=_coat(values, UNIT))
+        settings = dataclasses.replace(result.settings, coat=_coat(values, UNIT, result.problem.settings.max_hairs))
         typesets[name] = generate_typeset(seed, candidate_params(result, values), settings=settings)
         seconds["typesets"] = seconds.get("typesets", 0.0) + time.perf_counter() - clock
     clock = time.perf_counter()
@@ -239,10 +279,14 @@ def _score(result, photo, values: dict, bases: np.ndarray, seconds: dict) -> Coa
     return CoatCandidate(dict(values), {name: colours[k] for k, name in enumerate(names)}, loss, render, bases)
 
 
-def _coat(values: dict, colours: dict) -> Coat:
-    """The :class:`Coat` of a candidate's structural ``values`` and the three hair ``colours``."""
+def _coat(values: dict, colours: dict, max_hairs: int) -> Coat:
+    """The :class:`Coat` of a candidate's structural ``values`` and the three hair
+    ``colours``; its ``hair_cap_factor`` × ``max_hairs`` (the fit's eq. 4.1 cap) its
+    ``guard_hairs`` where the factor is not 1."""
     scalars = {name: values[name] for name in Coat.SCALARS if name in values}
-    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)))
+    factor = values.get("hair_cap_factor", 1.0)
+    guard = 0 if factor == 1.0 else int(round(factor * max_hairs))
+    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard)
 
 
 def fit_coat(result, photo, *, seed=None, ctx=None):
@@ -288,7 +332,7 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
     colours = best.colours
     gain = max(1.0, float(max(np.max(colours[name]) for name in ("root_colour", "tip_colour", "band_colour"))))
     values = best.values
-    coat = _coat(values, {name: tuple(float(c) for c in np.clip(colours[name] / gain, 0.0, 1.0)) for name in Coat.COLOURS})
+    coat = _coat(values, {name: tuple(float(c) for c in np.clip(colours[name] / gain, 0.0, 1.0)) for name in Coat.COLOURS}, result.problem.settings.max_hairs)
     # Under an opaque bottom layer the photo says nothing of the skin: keep it as the fit drew it.
     skin = colours["skin_colour"] if values["skin_cover"] < 1.0 else np.asarray(result.values["skin_colour"]) * float(result.values["exposure"])
     fitted = dict(result.values)
@@ -298,9 +342,16 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
         fur_length=float(result.values["fur_length"] * values["fur_length_factor"]), coat=coat.as_dict(),
         density=params.density, thickness=params.thickness,
     )  # fmt: skip
+    structural = {name: float(result.values[name]) for name in ("density", "thickness", "fur_length")}
+    drawn = {name: float(fitted[name]) for name in structural}
     record = {
         "loss": best.loss,
         "chosen": dict(values),
+        # The fit's sd (and weakest direction) are of the structural fit's values; where the
+        # stage draws others (finer guard hairs, a rescaled stack), they have no sd.
+        "structural": structural,
+        "drawn": drawn,
+        "sd_describes": "drawn" if drawn == structural else "structural",
         "candidates": [{"values": c.values, "loss": c.loss} for c in tried],
         "seconds": time.perf_counter() - t0,
         "seconds_by_part": seconds,
