@@ -41,6 +41,7 @@ texel on any shell (in the default mode).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import json
@@ -187,9 +188,33 @@ def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings):
     kernels = _kernels(_jax_settings(settings))
     as_scalar = functools.partial(jnp.asarray, dtype=jnp.float32)
     # The guard hairs read no undercoat value: without its (static) count, one compiled draw serves every coat.
-    coat = settings.coat if settings.coat is None else dataclasses.replace(settings.coat, undercoat_hairs=0, undercoat_density=0.0)
+    coat = settings.coat if settings.coat is None else dataclasses.replace(settings.coat, undercoat_hairs=0, undercoat_density=0.0, guard_hairs=0)
     hairs = kernels.draw(key, as_scalar(params.density), as_scalar(params.thickness), as_scalar(params.curliness), coat)
     return kernels, hairs
+
+
+#: The last few draws and placements, by what they depend on: type sets that differ only in
+#: what is drawn on the hairs (a coat's colours, brightness, band, undercoat, skin cover:
+#: the coat stage's candidates) share them. Placing fine hairs is seconds.
+_RECENT: collections.OrderedDict = collections.OrderedDict()
+_RECENT_SIZE = 4
+
+
+def _recently_drawn(key, params: FurParams, settings: GeneratorSettings) -> dict:
+    """``{"kernels", "hairs"[, "placement"]}`` of :func:`_draw` (and :func:`_placement`,
+    once made) for this key, params and the settings' guard-hair draw: the guard hairs
+    read only the coat's lengths."""
+    coat = settings.coat
+    lengths = None if coat is None else (float(coat.length_mean), float(coat.length_spread))
+    name = (np.asarray(jax.random.key_data(key)).tobytes(), tuple(float(getattr(params, n)) for n in FurParams.NAMES), _jax_settings(settings), settings.thin_hairs, lengths)
+    if name in _RECENT:
+        _RECENT.move_to_end(name)
+        return _RECENT[name]
+    kernels, hairs = _draw(key, params, settings)
+    _RECENT[name] = {"kernels": kernels, "hairs": hairs}
+    while len(_RECENT) > _RECENT_SIZE:
+        _RECENT.popitem(last=False)
+    return _RECENT[name]
 
 
 def _quantise(root, centre, radius, settings: GeneratorSettings):
@@ -587,18 +612,35 @@ def fur_weight(lengths: np.ndarray, params: FurParams, settings: GeneratorSettin
     return min(1.0, volume / settings.size**2)
 
 
-_hair_colour = jax.jit(hair_colour)
+#: Entries per call of the jitted colour functions: every call has this one shape, so each
+#: compiles once per process (called on each type set's own hair count, their ops compiled
+#: anew for every count: issue 17's cache misses, and most of the coat stage's first seconds).
+_COLOUR_CHUNK = 1 << 14
+
+
+def _elementwise(function, coat, *arrays) -> np.ndarray:
+    """(n, 3): ``function(coat, *columns)`` of the flat float32 ``arrays`` (each (n,)),
+    evaluated in chunks of :data:`_COLOUR_CHUNK` (padded with ones)."""
+    n = len(arrays[0])
+    pieces = []
+    for start in range(0, max(n, 1), _COLOUR_CHUNK):
+        chunk = [np.ones(_COLOUR_CHUNK, np.float32) for _ in arrays]
+        for padded, array in zip(chunk, arrays):
+            part = array[start : start + _COLOUR_CHUNK]
+            padded[: len(part)] = part
+        pieces.append(np.asarray(_JITTED[function](coat, *chunk))[: max(0, min(_COLOUR_CHUNK, n - start))])
+    return np.concatenate(pieces)
+
+
+_JITTED = {function: jax.jit(function) for function in (hair_colour, undercoat_colour)}
 
 
 def _coat_colours(coat, heights, lengths, brightness) -> np.ndarray:
     """(hair, level, 3) colour bytes of guard hairs at ``heights`` (fractions of the stack)."""
-    # Padded to a multiple of 512 hairs and jitted: called eagerly on each type set's own
-    # hair count, its ops compiled anew in every process (issue 17: the misses of bench cli).
-    n = len(lengths)
-    pad = -(-max(n, 1) // 512) * 512 - n
-    lengths, brightness = (np.pad(np.asarray(a, np.float32), (0, pad), constant_values=1.0) for a in (lengths, brightness))
+    lengths, brightness = (np.asarray(a, np.float32) for a in (lengths, brightness))
     relative = np.asarray(heights, np.float32)[None, :] / np.maximum(lengths[:, None], np.float32(1e-6))
-    return _byte(np.asarray(_hair_colour(coat, relative, brightness[:, None]))[:n])
+    flat = _elementwise(hair_colour, coat, relative.ravel(), np.repeat(brightness, relative.shape[1]))
+    return _byte(flat.reshape(relative.shape + (3,)))
 
 
 class _Undercoat:
@@ -616,7 +658,7 @@ class _Undercoat:
         self.position, self.radius = _quantise(values["root"], self.centre, radius, settings)
         self.variance = _byte(hair_variance(values["variance"], settings.variance_range))
         self.dominance = np.full(count, 255, np.uint8)  # eq. 3.5: an undercoat texel always exists
-        self.colour = _byte(np.asarray(undercoat_colour(coat, np.asarray(brightness)[:count])))  # (count, 3): one colour a hair
+        self.colour = _byte(_elementwise(undercoat_colour, coat, np.asarray(brightness, np.float32)[:count]))  # (count, 3): one colour a hair
         self.colours = np.broadcast_to(self.colour[:, None, :], (count, settings.shells, 3))
 
 
@@ -766,12 +808,15 @@ def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: 
     # disable=None: a bar only on a terminal, never in logs.
     with tqdm(total=3, desc="type set", disable=None if progress else True, file=sys.stderr, leave=False) as bar:
         clock = time.perf_counter()
-        kernels, hairs = _draw(key, params, settings)
+        drawn = _recently_drawn(key, params, settings)
+        kernels, hairs = drawn["kernels"], drawn["hairs"]
         jax.block_until_ready(hairs)
         timings["draw"] = time.perf_counter() - clock
         bar.update()
         clock = time.perf_counter()
-        placement = _placement(kernels, hairs, params, settings)
+        if "placement" not in drawn:
+            drawn["placement"] = _placement(kernels, hairs, params, settings)
+        placement = drawn["placement"]
         timings["place"] = time.perf_counter() - clock
         bar.update()
         maps, lengths = _rasterise(kernels, hairs, placement, settings, timings, key, params)

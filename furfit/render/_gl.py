@@ -8,6 +8,8 @@ a model and the shells of the flat patch; ``skin.*`` draws the base mesh.
 
 from __future__ import annotations
 
+import functools
+
 import re
 import weakref
 from pathlib import Path
@@ -246,11 +248,7 @@ class TypeSetTextures:
         self.shell_layers, self.fin_layers = _layers_in_use(shells, fin)
         self.layers = max(self.shell_layers, self.fin_layers)
         self.root_alpha = shells[0, ..., 2]
-        # Per shell layer in use, the summed-area table of "a texel has hair" over the map
-        # tiled 2 x 2, so that any wrapped box of texels is counted in four lookups.
-        hair = np.tile(shells[: self.shell_layers, ..., 2] > 0, (1, 2, 2)).astype(np.int32)
-        self._hair_table = np.zeros((self.shell_layers, 2 * height + 1, 2 * width + 1), np.int32)
-        self._hair_table[:, 1:, 1:] = hair.cumsum(axis=1).cumsum(axis=2)
+        self._shells = shells  # for _hair_table, built on the first face_layers (a patch render never asks)
         make_current(ctx)
         self.shells = self._array(ctx, shells, fin, mipmaps)
         self.normals = self._array(ctx, normals, fin_normals, mipmaps)
@@ -294,6 +292,16 @@ class TypeSetTextures:
         hairs = table[:, y1, x1] - table[:, y0, x1] - table[:, y1, x0] + table[:, y0, x0]  # (layers, F)
         has = hairs > 0
         return np.where(has.any(axis=0), len(has) - np.argmax(has[::-1], axis=0), 0)
+
+    @functools.cached_property
+    def _hair_table(self) -> np.ndarray:
+        """Per shell layer in use, the summed-area table of "a texel has hair" over the map
+        tiled 2 x 2, so that any wrapped box of texels is counted in four lookups."""
+        width, height = self.size
+        hair = np.tile(self._shells[: self.shell_layers, ..., 2] > 0, (1, 2, 2)).astype(np.int32)
+        table = np.zeros((self.shell_layers, 2 * height + 1, 2 * width + 1), np.int32)
+        table[:, 1:, 1:] = hair.cumsum(axis=1).cumsum(axis=2)
+        return table
 
     @staticmethod
     def _array(ctx, layers: np.ndarray, fin: np.ndarray, mipmaps: bool):
