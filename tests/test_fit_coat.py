@@ -137,6 +137,10 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     # One candidate a change, the brightness round one a spread (the chosen one's is tried already).
     assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else len(r) for r in _coat.ROUNDS)
     assert record["chosen"] in [c["values"] for c in record["candidates"]]
+    # The fit's sd is of the structural values; the record says whether the drawn ones are those.
+    assert record["drawn"] == {name: result.values[name] for name in ("density", "thickness", "fur_length")}
+    redraws = any(record["chosen"][name] != 1.0 for name in ("thickness_factor", "density_factor", "hair_cap_factor", "fur_length_factor"))
+    assert record["sd_describes"] == ("structural" if redraws and record["drawn"] != record["structural"] else "drawn")
     summary = json.loads(json.dumps(result.as_dict()))  # JSON-able, coat and all
     assert Coat.from_dict(summary["values"]["coat"]) == result.coat
     assert summary["values"]["exposure"] == 1.0 and min(summary["values"]["fur_colour"]) >= 1.0
@@ -146,6 +150,19 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     render = gl_render(generate_typeset(0, result.params, settings=result.settings), result, ctx=gl_ctx)
     assert render.shape == photo.shape
     assert _judge.colour_delta_e(photo, render) < 1.5
+
+
+def test_a_fit_wearing_a_lifted_hair_cap_draws_its_soft_render(coat_fit):
+    """A coat with eq. 4.1's cap lifted (Coat.guard_hairs, the fine-guard candidate) draws
+    other hairs than the fit's collision outcome is of: compare.png's soft panel draws it
+    without that outcome, at the crop's size."""
+    from furfit.fit import soft_render
+
+    photo, result = coat_fit
+    lifted = dataclasses.replace(result, coat=dataclasses.replace(result.coat, guard_hairs=4 * result.problem.settings.max_hairs))
+    assert lifted.settings.max_hairs == 4 * result.problem.settings.max_hairs
+    render = soft_render(lifted)
+    assert render.shape == photo.shape and np.isfinite(render).all() and render.max() > 0.0
 
 
 def test_the_coat_option_is_on_by_default_and_checked():
