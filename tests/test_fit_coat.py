@@ -54,6 +54,16 @@ def test_solve_colours_keeps_every_colour_on_the_photo_s_hues():
     np.testing.assert_allclose(np.einsum("khwc,kc->hwc", bases, solved).reshape(-1, 3).mean(axis=0), photo.reshape(-1, 3).mean(axis=0), atol=0.005)
 
 
+def test_a_grey_photo_gets_grey_colours_and_a_black_one_no_hue_bound():
+    rng = np.random.default_rng(6)
+    bases = _bases(rng)
+    grey = np.repeat(np.einsum("khw,k->hw", bases[..., 0], [0.6, 1.1, 0.3, 0.3])[..., None], 3, axis=-1)
+    solved = _coat.solve_colours(bases, grey)
+    np.testing.assert_allclose(solved, solved[:, :1].repeat(3, axis=1), atol=1e-6)
+    low, high = _coat.chromaticity_range(np.zeros((10, 3)))  # no pixel as bright as CHROMA_DARKEST
+    assert np.all(low == 0.0) and np.all(high == _coat.MAX_COLOUR)
+
+
 def test_solve_colours_ignores_an_empty_basis_and_keeps_within_bounds():
     rng = np.random.default_rng(4)
     bases = _bases(rng)
