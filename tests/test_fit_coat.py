@@ -24,7 +24,7 @@ def _bases(rng, shape=(40, 48)):
 def test_solve_colours_recovers_the_colours_of_a_render_of_its_bases():
     rng = np.random.default_rng(3)
     bases = _bases(rng)
-    truth = np.array([[0.6, 0.4, 0.3], [1.2, 0.9, 0.5], [0.2, 0.8, 0.1], [0.3, 0.2, 0.2]])
+    truth = np.array([[0.6, 0.4, 0.3], [1.2, 0.9, 0.5], [0.5, 0.3, 0.15], [0.3, 0.2, 0.2]])  # one coat's hues, brown to cream
     photo = np.einsum("khwc,kc->hwc", bases, truth)
     solved = _coat.solve_colours(bases, photo)
     render = np.einsum("khwc,kc->hwc", bases, solved)
@@ -34,6 +34,34 @@ def test_solve_colours_recovers_the_colours_of_a_render_of_its_bases():
         np.testing.assert_allclose(np.quantile(render[..., c], inner), np.quantile(photo[..., c], inner), atol=0.01)
         assert abs(render[..., c].mean() - photo[..., c].mean()) < 0.003
     assert solved.min() >= 0.0 and solved.max() <= _coat.MAX_COLOUR
+
+
+def test_solve_colours_keeps_every_colour_on_the_photo_s_hues():
+    """Each solved colour's chromaticity (channel over luminance) lies in the range the
+    photo's pixels span (chromaticity_range). Root and band bases alike in distribution
+    let channels matched each on its own trade one for the other (red into the root, blue
+    into the band: a hue no pixel has, the brow's lilac tips); here that solve leaves the
+    range by 0.08."""
+    rng = np.random.default_rng(2)
+    grey = rng.random((4, 40, 48)) ** np.array([1.0, 2.0, 1.0, 3.0])[:, None, None]
+    bases = np.repeat(grey[..., None], 3, axis=-1) * 0.4
+    truth = np.array([[0.5, 0.3, 0.2], [1.1, 0.8, 0.5], [0.5, 0.3, 0.2], [0.3, 0.2, 0.15]])
+    photo = np.clip(np.einsum("khwc,kc->hwc", bases, truth), 0.0, 1.0)
+    solved = _coat.solve_colours(bases, photo)
+    low, high = _coat.chromaticity_range(photo.reshape(-1, 3))
+    chroma = solved / (solved @ np.asarray(_coat._LUMA))[:, None]
+    assert np.all(chroma >= low - 0.01) and np.all(chroma <= high + 0.01)
+    np.testing.assert_allclose(np.einsum("khwc,kc->hwc", bases, solved).reshape(-1, 3).mean(axis=0), photo.reshape(-1, 3).mean(axis=0), atol=0.005)
+
+
+def test_a_grey_photo_gets_grey_colours_and_a_black_one_no_hue_bound():
+    rng = np.random.default_rng(6)
+    bases = _bases(rng)
+    grey = np.repeat(np.einsum("khw,k->hw", bases[..., 0], [0.6, 1.1, 0.3, 0.3])[..., None], 3, axis=-1)
+    solved = _coat.solve_colours(bases, grey)
+    np.testing.assert_allclose(solved, solved[:, :1].repeat(3, axis=1), atol=1e-6)
+    low, high = _coat.chromaticity_range(np.zeros((10, 3)))  # no pixel as bright as CHROMA_DARKEST
+    assert np.all(low == 0.0) and np.all(high == _coat.MAX_COLOUR)
 
 
 def test_solve_colours_ignores_an_empty_basis_and_keeps_within_bounds():
@@ -119,6 +147,10 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     # One candidate a change, the brightness round one a spread (the chosen one's is tried already).
     assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else len(r) for r in _coat.ROUNDS)
     assert record["chosen"] in [c["values"] for c in record["candidates"]]
+    # The fit's sd is of the structural values; the record says whether the drawn ones are those.
+    assert record["drawn"] == {name: result.values[name] for name in ("density", "thickness", "fur_length")}
+    redraws = any(record["chosen"][name] != 1.0 for name in ("thickness_factor", "density_factor", "hair_cap_factor", "fur_length_factor"))
+    assert record["sd_describes"] == ("structural" if redraws and record["drawn"] != record["structural"] else "drawn")
     summary = json.loads(json.dumps(result.as_dict()))  # JSON-able, coat and all
     assert Coat.from_dict(summary["values"]["coat"]) == result.coat
     assert summary["values"]["exposure"] == 1.0 and min(summary["values"]["fur_colour"]) >= 1.0
@@ -128,6 +160,19 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     render = gl_render(generate_typeset(0, result.params, settings=result.settings), result, ctx=gl_ctx)
     assert render.shape == photo.shape
     assert _judge.colour_delta_e(photo, render) < 1.5
+
+
+def test_a_fit_wearing_a_lifted_hair_cap_draws_its_soft_render(coat_fit):
+    """A coat with eq. 4.1's cap lifted (Coat.guard_hairs, the fine-guard candidate) draws
+    other hairs than the fit's collision outcome is of: compare.png's soft panel draws it
+    without that outcome, at the crop's size."""
+    from furfit.fit import soft_render
+
+    photo, result = coat_fit
+    lifted = dataclasses.replace(result, coat=dataclasses.replace(result.coat, guard_hairs=4 * result.problem.settings.max_hairs))
+    assert lifted.settings.max_hairs == 4 * result.problem.settings.max_hairs
+    render = soft_render(lifted)
+    assert render.shape == photo.shape and np.isfinite(render).all() and render.max() > 0.0
 
 
 def test_the_coat_option_is_on_by_default_and_checked():
