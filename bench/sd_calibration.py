@@ -4,7 +4,10 @@ table: per fitted fur parameter, the reported sd's share of targets with |error|
 the two-sd share at 0.9 or more.
 
     furfit bench fit --targets 27 --views 1 --cramer-rao-seeds 2 --json > fit.json
-    python bench/sd_calibration.py fit.json [--json]
+    python bench/sd_calibration.py fit.json [--json] [--skip-rows 0,3]
+
+``--skip-rows``: leave those rows out — for an out-of-sample check, the targets that were
+among those the factors were set on.
 
 The table's sds already carry the factor it ran with (``--factor``, default the current
 ``SD_CALIBRATION``) and are capped at the prior spread (range/√12, ``prior_sd``): capped
@@ -65,9 +68,12 @@ def main(argv=None) -> int:
     parser.add_argument("table", type=Path, help="furfit bench fit --json output")
     parser.add_argument("--factor", type=float, default=None, help=f"the one factor the table ran with for every parameter (default: each one's current factor, {SD_CALIBRATION}, else {SD_CALIBRATION_OTHER})")
     parser.add_argument("--curliness-factor", type=float, default=CURLINESS_SD_CALIBRATION, help=f"the factor the table's curliness sd (the regression's leave-one-out error) ran with (default {CURLINESS_SD_CALIBRATION})")
+    parser.add_argument("--skip-rows", type=lambda text: {int(i) for i in text.split(",") if i}, default=set(), metavar="I[,I]", help="row indices to leave out (targets the factors were set on)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = calibrate(json.loads(args.table.read_text()), args.factor, args.curliness_factor)
+    table = json.loads(args.table.read_text())
+    table["rows"] = [row for i, row in enumerate(table["rows"]) if i not in args.skip_rows]
+    result = calibrate(table, args.factor, args.curliness_factor)
     if args.json:
         print(json.dumps(result, indent=1))
         return 0

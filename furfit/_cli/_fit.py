@@ -56,6 +56,11 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
         "--curl-samples", type=number(0, 1024, int), default=32, metavar="N",
         help="soft samples (with the generator's collisions) per round for the curliness regression (default 32; more: steadier curliness, slower; 0: the solver fits curliness)",
     )  # fmt: skip
+    parser.add_argument(
+        "--scale-prior", type=number(0.0, 10.0), default=None, metavar="SD",
+        help="without --pixels-per-texel: the sd, in log scale, of the weak prior holding the fitted scale near the view's 1 photo pixel a texel "
+        "(default 0.1; 0: none, the scale as free as the statistics leave it)",
+    )  # fmt: skip
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")
     parser.add_argument("--seed", type=number(0, 2**32 - 1, int), default=0, metavar="S", help="the fitter's randomness: jax.random.key(S) (default 0)")
@@ -220,7 +225,10 @@ def checked_photo(path: Path, crop=None):
 
 
 def _options(args) -> dict:
-    options = dict(start=args.start, starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction, curl_samples=args.curl_samples, coat=not args.no_coat)
+    options = dict(
+        start=args.start, starts=args.starts, screen=args.screen, steps=args.steps, rounds=args.rounds, correction=args.correction,
+        curl_samples=args.curl_samples, coat=not args.no_coat, scale_prior=args.scale_prior,
+    )  # fmt: skip
     options = {name: value for name, value in options.items() if value is not None}  # left out: the start's default
     if hasattr(args, "fit_size"):
         options["fit_size"] = args.fit_size

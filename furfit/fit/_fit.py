@@ -20,7 +20,7 @@ from . import _amortised, _stats
 from ._amortised import amortised_points
 from ._coat import fit_coat
 from ._input import as_image, bundled_photo, crop_image, downsample, fit_shape, starting_point, view_stack
-from ._problem import Problem, compiled_steps, statistic_names
+from ._problem import Problem, compiled_steps, residual_names
 from ._refine import CORRECTIONS, refine_rounds, solve_exposure
 from ._screen import screen_points, screen_starts
 from ._solver import rank_starts, result_name
@@ -34,6 +34,10 @@ from ._uncertainty import CURLINESS_SD_CALIBRATION, gauss_newton, prior_sd
 #: points around it and ``screen - screen // 2`` of the box, and refines one round; the
 #: global screen searches ``screen`` points of the box, two rounds. Curliness is regressed per photo either way: the regressor's own curliness is
 #: no better than the prior's (docs/fitting.md).
+#: The scale prior's sd in log units (:meth:`~furfit.fit._problem.Problem.scale_prior_residual`),
+#: chosen on the tuning targets of ``bench/scale_prior.py`` (docs/fitting.md).
+SCALE_PRIOR_SD = 0.1
+
 START_DEFAULTS = {
     "amortised": {"starts": 2, "screen": 6, "rounds": 1, "curl_samples": 32},
     "screen": {"starts": 2, "screen": 32, "rounds": 2, "curl_samples": 32},
@@ -56,6 +60,7 @@ class FitOptions:
     correction: str = "gl"
     curl_samples: int | None = None
     coat: bool = True
+    scale_prior: float = SCALE_PRIOR_SD
 
     def __post_init__(self):
         if self.start not in START_DEFAULTS:
@@ -81,6 +86,8 @@ class FitOptions:
             raise InvalidInput(f"starts ({self.starts}) must not exceed screen + 1 ({self.screen + 1})")
         if self.correction not in CORRECTIONS:
             raise InvalidInput(f"correction must be one of {', '.join(CORRECTIONS)}, got {self.correction!r}")
+        if isinstance(self.scale_prior, bool) or not isinstance(self.scale_prior, (int, float)) or not 0.0 <= self.scale_prior <= 10.0:
+            raise InvalidInput(f"scale_prior must be a number in [0, 10] (the prior's sd in log units; 0: none), got {self.scale_prior!r}")
         if not isinstance(self.coat, bool):
             raise InvalidInput(f"coat must be True or False, got {self.coat!r}")
 
@@ -176,6 +183,15 @@ class FitResult:
             pixels_per_texel=float(self.values["pixels_per_texel"]),
             **coat,
         )
+
+    def residual_args(self) -> tuple:
+        """The ``args`` of ``compiled_steps(problem).residuals`` at this fit (its hair pools,
+        target, scales, correction and whitening), with the full vector's scale at the
+        convention the scale prior pulls towards (:meth:`Problem.scale_prior_residual`)."""
+        full = np.array(self.full)
+        if self.problem.has_scale_prior:
+            full[NAMES.index("pixels_per_texel")] = self.scale["convention"] * self.fit_shape[1] / self.crop_shape[1]
+        return (self.key, *(jnp.asarray(a) for a in (self.target, self.scales, full, self.base.vector(), self.offset, self.whiten)))
 
     def statistics(self, images) -> np.ndarray:
         """(N, n): the statistic vector of each of ``images`` (N, views, H, W, 3) at the fit
@@ -336,6 +352,7 @@ def _fit_group(shape, crops, views, free, fixed, weights, settings, lighting, op
     problem = Problem(
         shape=shape, free=solver_free, views=tuple(dataclasses.replace(v, height=shape[0], width=shape[1]) for v in views), settings=settings,
         pools=opts.pools, steps=opts.steps, supersample=opts.supersample, collisions=opts.correction != "none", shading=lighting, weights=weights,
+        scale_prior=float(opts.scale_prior),
     )
     compiled = compiled_steps(problem)
     if problem not in _FITTED:  # new to this process: its steps trace and compile (or load from the cache) as they are first called
@@ -407,14 +424,15 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
     args = (key, jnp.asarray(noise["target"]), jnp.asarray(noise["scales"]), jnp.asarray(full0), jnp.asarray(base.vector()), jnp.asarray(fit["offsets"][j, best]), jnp.asarray(noise["whiten"]))
     whitened = np.asarray(compiled.residuals(jnp.asarray(x), args))
     # Per statistic, the residual before whitening (whitened entries have no names).
-    residual = np.asarray(compiled.residuals(jnp.asarray(x), args[:-1] + (jnp.eye(len(whitened)),)))
+    residual = np.asarray(compiled.residuals(jnp.asarray(x), args[:-1] + (jnp.eye(len(noise["target"])),)))
     fitted = {name: float(v) for name, v in zip(NAMES, full)}
     fitted["pixels_per_texel"] = float(full[NAMES.index("pixels_per_texel")] / zoom)
     fur, skin = (np.asarray(c) for c in colours(jnp.asarray(full), jnp.asarray(base.vector())))
     light = np.asarray(problem.scenes(jnp.asarray(full), jnp.asarray(base.vector()))[1][0].light_direction)
     fitted.update(fur_colour=fur.tolist(), skin_colour=skin.tolist(), exposure=base.exposure, light_direction=light.tolist())
     loss = float(np.mean(whitened**2))
-    uncertainty = gauss_newton(lambda point: np.asarray(compiled.residuals(jnp.asarray(point, jnp.float32), args)), x, problem.free)
+    prior_rows = int(problem.has_scale_prior)
+    uncertainty = gauss_newton(lambda point: np.asarray(compiled.residuals(jnp.asarray(point, jnp.float32), args)), x, problem.free, prior_rows=prior_rows)
     sd = dict(uncertainty["sd"])
     if "pixels_per_texel" in sd:
         sd["pixels_per_texel"] /= zoom  # reported in crop pixels, as the value is
@@ -426,7 +444,7 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
         values=fitted,
         free=free,
         loss=loss,
-        residuals={f"{g}/{n}": float(r) for (g, n), r in zip(statistic_names(problem), residual)},
+        residuals={f"{g}/{n}": float(r) for (g, n), r in zip(residual_names(problem), residual)},
         steps=int(fit["steps"][j, best]),
         result=result,
         starts=[
@@ -460,26 +478,42 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
         seed_floor=floor,
         sd=sd,
         weakest=uncertainty["weakest"],
-        scale=scale_note(fitted["pixels_per_texel"], fitted="pixels_per_texel" in free, given="pixels_per_texel" in fixed, weakest=uncertainty["weakest"], start=float(problem.view.pixels_per_texel)),
+        scale=scale_note(
+            fitted["pixels_per_texel"], fitted="pixels_per_texel" in free, given="pixels_per_texel" in fixed, weakest=uncertainty["weakest"],
+            start=float(full0[NAMES.index("pixels_per_texel")] / zoom), prior_sd=problem.scale_prior if problem.has_scale_prior else None,
+            statistics_loss=float(np.mean(whitened[: len(whitened) - prior_rows] ** 2)),
+        ),
         outcome=describe_outcome(result, loss, floor, kept=int(fit["kept"][j, best]), rounds=opts.rounds, steps=opts.steps),
     )
 
 
-def scale_note(pixels_per_texel: float, *, fitted: bool, given: bool, weakest: dict | None, start: float) -> dict:
+def scale_note(pixels_per_texel: float, *, fitted: bool, given: bool, weakest: dict | None, start: float, prior_sd: float | None = None, statistics_loss: float | None = None) -> dict:
     """How the photo's scale was set: given, held at the view's, or fitted — and then which
-    direction the statistics leave open (``weakest``) and the convention that fixed the rest."""
+    direction the statistics leave open (``weakest``), the convention (``start``, the
+    view's photo pixels a texel) and, with ``prior_sd``, the scale prior that pulled the
+    fit towards it (``statistics_loss``: the loss without the prior's entry)."""
     if not fitted:
         how = "given" if given else "held at the view's (not fitted)"
         return {"pixels_per_texel": pixels_per_texel, "given": True, "note": f"the scale was {how}: {pixels_per_texel:.3g} photo pixels a texel"}
     direction = ", ".join(f"{name} {value:+.2f}" for name, value in (weakest or {}).get("components", {}).items()) or "none found"
+    if prior_sd is None:
+        how = f"screening from the view's {start:.3g} (its convention), with no prior on it"
+    else:
+        how = (
+            f"held near the convention of the view's {start:.3g} photo pixels a texel by a weak prior "
+            f"(log-normal, sd {prior_sd:.3g} in log scale; {np.log(pixels_per_texel / start):+.2f} from it)"
+        )
     return {
         "pixels_per_texel": pixels_per_texel,
         "given": False,
+        "convention": start,
+        "prior_sd": prior_sd,
+        "statistics_loss": statistics_loss,
         "weakest_direction": (weakest or {}).get("components"),
         "note": (
             f"the scale was not given (--pixels-per-texel): a photo shows hair width and count in pixels only, so the fit chose "
-            f"{pixels_per_texel:.3g} photo pixels a texel, screening from the view's {start:.3g} (its convention); "
-            f"the least-pinned direction of the fit is {direction}"
+            f"{pixels_per_texel:.3g} photo pixels a texel, {how}; the direction the statistics pin least is {direction} "
+            f"— give --pixels-per-texel if the photo's scale is known"
         ),
     }
 
@@ -557,7 +591,11 @@ def fit_photo(
     coat stage (:func:`~furfit.fit._coat.fit_coat`, a one-view ``what="fur"`` fit with the
     ``"gl"`` correction only): the root, tip and band colours, brightness spread and
     lengths over the stack that make the GL render look like the photo, in place of the
-    thesis's colour model (fur colour × grey variance); the result's ``coat`` holds it.
+    thesis's colour model (fur colour × grey variance); the result's ``coat`` holds it;
+    ``scale_prior`` (default :data:`SCALE_PRIOR_SD`) the sd in log units of a weak
+    Gaussian prior pulling a fitted scale towards the view's convention (its
+    ``pixels_per_texel``): a photo pins hair width and count in pixels only; 0: none, and
+    it has no effect when ``pixels_per_texel`` is fixed (result ``scale`` says which).
 
     Raises :class:`~furfit.FitFailed` when every start fails.
     """

@@ -121,7 +121,9 @@ class Problem:
     smooth model by the discrete generator's collision outcome (see :func:`fit_photo`);
     ``supersample`` renders ``s``·``s`` samples per pixel (a photo's pixel integrates
     light; a GL render without MSAA does not); ``shading`` adds block-mean colours
-    (absolute brightness: needed to fit lighting weights).
+    (absolute brightness: needed to fit lighting weights); ``scale_prior`` the sd, in
+    log units, of a weak Gaussian prior on the scale when ``pixels_per_texel`` is free
+    (0: none; see :meth:`scale_prior_residual`).
     """
 
     shape: tuple[int, int]
@@ -135,6 +137,7 @@ class Problem:
     shading: bool = False
     weights: LightingWeights = dataclasses.field(default_factory=LightingWeights)
     bend: BendCoefficients = THESIS_BEND
+    scale_prior: float = 0.0
 
     def __post_init__(self):
         if not self.views:
@@ -151,7 +154,7 @@ class Problem:
         object.__setattr__(self, "_constants", kinds + tuple(np.asarray(leaf, np.float64).round(9).tobytes() for leaf in leaves))
 
     def _key(self):
-        return (self.shape, self.free, self.settings, self.pools, self.steps, self.supersample, self.collisions, self.shading, self._constants)
+        return (self.shape, self.free, self.settings, self.pools, self.steps, self.supersample, self.collisions, self.shading, self._constants, float(self.scale_prior))
 
     def __hash__(self):
         return hash(self._key())
@@ -218,14 +221,34 @@ class Problem:
         # the vmap over starts and the solver's Jacobian crashed XLA:CPU (segfault).
         return sum(self.statistics(self.render(keys[i], full, base, placements[i])) for i in range(self.pools)) / self.pools
 
-    def residuals(self, x, args) -> Float[Array, "n"]:
-        """whiten · (smooth model + offset − target) / scale at free variables ``x``;
+    @property
+    def has_scale_prior(self) -> bool:
+        """Whether the residuals end with the scale prior's entry (:meth:`scale_prior_residual`)."""
+        return self.scale_prior > 0 and "pixels_per_texel" in self.free
+
+    def scale_prior_residual(self, x: Float[Array, "... f"], full: Float[Array, "p"]) -> Float[Array, "..."]:
+        """log(pixels_per_texel at ``x`` / ``full``'s) / :attr:`scale_prior`: a weak Gaussian
+        prior pulling the scale towards the convention ``full`` carries (the starting
+        vector's: the view's pixels a texel, in fit-image pixels). A photo pins hair width
+        and count in pixels only, so along the scale–thickness–density valley the
+        statistics match within seed noise at any scale; the prior picks the convention's
+        end of it (docs/fitting.md, "A target at the default scale")."""
+        i = self.free.index("pixels_per_texel")
+        scale = BOUNDS["pixels_per_texel"].to_value(x[..., i])
+        return (jnp.log(scale) - jnp.log(full[NAMES.index("pixels_per_texel")])) / self.scale_prior
+
+    def residuals(self, x, args) -> Float[Array, "r"]:
+        """whiten · (smooth model + offset − target) / scale at free variables ``x``, then
+        the scale prior's entry when there is one (:attr:`has_scale_prior`: r = n + 1);
         ``args`` = (key, target, scales, full, base, offset, whiten) — ``whiten`` (n, n)
         decorrelates the statistics' seed-to-seed noise (identity: none)."""
         key, target, scales, full, base, offset, whiten = args
         r = whiten @ ((self.model_statistics(key, self.values(x, full), base) + offset - target) / scales)
         # A non-finite render must not poison the solve: give it a large, flat residual.
-        return jnp.where(jnp.isfinite(r), r, 1e3)
+        r = jnp.where(jnp.isfinite(r), r, 1e3)
+        if self.has_scale_prior:
+            r = jnp.concatenate([r, self.scale_prior_residual(x, full)[None]])
+        return r
 
     def placements(self, key, full: np.ndarray) -> np.ndarray:
         """(pools, max_hairs) int32: the discrete generator's collision outcome
@@ -250,6 +273,12 @@ def statistic_names(problem: Problem) -> tuple[tuple[str, str], ...]:
     if len(problem.views) == 1:
         return per_view
     return tuple((group, f"view{i}_{name}") for i in range(len(problem.views)) for group, name in per_view)
+
+
+def residual_names(problem: Problem) -> tuple[tuple[str, str], ...]:
+    """(group, name) of each entry of ``problem.residuals``: the statistics, then the scale
+    prior's entry when there is one."""
+    return statistic_names(problem) + ((("prior", "log_pixels_per_texel"),) if problem.has_scale_prior else ())
 
 
 # --------------------------------------------------------------------------- compiled steps

@@ -58,7 +58,7 @@ def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25)
     along that parameter through the fit, everything else held (hair pools and collision
     correction included) — a picture of how well the statistics pin it."""
     compiled = compiled_steps(result.problem)
-    args = (result.key, jnp.asarray(result.target), jnp.asarray(result.scales), jnp.asarray(result.full), jnp.asarray(result.base.vector()), jnp.asarray(result.offset), jnp.asarray(result.whiten))
+    args = result.residual_args()
     slices = {}
     for n, name in enumerate(result.problem.free):
         if name not in FUR:

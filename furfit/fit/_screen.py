@@ -39,7 +39,10 @@ def screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *, 
     """``count`` scrambled-Sobol points (free variables x) over the screen ranges, after
     the starting point itself (the defaults and any known values), and each point's
     side (0 or 1). Free parameters of :data:`SCREEN_HELD` take their held value in
-    every point.
+    every point; with a scale prior the scale is drawn from its bulk (±2 sd about the
+    convention): screened over the whole bound, the starts took any scale along the
+    valley the statistics leave open, and Levenberg–Marquardt, with thickness against
+    its bound there, could not walk back (docs/fitting.md).
 
     With a ``stroke`` angle (the photo's, :func:`stroke_orientation`) and the comb
     azimuth free, each point's azimuth is not drawn but one of the two that make its
@@ -60,6 +63,8 @@ def screen_points(problem: Problem, count: int, seed: int, full: np.ndarray, *, 
             continue
         bound, u = BOUNDS[name], unit[:, searched.index(name)]
         low, high = SCREEN_RANGES.get(name, bound.screen_range())
+        if name == "pixels_per_texel" and problem.has_scale_prior:  # the prior's bulk, ±2 sd about the convention
+            low, high = (float(full[NAMES.index(name)] * math.exp(side * 2.0 * problem.scale_prior)) for side in (-1, 1))
         if bound.kind == "log":
             values[1:, i] = np.exp(np.log(low) + (np.log(high) - np.log(low)) * u)
         else:
@@ -115,6 +120,9 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
     throws away about half of what they know (docs/fitting.md). Without GL the whitening
     is the identity.
 
+    The starts are picked on the statistics plus, when the problem has one, the scale
+    prior's entry (:meth:`Problem.scale_prior_residual`), as the solver sees them.
+
     Returns (starts, scales, whitenings, screen losses, seed floors): the seed floor of a
     target is the loss between two of those GL hair pools of one point, with its scales
     and whitening — what a perfect fit's loss would be (NaN without GL).
@@ -157,6 +165,9 @@ def screen_starts(problem, compiled, opts, key, noise_key, seed, targets, fulls,
             pairs = [(p, a, b) for p in range(gl.shape[0]) for a in range(gl.shape[1]) for b in range(a + 1, gl.shape[1])]
             floor = float(np.mean([np.mean((whiten @ ((gl[p, a] - gl[p, b]) / scale)) ** 2) for p, a, b in pairs]))
         losses = np.mean(((stats - targets[j]) / scale) ** 2, axis=-1)
+        if problem.has_scale_prior:  # ranked on the fit's objective: the statistics and the scale prior
+            prior = np.asarray(problem.scale_prior_residual(jnp.asarray(xs), full))
+            losses = (losses * stats.shape[-1] + prior**2) / (stats.shape[-1] + 1)
         losses = np.where(np.isfinite(losses), losses, np.inf)
         best = pick_starts(losses, sides, opts.starts)
         x0s.append(xs[best])

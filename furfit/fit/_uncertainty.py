@@ -32,7 +32,7 @@ def prior_sd(name: str) -> float:
     return (high - low) / math.sqrt(12.0)
 
 
-def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, names: Sequence[str], *, calibration: float | Mapping[str, float] | None = None) -> dict:
+def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, names: Sequence[str], *, calibration: float | Mapping[str, float] | None = None, prior_rows: int = 0) -> dict:
     """``sd`` by name (value units) and ``weakest`` (the least-pinned direction, its unit
     components by name, largest first, and its sd along it) at the solver's variables ``x``
     (of ``names``) for the whitened residual function ``residuals``.
@@ -42,7 +42,9 @@ def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, n
     bound's derivative and scaled by ``calibration`` (one factor, or one per name; default
     :data:`SD_CALIBRATION`, else :data:`SD_CALIBRATION_OTHER`). An sd is capped at its
     bound's spread (range/√12): a value the statistics do not pin is reported as its bound
-    allows."""
+    allows. The last ``prior_rows`` residuals are priors (the scale prior): they count in
+    J (the covariance is that of the objective the solver minimised) but not in s² nor in
+    ``weakest``, the direction the statistics alone pin least."""
     if calibration is None:
         calibration = SD_CALIBRATION
     factors = np.array([calibration.get(name, SD_CALIBRATION_OTHER) if isinstance(calibration, Mapping) else float(calibration) for name in names])
@@ -59,12 +61,14 @@ def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, n
     J = np.stack(columns, axis=1)
     slope = np.array([(float(BOUNDS[name].to_value(x[i] + STEP)) - float(BOUNDS[name].to_value(x[i]))) / STEP for i, name in enumerate(names)])
     slope = np.where(np.abs(slope) > 1e-12, slope, 1e-12)
-    variance = float(r0 @ r0) / max(n - f, 1)
+    data = n - prior_rows
+    variance = float(r0[:data] @ r0[:data]) / max(data - f, 1)
     J_values = J / slope  # residuals per unit of each value
-    information = J_values.T @ J_values / max(variance, 1e-12)
-    if not np.isfinite(information).all():
+    information = J_values[:data].T @ J_values[:data] / max(variance, 1e-12)
+    posterior = J_values.T @ J_values / max(variance, 1e-12)  # s²·(JᵀJ)⁻¹ of the whole objective the solver minimised
+    if not (np.isfinite(posterior).all() and np.isfinite(information).all()):
         return {"sd": {name: prior_sd(name) for name in names}, "weakest": None}
-    covariance = np.linalg.pinv(information)
+    covariance = np.linalg.pinv(posterior)
     caps = np.array([prior_sd(name) for name in names])
     sd = np.minimum(factors * np.sqrt(np.maximum(np.diag(covariance), 0.0)), caps)
     # The weakest direction in values scaled by their spreads (so that units do not decide it).
