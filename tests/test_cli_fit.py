@@ -132,22 +132,22 @@ def test_fit_writes_every_output(tmp_path, capsys, monkeypatch):
 
 
 def test_shells_correction_curl_samples_and_scale_reach_the_fitter(tmp_path, capsys, photo, monkeypatch):
-    """--shells N fits with the fitter's generator settings but N shells; --correction and
-    --curl-samples are passed through (the fitter itself is stopped at once: this checks
+    """--shells N fits with the fitter's generator settings but N shells; --correction,
+    --curl-samples and --scale-prior are passed through (the fitter itself is stopped at once: this checks
     the wiring)."""
     import furfit.fit
     from furfit import InvalidInput
 
     seen = {}
 
-    def stop(images, *, settings, correction, curl_samples, fixed, **kwargs):
-        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples, fixed=fixed)
+    def stop(images, *, settings, correction, curl_samples, fixed, scale_prior, **kwargs):
+        seen.update(shells=settings.shells, size=settings.size, correction=correction, curl_samples=curl_samples, fixed=fixed, scale_prior=scale_prior)
         raise InvalidInput("stopped by the test")
 
     monkeypatch.setattr(furfit.fit, "fit_photos", stop)
-    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "--pixels-per-texel", "0.7", "-o", str(tmp_path / "out")], capsys)
+    code, _, err = _run(["fit", str(photo), "--shells", "12", "--correction", "collisions", "--curl-samples", "16", "--pixels-per-texel", "0.7", "--scale-prior", "0.2", "-o", str(tmp_path / "out")], capsys)
     assert code == 2 and "stopped by the test" in err
-    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16, "fixed": {"pixels_per_texel": 0.7}}
+    assert seen == {"shells": 12, "size": furfit.fit.FIT_SETTINGS.size, "correction": "collisions", "curl_samples": 16, "fixed": {"pixels_per_texel": 0.7}, "scale_prior": 0.2}
     assert not (tmp_path / "out").exists()
 
 

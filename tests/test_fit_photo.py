@@ -7,6 +7,7 @@ small; the real validation is ``furfit bench fit`` (tests marked slow)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -110,7 +111,7 @@ def test_fit_returns_complete_results(fits):
         assert result.result in ("successful", "nonlinear_max_steps_reached")
         assert result.steps >= 1 and len(result.starts) == TINY["starts"]
         assert result.starts[0]["loss"] == pytest.approx(min(s["loss"] for s in result.starts))
-        assert len(result.residuals) == len(_problem.statistic_names(result.problem))
+        assert len(result.residuals) == len(_problem.residual_names(result.problem)) == len(_problem.statistic_names(result.problem)) + 1  # + the scale prior
         d = result.as_dict()
         for key in ("density", "thickness", "curliness", "loss", "seconds", "result"):
             assert key in d
@@ -549,3 +550,74 @@ def test_progress_reports_real_counts_per_stage(fits):
     assert seen["solver steps"][-1] == (TINY["rounds"] * TINY["steps"],) * 2
     assert seen["curliness samples"][-1] == (TINY["rounds"] * TINY["curl_samples"],) * 2
     assert seen["photos"][-1] == (1, 1)
+
+
+def test_the_scale_prior_pulls_an_unidentified_scale_to_the_convention(fits):
+    """Issue 17 item 4: with the statistics blind to everything (zero whitening: every
+    statistic residual 0) only the scale prior's entry is left, and Gauss–Newton on the
+    fit's compiled residuals takes the scale from three times the view's convention back
+    to it; without the prior nothing would move it (the residuals have no such entry).
+    The result names the convention and the prior."""
+    _, results = fits
+    result = results[0]
+    problem = result.problem
+    assert problem.has_scale_prior and problem.scale_prior == _fit.SCALE_PRIOR_SD
+    assert not dataclasses.replace(problem, scale_prior=0.0).has_scale_prior
+    assert not dataclasses.replace(problem, free=tuple(n for n in problem.free if n != "pixels_per_texel")).has_scale_prior
+    assert result.scale["convention"] == pytest.approx(float(PatchView().pixels_per_texel))
+    compiled = _problem.compiled_steps(problem)
+    args = result.residual_args()
+    assert float(np.mean(np.asarray(compiled.residuals(jnp.asarray(result.x), args)) ** 2)) == pytest.approx(result.loss, rel=1e-4)
+    convention = float(args[3][_space.NAMES.index("pixels_per_texel")])  # fit-image pixels a texel
+    assert convention == pytest.approx(result.scale["convention"] * problem.shape[1] / result.crop_shape[1])
+    i = problem.free.index("pixels_per_texel")
+    x0 = np.array(result.x)
+    x0[i] = _space.BOUNDS["pixels_per_texel"].to_free(3.0 * convention)
+    n = len(result.target)
+    args = args[:5]
+    r = np.asarray(compiled.residuals(jnp.asarray(x0), args + (jnp.asarray(result.offset), jnp.zeros((n, n)))))
+    assert r.shape == (n + 1,) and np.all(r[:n] == 0)
+    assert r[n] == pytest.approx(math.log(3.0) / _fit.SCALE_PRIOR_SD, rel=1e-4)
+    # Gauss–Newton steps (the solver's model of the problem) on the compiled residuals,
+    # J by forward differences: only the scale's column is non-zero, and it walks home.
+    blind = args + (jnp.asarray(result.offset), jnp.zeros((n, n)))
+    x = x0.astype(np.float64)
+    for _ in range(6):
+        r = np.asarray(compiled.residuals(jnp.asarray(x, jnp.float32), blind), np.float64)
+        J = np.stack([(np.asarray(compiled.residuals(jnp.asarray(x + 1e-2 * e, jnp.float32), blind), np.float64) - r) / 1e-2 for e in np.eye(len(x))], axis=1)
+        assert np.all(J[:, np.arange(len(x)) != i] == 0) and J[n, i] != 0
+        x = x - np.linalg.pinv(J) @ r
+    scale = float(_space.BOUNDS["pixels_per_texel"].to_value(jnp.asarray(x[i])))
+    assert scale == pytest.approx(convention, rel=0.02)
+    assert x[np.arange(len(x)) != i] == pytest.approx(x0[np.arange(len(x)) != i])
+    # The fit reports the prior: its entry among the residuals, the sd, the statistics' own loss.
+    summary = result.as_dict()
+    assert "prior/log_pixels_per_texel" in summary["residuals"]
+    assert summary["scale"]["prior_sd"] == _fit.SCALE_PRIOR_SD and "convention" in summary["scale"]["note"]
+    assert summary["scale"]["statistics_loss"] == pytest.approx((result.loss * (n + 1) - summary["residuals"]["prior/log_pixels_per_texel"] ** 2) / n, rel=1e-3)
+
+
+def test_the_scale_prior_ranks_the_screen():
+    """The screen's starts are ranked on the statistics plus the prior's entry: of two
+    points with the same statistics the one at the view's convention is the start, not
+    the first (the order a tie keeps without the prior; issue 17 item 4)."""
+    from furfit.fit import _screen
+
+    problem = _problem.Problem(shape=(32, 32), free=("density", "pixels_per_texel"), views=(PatchView(height=32, width=32),), settings=TINY_SETTINGS, scale_prior=0.1)
+    full = _space.default_vector(problem.view, LightingWeights(), TINY_SETTINGS)
+    xs = np.stack([[0.0, _space.BOUNDS["pixels_per_texel"].to_free(s)] for s in (2.0, 1.0)]).astype(np.float32)
+    n = len(_problem.statistic_names(problem))
+    target = np.linspace(1.0, 2.0, n)
+    pools = iter([0.0, 0.01])  # the screen's pool, then the repeat's: statistics blind to the scale
+
+    class Steps:
+        @staticmethod
+        def screen(key, points, full, base):
+            return np.tile(target + next(pools) * np.cos(np.arange(n)), (len(points), 1))
+
+    opts = _fit.FitOptions(starts=1, screen=2, correction="none", curl_samples=0)
+    x0s, *_ = _screen.screen_starts(
+        problem, Steps, opts, jax.random.key(0), jax.random.key(1), 0, target[None], full[None], np.zeros((1, 7), np.float32), [None], lambda j: None,
+        points=[(xs, np.zeros(2, np.int64))],
+    )
+    assert x0s[0][0] == pytest.approx(xs[1])
