@@ -49,6 +49,7 @@ def main() -> None:
     parser.add_argument("--targets", type=int, default=len(TUNING_TARGETS), help="how many of the tuning targets")
     parser.add_argument("-o", "--output", default="bench/results/scale-prior-tuning.json")
     parser.add_argument("--photos", action="store_true", help="fit the bundled crops instead (see above)")
+    parser.add_argument("--names", nargs="+", default=["chelsea-crown", "chelsea-forehead", "grass"], help="with --photos: which bundled crops")
     args = parser.parse_args()
     if args.photos:
         return photos(args)
@@ -79,7 +80,7 @@ def photos(args) -> None:
     from furfit.fit import bundled_photo
 
     out = {"load_before": os.getloadavg(), "rows": []}
-    for name in ("chelsea-crown", "chelsea-forehead", "grass"):
+    for name in args.names:
         for sd in args.sd:
             t0 = time.perf_counter()
             result = fit_photos([bundled_photo(name)], key=jax.random.key(0), coat=False, scale_prior=sd)[0]

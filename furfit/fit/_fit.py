@@ -108,8 +108,9 @@ class FitResult:
     ``pixels_per_texel`` there is in *crop* pixels (the photo's scale).
 
     ``loss`` is the mean squared normalised residual at the fit (≈ 1–2 when the render
-    matches to within seed-to-seed noise); ``residuals`` the normalised residual of each
-    statistic (``group/name``); ``starts`` one dict per refined start (``loss``,
+    matches to within seed-to-seed noise), the scale prior's entry included when the
+    scale was fitted (``scale["statistics_loss"]``: without it); ``residuals`` the
+    normalised residual of each statistic (``group/name``, and ``prior/…``); ``starts`` one dict per refined start (``loss``,
     ``steps``, ``result``, ``values`` of the free parameters); ``result`` and ``steps``
     are those of the best start; ``seconds`` the wall time of this photo's fit (a batch's
     time shared out evenly), compilation included. ``screen_loss`` is the loss, on the
