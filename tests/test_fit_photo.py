@@ -221,7 +221,7 @@ def test_gl_correction_is_the_discrete_gl_render_of_the_fitters_hairs(fits):
     smooth = np.asarray(compiled.screen(result.key, jnp.asarray(result.x[None]), jnp.asarray(result.full), jnp.asarray(result.base.vector())))[0]
     np.testing.assert_allclose(result.offset, gl - smooth, rtol=1e-4, atol=1e-4 * np.abs(gl).max())
     whitened = result.whiten @ ((smooth + result.offset - result.target) / result.scales)
-    assert result.loss == pytest.approx(float(np.mean(whitened**2)), rel=1e-3)
+    assert result.scale["statistics_loss"] == pytest.approx(float(np.mean(whitened**2)), rel=1e-3)  # the loss less the scale prior's entry
 
 
 def test_gl_renders_draw_every_job_in_order(fits):
