@@ -41,7 +41,7 @@ def soft_target(params=TRUTH, seed=123, size=32):
 @pytest.fixture(scope="module")
 def fits():
     images = [soft_target(), soft_target(FurParams(0.4, 0.8, 0.7), seed=7)]
-    return images, _fit.fit_photos(images, key=jax.random.key(0), settings=TINY_SETTINGS, **TINY)
+    return images, _fit.fit_photos(images, key=jax.random.key(0), settings=TINY_SETTINGS, scale_prior=_fit.SCALE_PRIOR_SD, **TINY)
 
 
 def test_bounds_round_trip():
@@ -561,6 +561,7 @@ def test_the_scale_prior_pulls_an_unidentified_scale_to_the_convention(fits):
     _, results = fits
     result = results[0]
     problem = result.problem
+    assert _fit.FitOptions().scale_prior == 0.0  # off by default (docs/fitting.md: the judge on real photos); the fixture asks for it
     assert problem.has_scale_prior and problem.scale_prior == _fit.SCALE_PRIOR_SD
     assert not dataclasses.replace(problem, scale_prior=0.0).has_scale_prior
     assert not dataclasses.replace(problem, free=tuple(n for n in problem.free if n != "pixels_per_texel")).has_scale_prior

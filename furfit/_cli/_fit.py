@@ -59,7 +59,7 @@ def _add_fit_options(parser, *, fit_size: bool = True) -> None:
     parser.add_argument(
         "--scale-prior", type=number(0.0, 10.0), default=None, metavar="SD",
         help="without --pixels-per-texel: the sd, in log scale, of the weak prior holding the fitted scale near the view's 1 photo pixel a texel "
-        "(default 0.1; 0: none, the scale as free as the statistics leave it)",
+        "(default 0: none, the scale as free as the statistics leave it; 0.1: the width chosen on synthetic targets, docs/fitting.md)",
     )  # fmt: skip
     if fit_size:
         parser.add_argument("--fit-size", type=number(16, 512, int), default=64, metavar="PX", help="longest side of the image the statistics see (default 64)")

@@ -34,8 +34,9 @@ from ._uncertainty import CURLINESS_SD_CALIBRATION, gauss_newton, prior_sd
 #: points around it and ``screen - screen // 2`` of the box, and refines one round; the
 #: global screen searches ``screen`` points of the box, two rounds. Curliness is regressed per photo either way: the regressor's own curliness is
 #: no better than the prior's (docs/fitting.md).
-#: The scale prior's sd in log units (:meth:`~furfit.fit._problem.Problem.scale_prior_residual`),
-#: chosen on the tuning targets of ``bench/scale_prior.py`` (docs/fitting.md).
+#: The scale prior's sd in log units (:meth:`~furfit.fit._problem.Problem.scale_prior_residual`)
+#: for ``--scale-prior``, chosen on the tuning targets of ``bench/scale_prior.py``; off by
+#: default, because on real photos the judge found the free scale closer (docs/fitting.md).
 SCALE_PRIOR_SD = 0.1
 
 START_DEFAULTS = {
@@ -60,7 +61,7 @@ class FitOptions:
     correction: str = "gl"
     curl_samples: int | None = None
     coat: bool = True
-    scale_prior: float = SCALE_PRIOR_SD
+    scale_prior: float = 0.0
 
     def __post_init__(self):
         if self.start not in START_DEFAULTS:
@@ -593,10 +594,10 @@ def fit_photo(
     ``"gl"`` correction only): the root, tip and band colours, brightness spread and
     lengths over the stack that make the GL render look like the photo, in place of the
     thesis's colour model (fur colour × grey variance); the result's ``coat`` holds it;
-    ``scale_prior`` (default :data:`SCALE_PRIOR_SD`) the sd in log units of a weak
-    Gaussian prior pulling a fitted scale towards the view's convention (its
-    ``pixels_per_texel``): a photo pins hair width and count in pixels only; 0: none, and
-    it has no effect when ``pixels_per_texel`` is fixed (result ``scale`` says which).
+    ``scale_prior`` (default 0: none; :data:`SCALE_PRIOR_SD` is the width chosen for
+    it) the sd in log units of a weak Gaussian prior pulling a fitted scale towards the
+    view's convention (its ``pixels_per_texel``): a photo pins hair width and count in
+    pixels only; it has no effect when ``pixels_per_texel`` is fixed (result ``scale`` says which).
 
     Raises :class:`~furfit.FitFailed` when every start fails.
     """
