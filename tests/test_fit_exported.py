@@ -141,11 +141,12 @@ def test_bench_cli_reports_each_process_cpu_and_compiles(monkeypatch):
     assert table["later_median_cpu_seconds"] is not None and table["cold_cache"] is True
 
 
-def test_coat_colours_compile_once_per_bucket_of_hair_counts():
+def test_coat_colours_compile_once_for_any_hair_count():
     """A type set's coat colours (the generator's ``_coat_colours``, run on every fit's
-    coat stage) are those of ``hair_colour`` for any hair count, and two counts of one
-    512-hair bucket share one compilation: eager ops on each photo's own hair count were
-    compiled anew in every process (the cache misses of ``furfit bench cli``)."""
+    coat stage) are those of ``hair_colour`` for any hair count, and two counts share one
+    compilation (every call has the one chunk shape ``_COLOUR_CHUNK``): eager ops on each
+    photo's own hair count were compiled anew in every process (the cache misses of
+    ``furfit bench cli``)."""
     from furfit.model import _generator
     from furfit.model._params import Coat, hair_colour
 
@@ -157,5 +158,5 @@ def test_coat_colours_compile_once_per_bucket_of_hair_counts():
         lengths, brightness = rng.uniform(0.1, 1.0, count).astype(np.float32), rng.uniform(0.3, 1.0, count).astype(np.float32)
         reference = _generator._byte(np.asarray(hair_colour(coat, heights[None, :] / np.maximum(lengths[:, None], 1e-6), brightness[:, None])))
         np.testing.assert_array_equal(_generator._coat_colours(coat, heights, lengths, brightness), reference)
-        sizes.append(_generator._hair_colour._cache_size())
+        sizes.append(_generator._JITTED[hair_colour]._cache_size())
     assert sizes[0] == sizes[1]
