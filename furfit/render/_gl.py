@@ -9,7 +9,6 @@ a model and the shells of the flat patch; ``skin.*`` draws the base mesh.
 from __future__ import annotations
 
 import functools
-
 import re
 import weakref
 from pathlib import Path
