@@ -333,18 +333,22 @@ def solid_texture(ctx, rgb=(1.0, 1.0, 1.0)):
     return ctx.texture((1, 1), 3, texel.tobytes())
 
 
-def force_texture(ctx, forces: np.ndarray, texture=None):
-    """Write per-vertex forces ``(V, 3)`` into an RGB32F texture ``fur.vert`` fetches by vertex
-    index (texel (i % 1024, i // 1024)); reuses ``texture`` when its size fits."""
+def force_texture(ctx, forces: np.ndarray, texture=None, levels: np.ndarray | None = None):
+    """Write per-vertex forces ``(V, 3)`` into an RGBA32F texture ``fur.vert`` fetches by vertex
+    index (texel (i % 1024, i // 1024)); alpha: ``levels (V,)``, each vertex's own level of
+    detail (the model renderer's per-face level, ``LOD_COVERAGE``), 0 where not given.
+    Reuses ``texture`` when its size fits."""
     forces = np.asarray(forces, dtype=np.float32).reshape(-1, 3)
     width = min(FORCE_TEXTURE_WIDTH, max(len(forces), 1))
     height = -(-max(len(forces), 1) // width)
-    data = np.zeros((height * width, 3), np.float32)
-    data[: len(forces)] = forces
+    data = np.zeros((height * width, 4), np.float32)
+    data[: len(forces), :3] = forces
+    if levels is not None:
+        data[: len(forces), 3] = levels
     if texture is None or texture.size != (width, height):
         if texture is not None:
             texture.release()
-        texture = ctx.texture((width, height), 3, dtype="f4")
+        texture = ctx.texture((width, height), 4, dtype="f4")
         texture.filter = (0x2600, 0x2600)  # GL_NEAREST: fetched exactly, never filtered
     texture.write(data.tobytes())
     return texture
@@ -490,7 +494,6 @@ def render_patch_gl(
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.depth_func = "<="
-        ctx.depth_mask = True
 
         white.use(1)
         forces.use(2)
@@ -519,14 +522,13 @@ def render_patch_gl(
         set_uniform(fur_prog, "density", textures.density)
         ctx.enable(moderngl.BLEND)
         ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        ctx.depth_mask = False
+        fbo.depth_mask = False  # the framebuffer's: ModernGL's Context has no depth_mask
         set_uniform(fur_prog, "shell_layers", textures.shell_layers)
         set_uniform(fur_prog, "fin_layers", 0)
         for name in ("first_layer", "fin_span"):  # the program is shared with the model renderer
             set_uniform(fur_prog, name, 0)
         if textures.shell_layers:
             fur_vao.render(moderngl.TRIANGLES, instances=textures.shell_layers * subshells)
-        ctx.depth_mask = True
         ctx.disable(moderngl.BLEND)
         return read_rgb(fbo)
     finally:
