@@ -98,12 +98,10 @@ def test_lod_keeps_coverage_and_does_not_pop(gl_ctx, model, typesets):
     try:
         fov = renderer.camera.fov_y
         renderer.camera.fov_y = fov / 6.0  # a close-up: the fur many pixels long
-        renderer.face_lod = False  # (faces whose hair points at the eye go up a level: below)
         near = renderer.render_image(size)
         assert max(renderer.last_lod) == 0.0
         renderer.lod = False
         np.testing.assert_array_equal(renderer.render_image(size), near)
-        renderer.face_lod = True
         renderer.camera.fov_y = fov
         full = renderer.render_image(size)
         full_triangles = renderer.last_triangles
@@ -214,7 +212,6 @@ def test_fur_programs_link_only_what_their_draws_read(gl_ctx, model, typesets):
         try:
             fov = renderer.camera.fov_y
             renderer.camera.fov_y = fov / 6.0  # close up: level 0
-            renderer.face_lod = False  # no face above its type's level either
             renderer.render_image((160, 120))
             assert max(renderer.last_lod) == 0.0
             fur_keys = [key for key in renderer._vaos if key[0] == "fur"]
@@ -273,51 +270,6 @@ def test_back_face_rows_reach_the_top_shell_drawn():
     assert back_face_rows([(0, 1.0), (8, 1.0)], shell_layers=8, shell_count=16) == 2  # layer 8 has no hair
     assert back_face_rows([(0, 2.0), (8, 0.0)], shell_layers=9, shell_count=16) == 2  # faded out
     assert back_face_rows([], shell_layers=8, shell_count=16) == 2
-
-
-def test_face_lod_goes_up_where_the_hair_points_at_the_eye(gl_ctx, model, typesets, monkeypatch):
-    """Per-face level of detail: each vertex's own level is that of its layer spacing on
-    screen (measured here by projecting the root and the point one layer up its hair); faces
-    whose corners all reach the next level leave out the layers it drops (exact: alpha 0
-    there), so fewer triangles are drawn, and the fur's image stays close to the type's
-    level alone."""
-    import furfit.render._gl_model as gm
-
-    renderer = _renderer(gl_ctx, model, typesets)
-    size = (160, 120)
-    try:
-        g = renderer.geometry
-        levels = renderer._vertex_lod_levels(size[1])
-        # Reference: the screen offset of one layer, L T / S up the hair from the root.
-        vp = renderer.camera.view_projection(size[0] / size[1]).astype(np.float64)
-        def pixels(p):  # noqa: E306
-            clip = np.c_[p, np.ones(len(p))] @ vp.T
-            return clip[:, :2] / clip[:, 3:] * (0.5 * np.array(size))
-        step = g.direction * (g.length / renderer.shell_count)[:, None] * 1e-3  # the derivative, by a small step
-        spacing = np.linalg.norm(pixels(g.positions + step) - pixels(g.positions), axis=1) * 1e3
-        reference = np.clip(np.log2(3.0 / spacing), 0.0, 3.0)
-        assert np.abs(levels - reference).max() < 0.1
-        type_level = renderer.last_lod[0] if renderer.last_lod[0] else (renderer.render_image(size), renderer.last_lod[0])[1]
-        assert 1.0 <= type_level < 2.0 and (levels >= 2.0).mean() > 0.05  # some vertices a level up
-
-        renderer.face_lod = False
-        plain = renderer.render_image(size)
-        plain_triangles = renderer.last_triangles
-        renderer.face_lod = True
-        faced = renderer.render_image(size)
-        assert renderer.last_triangles < plain_triangles
-        monkeypatch.setattr(gm, "faces_at_level", lambda levels, corners, level: np.zeros(len(corners), bool))
-        np.testing.assert_array_equal(renderer.render_image(size), faced)  # the faces left out drew nothing
-        assert renderer.last_triangles > plain_triangles - 1  # all faces again
-        monkeypatch.undo()
-        renderer.show_shells = renderer.show_fins = False
-        skin = renderer.render_image(size)
-        fur = np.abs(plain - skin).max(axis=-1) > 0.02
-        darkening = lambda image: float((skin - image)[fur].mean())  # noqa: E731
-        assert abs(darkening(faced) - darkening(plain)) < 0.1 * abs(darkening(plain))
-        assert 0.0 < np.abs(faced - plain).mean() < 0.01
-    finally:
-        renderer.release()
 
 
 def test_fur_writes_no_depth(gl_ctx, model, typesets):

@@ -135,9 +135,6 @@ def test_transition_thins_hairs_as_eq_3_5(gl_ctx):
     renderer = ModelRenderer(gl_ctx, strip, [typeset], dynamics=False, background=(0.0, 0.0, 0.0))
     try:
         renderer.show_skin = renderer.show_fins = renderer.show_whiskers = False
-        # The hair points at the eye, where the faces' own level of detail would drop layer 2,
-        # the one layer with hair here (levels keep coverage only where the layers are alike).
-        renderer.face_lod = False
         renderer.camera = OrbitCamera(target=(1.0, 0.0, 0.5), distance=3.0, yaw=0.0, pitch=math.pi / 2,
                                       fov_y=2 * math.atan(0.55 / 3.0), orthographic=True, near=0.1, far=10.0)  # fmt: skip
         image = renderer.render_image((440, 220))

@@ -333,22 +333,18 @@ def solid_texture(ctx, rgb=(1.0, 1.0, 1.0)):
     return ctx.texture((1, 1), 3, texel.tobytes())
 
 
-def force_texture(ctx, forces: np.ndarray, texture=None, levels: np.ndarray | None = None):
-    """Write per-vertex forces ``(V, 3)`` into an RGBA32F texture ``fur.vert`` fetches by vertex
-    index (texel (i % 1024, i // 1024)); alpha: ``levels (V,)``, each vertex's own level of
-    detail (the model renderer's per-face level, ``LOD_COVERAGE``), 0 where not given.
-    Reuses ``texture`` when its size fits."""
+def force_texture(ctx, forces: np.ndarray, texture=None):
+    """Write per-vertex forces ``(V, 3)`` into an RGB32F texture ``fur.vert`` fetches by vertex
+    index (texel (i % 1024, i // 1024)); reuses ``texture`` when its size fits."""
     forces = np.asarray(forces, dtype=np.float32).reshape(-1, 3)
     width = min(FORCE_TEXTURE_WIDTH, max(len(forces), 1))
     height = -(-max(len(forces), 1) // width)
-    data = np.zeros((height * width, 4), np.float32)
-    data[: len(forces), :3] = forces
-    if levels is not None:
-        data[: len(forces), 3] = levels
+    data = np.zeros((height * width, 3), np.float32)
+    data[: len(forces)] = forces
     if texture is None or texture.size != (width, height):
         if texture is not None:
             texture.release()
-        texture = ctx.texture((width, height), 4, dtype="f4")
+        texture = ctx.texture((width, height), 3, dtype="f4")
         texture.filter = (0x2600, 0x2600)  # GL_NEAREST: fetched exactly, never filtered
     texture.write(data.tobytes())
     return texture

@@ -580,14 +580,6 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     return step, plan
 
 
-def faces_at_level(vertex_levels: np.ndarray, corners: np.ndarray, level: int) -> np.ndarray:
-    """(F,) bool: the faces whose three ``corners`` (F, 3) (model vertices) all have their own
-    level of detail (``vertex_levels`` (V,)) at ``level`` or beyond, with a margin for the
-    shader's float32 arithmetic: there the layers that level drops have alpha 0 all over the
-    face (``fur.frag``'s blend t is 1 at every corner), so they are not drawn."""
-    return (vertex_levels >= level + 1e-4)[corners].all(axis=1)
-
-
 def back_face_rows(shell_plan, shell_layers: int, shell_count: int) -> int:
     """How many rows of the back-face test (:meth:`ModelRenderer._drawn_faces`: the skin,
     then each of :data:`_CULL_HEIGHTS`) a type's shells need: a shell triangle faces the
@@ -752,7 +744,6 @@ class ModelRenderer:
         self.per_pixel_lighting = bool(per_pixel_lighting)
         self.last_fin_count = self.last_triangles = 0
         self.cull_hidden = True
-        self.face_lod = True
         self.lod = bool(lod)
         self.lod_bias = 0.0
         self.banks_shadow = bool(banks_shadow)
@@ -897,29 +888,6 @@ class ModelRenderer:
         eye = self.camera.rotation()[2] if self.camera.orthographic else self.camera.eye_position()
         return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
                            geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True, heights=heights)  # fmt: skip
-
-    def _vertex_lod_levels(self, height: int) -> np.ndarray:
-        """(V,) each model vertex's own level of detail (:func:`lod_level` of its own layer
-        spacing, ``lod_bias`` added, in [0, 3]): its fur length over S projected across the
-        view, L |T × V| at its depth, ``height`` pixels over the field of view. Never used
-        below its type's level (``fur.frag`` takes the larger blend)."""
-        geometry, camera = self.frame_geometry, self.camera
-        rotation = camera.rotation()
-        direction = np.asarray(geometry.direction, np.float64)
-        if camera.orthographic:
-            across = 1.0 - (direction @ rotation[2]) ** 2
-            scale = height / (2.0 * camera.distance * math.tan(camera.fov_y / 2.0))
-        else:
-            offset = camera.eye_position() - geometry.positions
-            distance2 = np.einsum("vi,vi->v", offset, offset)
-            across = 1.0 - np.einsum("vi,vi->v", direction, offset) ** 2 / np.maximum(distance2, 1e-30)  # |T × V|²
-            depth = np.maximum(offset @ rotation[2], 1e-9)  # along the view axis, as the projection divides
-            scale = height / (2.0 * depth * math.tan(camera.fov_y / 2.0))
-        spacing = geometry.length * np.sqrt(np.maximum(across, 0.0)) * scale / self.shell_count
-        top = math.log2(MAX_LOD_STEP)
-        with np.errstate(divide="ignore"):
-            level = np.log2(LOD_LAYER_PIXELS / spacing) + self.lod_bias
-        return np.clip(np.nan_to_num(level, nan=top, posinf=top), 0.0, top).astype(np.float32)
 
     def _type_length_pixels(self, k: int, height: int) -> float:
         """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
@@ -1089,8 +1057,7 @@ class ModelRenderer:
         fbo.clear(*self.background, 1.0, depth=1.0)
         view_projection = self.camera.view_projection(width / max(height, 1))
         eye = self.camera.eye_uniform()
-        vertex_levels = self._vertex_lod_levels(height) if self.lod and self.face_lod else None
-        self._forces = force_texture(ctx, self.forces, self._forces, vertex_levels)
+        self._forces = force_texture(ctx, self.forces, self._forces)
         self._forces.use(2)
         if self._joint_matrices is not None:
             self._joint_texture = joint_texture(ctx, self._joint_matrices, self._joint_texture)
@@ -1170,19 +1137,10 @@ class ModelRenderer:
             keep = drawn[: cull_rows[k], faces].any(axis=0) if self.show_shells else np.zeros(len(faces), bool)
             shells = self.geometry.triangles[faces[keep]]
             face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
-            # Per-face level of detail: a vertex past the type's level blends on towards the
-            # next one; a face whose three corners have got there draws none of the layers
-            # that level drops (their alpha is 0 all over it).
-            whole = span.bit_length() - 1
-            vertex_lod = vertex_levels is not None and bool((vertex_levels > whole + 1.0 - LOD_BLEND).any())
-            at_next_level = faces_at_level(vertex_levels, self.geometry.corner_vertex[shells], whole + 1) if vertex_lod else None
             # Layer l draws the frame's faces with more than l layers, in surface order.
             shell_ranges, offset = {}, fin_room
             for layer, coverage in shell_plan:
-                rows = face_layers > layer
-                if vertex_lod and layer % (2 * span):
-                    rows &= ~at_next_level
-                layer_shells = shells[rows] if coverage > 0.0 and layer < textures.shell_layers else shells[:0]
+                layer_shells = shells[face_layers > layer] if coverage > 0.0 and layer < textures.shell_layers else shells[:0]
                 if len(layer_shells):
                     buffer.write(layer_shells.tobytes(), offset=offset * 4)
                     shell_ranges[layer] = (offset, layer_shells.size)
@@ -1205,19 +1163,14 @@ class ModelRenderer:
                     self._draw_fins(vao, len(fin_indices), layer)
                 if layer in shell_ranges:
                     shell_vao = vao
-                    if coverage != 1.0 or vertex_lod:
+                    if coverage != 1.0:
                         if covered is None:
                             covered = self._vao("fur", k, coverage=True)
                             self._fur_uniforms(covered.program, k, view_projection, eye)
                             set_uniform(covered.program, "fin_span", fin_span)
-                            set_uniform(covered.program, "coverage_squarings", whole)
-                            set_uniform(covered.program, "lod_blend", LOD_BLEND)
-                            # no vertex past the type's level: a start no vertex reaches (levels <= 3)
-                            set_uniform(covered.program, "vertex_lod_start", whole + 1.0 - LOD_BLEND if vertex_lod else 2.0 * MAX_LOD_STEP)
                         shell_vao = covered
-                        kept = layer % (2 * span) == 0
-                        set_uniform(covered.program, "coverage_kept", int(kept))
-                        set_uniform(covered.program, "coverage_blend", coverage / span - 1.0 if kept else 1.0 - coverage / span)
+                        set_uniform(covered.program, "coverage_squarings", int(round(math.log2(span))))
+                        set_uniform(covered.program, "coverage_blend", coverage / span - 1.0)
                     set_uniform(shell_vao.program, "first_layer", layer)
                     first, count = shell_ranges[layer]
                     shell_vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=self.subshells)

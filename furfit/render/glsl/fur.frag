@@ -14,12 +14,11 @@
 uniform sampler2DArray shell_maps;   // RGBA8 (variance, dominance, alpha, 1); layer S is the fin map
 #ifdef LOD_COVERAGE
 // Level of detail: this layer stands for s = 2^coverage_squarings layers, (1 - a)^s by squaring;
-// in a level's transition (t = the larger of the type's coverage_blend and the vertex's own,
-// v_fur.w) a layer the next level keeps (coverage_kept) thickens to 2s layers' coverage and
-// one it drops fades to none, both linearly in t (see lod_plan): no pow per fragment.
+// in a level's transition (t = |coverage_blend|) a layer the next level keeps (blend > 0)
+// thickens to 2s layers' coverage and one it drops (blend < 0) fades to none, both linearly
+// in t (see lod_plan): no pow per fragment.
 uniform int coverage_squarings;      // 0 .. 3
-uniform float coverage_blend;        // the type's t, in [0, 1)
-uniform int coverage_kept;           // 1: the next level keeps this layer; 0: it drops it
+uniform float coverage_blend;        // in (-1, 1)
 #endif
 #ifdef HAIR_COLOURS
 uniform sampler2DArray colour_layers; // RGBA8 hair colour of a coat (layer S: the fin's)
@@ -62,12 +61,7 @@ void main() {
     float h = fin ? v_fur.y : v_layer.y;
 #endif
     vec4 texel = texture(shell_maps, tex);
-#ifdef LOD_COVERAGE
-    float fade = 1.0;  // shells only; v_fur.w is the vertex's level blend
-#else
-    float fade = v_fur.w;
-#endif
-    float alpha = h <= existence_threshold(v_fur.z, texel.g) ? texel.b * fade : 0.0;
+    float alpha = h <= existence_threshold(v_fur.z, texel.g) ? texel.b * v_fur.w : 0.0;
     if (alpha <= 0.0) discard;
 #ifdef LOD_COVERAGE
     float clear = 1.0 - min(alpha, 0.9999);
@@ -75,8 +69,7 @@ void main() {
     clear = coverage_squarings > 1 ? clear * clear : clear;
     clear = coverage_squarings > 2 ? clear * clear : clear;
     // kept: 1 - a' = clear (1 - t (1 - clear)), clear to clear^2; dropped: a' = (1 - t) (1 - clear), to 0
-    float t = max(coverage_blend, v_fur.w);
-    alpha = (1.0 - clear) * (coverage_kept != 0 ? 1.0 + t * clear : 1.0 - t);
+    alpha = (1.0 - clear) * (1.0 + coverage_blend * (coverage_blend >= 0.0 ? clear : 1.0));
 #endif
 #ifdef HAIR_COLOURS
     vec3 hair = texture(colour_layers, tex).rgb;

@@ -36,17 +36,10 @@ uniform int subshells;   // geometric shells per texture layer (beyond the thesi
 uniform int shell_layers; // shells 0 .. shell_layers - 1 have hair
 uniform int fin_layers;   // sub-fins 1 .. fin_layers - 1 have hair
 uniform float fur_type;  // the type drawn by this pass, 1..3
-uniform sampler2D forces;  // RGBA32F, the force on model vertex i at texel (i % width, i / width);
-                           // alpha: the vertex's own level of detail (LOD_COVERAGE)
+uniform sampler2D forces;  // RGB32F, the force on model vertex i at texel (i % width, i / width)
 uniform float depth_bias;  // clip-space nudge towards the eye, so shell 0 passes LEQUAL over the skin
 uniform sampler2D colour_map;  // RGB fur colour over the colour coordinates
 uniform vec3 fur_colour;
-#ifdef LOD_COVERAGE
-// Per-face level of detail: a vertex whose own level (its layer spacing on screen) is past
-// vertex_lod_start blends towards the next level over lod_blend levels, as the type does.
-uniform float vertex_lod_start;
-uniform float lod_blend;
-#endif
 #ifndef PER_PIXEL
 uniform vec3 light_colour;
 uniform float density;   // the type set's density, eq. 3.4
@@ -90,8 +83,7 @@ void main() {
     vec3 direction = in_direction;
 #endif
     int width = textureSize(forces, 0).x;
-    vec4 force = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0);
-    vec3 wind = force.xyz;
+    vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
     bool fin = in_kind > 0.5;
     // Sub-shell k of m per layer: instance first_layer m + k is layer first_layer + k / m at
     // u = instance / (S m); fins once per layer.
@@ -116,12 +108,7 @@ void main() {
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
     float fade = fin ? clamp(1.0 - abs(3.0 * dot(direction, V)), 0.0, 1.0) : 1.0;
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
-#ifdef LOD_COVERAGE
-    // Shells only (fins never use this program): w is the vertex's blend t towards the next level.
-    v_fur = vec4(in_fur_uv, existence, clamp((force.w - vertex_lod_start) / lod_blend, 0.0, 1.0));
-#else
     v_fur = vec4(fin ? vec2(in_fur_uv.x, u) : in_fur_uv, existence, fade);
-#endif
 #ifndef LAYER_A_DRAW
     v_layer = vec2(fin ? float(shells) : float(layer), fin ? -1.0 : u);
 #endif
