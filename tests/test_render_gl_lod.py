@@ -287,3 +287,50 @@ def test_fur_writes_no_depth(gl_ctx, model, typesets):
         assert np.frombuffer(renderer._own_fbo.read(attachment=-1, components=1, dtype="f4"), np.float32).min() < 1.0  # the skin writes
     finally:
         renderer.release()
+
+
+def test_edge_on_shells_fade_out_without_popping(gl_ctx, model, typesets, monkeypatch):
+    """Shells above the skin fade out where the surface is seen edge-on at less than a few
+    pixels' width (``EDGE_ON_FADE``): fewer triangles; the faces left out are exactly those
+    that would draw nothing; the fade is continuous (stepping its band changes the image a
+    little at a time); the light's shadow map does not depend on it; it changes little."""
+    import furfit.render._gl_model as gm
+
+    renderer = _renderer(gl_ctx, model, typesets)
+    size = (160, 120)
+    try:
+        images, triangles = {}, {}
+        for fade in (False, True):
+            renderer.fade_edge_on = fade
+            images[fade] = renderer.render_image(size)
+            triangles[fade] = renderer.last_triangles
+        assert triangles[True] < 0.97 * triangles[False]
+        fur = np.abs(images[False] - 1.0).max(axis=-1) > 0.02
+        assert 0.0 < np.abs(images[True] - images[False]).max(axis=-1)[fur].mean() < 0.01
+        fade = renderer._shell_fade(size[1])
+        assert fade.min() == 0.0 and fade.max() == 1.0 and ((fade > 0) & (fade < 1)).any()
+        # What is left out would have drawn nothing.
+        monkeypatch.setattr(gm, "faded_out", lambda fade, corners: np.zeros(len(corners), bool))
+        np.testing.assert_array_equal(renderer.render_image(size), images[True])
+        assert renderer.last_triangles == triangles[False]
+        monkeypatch.undo()
+        # Continuous: the band stepped from nothing faded to twice the default's.
+        low, high = gm.EDGE_ON_FADE
+        steps = []
+        for scale in np.linspace(0.0, 2.0, 11):
+            monkeypatch.setattr(gm, "EDGE_ON_FADE", (scale * low - 1e-6, scale * high))
+            steps.append(renderer.render_image(size))
+        monkeypatch.undo()
+        whole = np.abs(steps[-1] - steps[0]).mean()
+        assert whole > 0.001
+        assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.3 * whole
+        # The shadow map is the light's view: the eye's fade does not touch it.
+        renderer.shadows = True
+        maps = []
+        for fade in (False, True):
+            renderer.fade_edge_on = fade
+            renderer.render_image(size)
+            maps.append(np.frombuffer(renderer._shadow_map.texture.read(), np.float32).copy())
+        np.testing.assert_array_equal(maps[0], maps[1])
+    finally:
+        renderer.release()

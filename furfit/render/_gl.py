@@ -333,18 +333,22 @@ def solid_texture(ctx, rgb=(1.0, 1.0, 1.0)):
     return ctx.texture((1, 1), 3, texel.tobytes())
 
 
-def force_texture(ctx, forces: np.ndarray, texture=None):
-    """Write per-vertex forces ``(V, 3)`` into an RGB32F texture ``fur.vert`` fetches by vertex
-    index (texel (i % 1024, i // 1024)); reuses ``texture`` when its size fits."""
+def force_texture(ctx, forces: np.ndarray, texture=None, shell_fade: np.ndarray | None = None):
+    """Write per-vertex forces ``(V, 3)`` into an RGBA32F texture ``fur.vert`` fetches by vertex
+    index (texel (i % 1024, i // 1024)); alpha: ``shell_fade (V,)`` in [0, 1], the model
+    renderer's fade of the shells above the skin where a vertex is seen edge-on (1 where
+    not given). Reuses ``texture`` when its size fits."""
     forces = np.asarray(forces, dtype=np.float32).reshape(-1, 3)
     width = min(FORCE_TEXTURE_WIDTH, max(len(forces), 1))
     height = -(-max(len(forces), 1) // width)
-    data = np.zeros((height * width, 3), np.float32)
-    data[: len(forces)] = forces
+    data = np.ones((height * width, 4), np.float32)
+    data[: len(forces), :3] = forces
+    if shell_fade is not None:
+        data[: len(forces), 3] = shell_fade
     if texture is None or texture.size != (width, height):
         if texture is not None:
             texture.release()
-        texture = ctx.texture((width, height), 3, dtype="f4")
+        texture = ctx.texture((width, height), 4, dtype="f4")
         texture.filter = (0x2600, 0x2600)  # GL_NEAREST: fetched exactly, never filtered
     texture.write(data.tobytes())
     return texture
@@ -521,6 +525,7 @@ def render_patch_gl(
         fbo.depth_mask = False  # the framebuffer's: ModernGL's Context has no depth_mask
         set_uniform(fur_prog, "shell_layers", textures.shell_layers)
         set_uniform(fur_prog, "fin_layers", 0)
+        set_uniform(fur_prog, "edge_fade", 0)
         for name in ("first_layer", "fin_span"):  # the program is shared with the model renderer
             set_uniform(fur_prog, name, 0)
         if textures.shell_layers:

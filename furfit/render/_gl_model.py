@@ -131,6 +131,11 @@ LOD_LAYER_PIXELS = 3.0
 MAX_LOD_STEP = 8
 #: The fraction of a level over which its layers blend into the next level's.
 LOD_BLEND = 0.3
+#: Pixels over which a vertex's shells above the skin fade in (``fade_edge_on``), by the
+#: width its faces are seen at, |N·V| times its mean edge length on screen: nearly edge-on,
+#: a small triangle is a sliver of a few pixels that costs a triangle's set-up all the same,
+#: and eq. 3.1 draws fins there (at |N·V| below about 0.55).
+EDGE_ON_FADE = (1.5, 3.0)
 #: Multisampling choices (0: none; else alpha-to-coverage replaces the fur's blending).
 MSAA_SAMPLES = (0, 2, 4)
 GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
@@ -374,6 +379,10 @@ class ModelGeometry:
         edge_types = self.fur_type[self.edges[:, :2]]
         self.type_edges = [(edge_types == k).any(axis=1) for k in range(1, MAX_TYPES + 1)]
         self.center = 0.5 * (self.positions.min(axis=0) + self.positions.max(axis=0)).astype(np.float64)
+        # (V,) the mean length of the face edges at each vertex, world units (0 on no face)
+        ends = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
+        lengths = np.repeat(np.linalg.norm(self.positions[ends[:, 0]] - self.positions[ends[:, 1]], axis=1), 2)
+        self.edge_length = (np.bincount(ends.reshape(-1), lengths, count) / np.maximum(np.bincount(ends.reshape(-1), minlength=count), 1)).astype(np.float32)
         # The order faces are drawn in: near each other on the surface, so that llvmpipe's
         # vertex cache (direct-mapped, per segment of ~1,000 indices) shades each corner ~once.
         self.face_order = morton_order(p.mean(axis=1))
@@ -580,6 +589,13 @@ def lod_plan(level: float, shell_layers: int, fin_layers: int) -> tuple[int, lis
     return step, plan
 
 
+def faded_out(shell_fade: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """(F,) bool: the faces whose three ``corners`` (F, 3) (model vertices) all have a shell
+    fade (``shell_fade`` (V,)) of exactly 0: their shells above the skin have alpha 0 all
+    over them, so they are not drawn."""
+    return (shell_fade[corners] == 0.0).all(axis=1)
+
+
 def back_face_rows(shell_plan, shell_layers: int, shell_count: int) -> int:
     """How many rows of the back-face test (:meth:`ModelRenderer._drawn_faces`: the skin,
     then each of :data:`_CULL_HEIGHTS`) a type's shells need: a shell triangle faces the
@@ -744,6 +760,7 @@ class ModelRenderer:
         self.per_pixel_lighting = bool(per_pixel_lighting)
         self.last_fin_count = self.last_triangles = 0
         self.cull_hidden = True
+        self.fade_edge_on = True
         self.lod = bool(lod)
         self.lod_bias = 0.0
         self.banks_shadow = bool(banks_shadow)
@@ -889,6 +906,27 @@ class ModelRenderer:
         return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
                            geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True, heights=heights)  # fmt: skip
 
+    def _shell_fade(self, height: int) -> np.ndarray:
+        """(V,) float32 in [0, 1]: per model vertex, the alpha multiplier of its shells above
+        the skin, a smoothstep over :data:`EDGE_ON_FADE` of the width its faces are seen at,
+        |N·V| (N its normal, V towards the eye) times its mean edge length in pixels
+        (``height`` over the field of view, at its depth): 0 where the surface is seen
+        edge-on (a face with 0 at all three corners draws no layer above the skin), 1 from
+        there on, continuous, so that nothing pops."""
+        geometry, camera = self.frame_geometry, self.camera
+        back = camera.rotation()[2]
+        tan_half = math.tan(camera.fov_y / 2.0)
+        if camera.orthographic:
+            facing = np.abs(geometry.normals @ back)
+            pixels = height / (2.0 * camera.distance * tan_half)
+        else:
+            to_eye = camera.eye_position() - geometry.positions
+            facing = np.abs(np.einsum("vi,vi->v", geometry.normals, to_eye)) / np.maximum(np.linalg.norm(to_eye, axis=1), 1e-30)
+            pixels = height / (2.0 * np.maximum(to_eye @ back, 1e-9) * tan_half)  # per world unit at the vertex's depth
+        low, high = EDGE_ON_FADE
+        t = np.clip((facing * self.geometry.edge_length * pixels - low) / (high - low), 0.0, 1.0)
+        return (t * t * (3.0 - 2.0 * t)).astype(np.float32)
+
     def _type_length_pixels(self, k: int, height: int) -> float:
         """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
         for a perspective camera (``height`` pixels over the field of view)."""
@@ -985,6 +1023,7 @@ class ModelRenderer:
         set_uniform(prog, "density", textures.density)
         set_uniform(prog, "shell_layers", textures.shell_layers)
         set_uniform(prog, "fin_layers", textures.fin_layers)
+        set_uniform(prog, "edge_fade", int(self.fade_edge_on))
 
     def _shadow_pass(self, plans) -> None:
         """Draw the skin and the shells (every face, the frame's layers) into the shadow
@@ -1017,6 +1056,7 @@ class ModelRenderer:
                 vao = self._vao("fur_depth", k)
                 prog = vao.program
                 self._fur_uniforms(prog, k, matrix, light_eye)
+                set_uniform(prog, "edge_fade", 0)  # the light sees every shell
                 set_uniform(prog, "fin_span", plans[k][0])
                 for layer, coverage in plans[k][1]:
                     count = 3 * int((face_layers > layer).sum())
@@ -1057,7 +1097,8 @@ class ModelRenderer:
         fbo.clear(*self.background, 1.0, depth=1.0)
         view_projection = self.camera.view_projection(width / max(height, 1))
         eye = self.camera.eye_uniform()
-        self._forces = force_texture(ctx, self.forces, self._forces)
+        shell_fade = self._shell_fade(height) if self.fade_edge_on else None
+        self._forces = force_texture(ctx, self.forces, self._forces, shell_fade)
         self._forces.use(2)
         if self._joint_matrices is not None:
             self._joint_texture = joint_texture(ctx, self._joint_matrices, self._joint_texture)
@@ -1137,6 +1178,9 @@ class ModelRenderer:
             keep = drawn[: cull_rows[k], faces].any(axis=0) if self.show_shells else np.zeros(len(faces), bool)
             shells = self.geometry.triangles[faces[keep]]
             face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
+            if shell_fade is not None:
+                faded = faded_out(shell_fade, self.geometry.corner_vertex[shells])
+                face_layers = np.where(faded, np.minimum(face_layers, 1), face_layers)
             # Layer l draws the frame's faces with more than l layers, in surface order.
             shell_ranges, offset = {}, fin_room
             for layer, coverage in shell_plan:

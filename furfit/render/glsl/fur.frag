@@ -1,5 +1,6 @@
 #version 330 core
-// Fragment of a shell or fin. Alpha = map alpha * fin fade where eq. 3.5 lets the texel
+// Fragment of a shell or fin. Alpha = map alpha * fade (a fin's eq. 3.2, a shell's edge-on
+// fade) where eq. 3.5 lets the texel
 // exist, else the fragment is discarded (identical to blending alpha 0). Colour:
 // * default (the appendix listing's fragment program): the vertex's lit colour * variance,
 //   from one fetch of the packed (variance, dominance, alpha) shell map;
@@ -31,7 +32,7 @@ uniform float exposure;
 uniform LightingWeights weights;
 #endif
 
-in vec4 v_fur;  // (u, v in the layer; existence e; fin fade), see fur.vert
+in vec4 v_fur;  // (u, v in the layer; existence e; fade), see fur.vert
 #ifdef LAYER_A_DRAW
 uniform int shells;         // S: the fin map is layer S
 uniform int first_layer;    // the shell drawn (shells: its height is first_layer / S)

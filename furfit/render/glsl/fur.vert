@@ -36,7 +36,9 @@ uniform int subshells;   // geometric shells per texture layer (beyond the thesi
 uniform int shell_layers; // shells 0 .. shell_layers - 1 have hair
 uniform int fin_layers;   // sub-fins 1 .. fin_layers - 1 have hair
 uniform float fur_type;  // the type drawn by this pass, 1..3
-uniform sampler2D forces;  // RGB32F, the force on model vertex i at texel (i % width, i / width)
+uniform sampler2D forces;  // RGBA32F, the force on model vertex i at texel (i % width, i / width);
+                           // alpha: its shells' fade where it is seen edge-on (edge_fade)
+uniform int edge_fade;     // 1: shells above the skin take the alpha of forces (the model's frame)
 uniform float depth_bias;  // clip-space nudge towards the eye, so shell 0 passes LEQUAL over the skin
 uniform sampler2D colour_map;  // RGB fur colour over the colour coordinates
 uniform vec3 fur_colour;
@@ -59,7 +61,8 @@ in float in_kind;       // 0 shell vertex, 1 top of a sub-fin, 2 bottom of a sub
 in int in_vertex;       // model vertex index, for the force
 
 // Few varyings: llvmpipe sets up and interpolates every one for each triangle and pixel block.
-out vec4 v_fur;         // ((u, v) in the layer: shells fur uv, fins (x along the fin, height h); existence e; fin fade)
+out vec4 v_fur;         // ((u, v) in the layer: shells fur uv, fins (x along the fin, height h); existence e;
+                        //  fade: a fin's eq. 3.2, a shell's edge-on fade)
 #ifndef LAYER_A_DRAW
 flat out vec2 v_layer;  // (texture-array layer: shell l, or S the fin map; a shell's height h, -1 on fins)
 #endif
@@ -83,7 +86,8 @@ void main() {
     vec3 direction = in_direction;
 #endif
     int width = textureSize(forces, 0).x;
-    vec3 wind = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0).xyz;
+    vec4 force = texelFetch(forces, ivec2(in_vertex % width, in_vertex / width), 0);
+    vec3 wind = force.xyz;
     bool fin = in_kind > 0.5;
     // Sub-shell k of m per layer: instance first_layer m + k is layer first_layer + k / m at
     // u = instance / (S m); fins once per layer.
@@ -106,7 +110,8 @@ void main() {
     vec3 L = safe_normalize(light.w > 0.5 ? light.xyz - p : light.xyz);
     vec3 V = safe_normalize(eye.w > 0.5 ? eye.xyz - p : eye.xyz);
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
-    float fade = fin ? clamp(1.0 - abs(3.0 * dot(direction, V)), 0.0, 1.0) : 1.0;
+    // Shells above the skin fade out where the surface is seen edge-on (the fins cover there).
+    float fade = fin ? clamp(1.0 - abs(3.0 * dot(direction, V)), 0.0, 1.0) : (edge_fade != 0 && layer >= 1 ? force.w : 1.0);
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
     v_fur = vec4(fin ? vec2(in_fur_uv.x, u) : in_fur_uv, existence, fade);
 #ifndef LAYER_A_DRAW
