@@ -98,10 +98,12 @@ def test_lod_keeps_coverage_and_does_not_pop(gl_ctx, model, typesets):
     try:
         fov = renderer.camera.fov_y
         renderer.camera.fov_y = fov / 6.0  # a close-up: the fur many pixels long
+        renderer.fade_edge_on = False  # (the silhouette's slivers fade even close up: tested below)
         near = renderer.render_image(size)
         assert max(renderer.last_lod) == 0.0
         renderer.lod = False
         np.testing.assert_array_equal(renderer.render_image(size), near)
+        renderer.fade_edge_on = True
         renderer.camera.fov_y = fov
         full = renderer.render_image(size)
         full_triangles = renderer.last_triangles
@@ -305,6 +307,11 @@ def test_edge_on_shells_fade_out_without_popping(gl_ctx, model, typesets, monkey
             images[fade] = renderer.render_image(size)
             triangles[fade] = renderer.last_triangles
         assert triangles[True] < 0.97 * triangles[False]
+        renderer.lod = False  # --lod off draws every shell, fade or not
+        every_shell = renderer.render_image(size)
+        renderer.fade_edge_on = False
+        np.testing.assert_array_equal(renderer.render_image(size), every_shell)
+        renderer.lod = renderer.fade_edge_on = True
         fur = np.abs(images[False] - 1.0).max(axis=-1) > 0.02
         assert 0.0 < np.abs(images[True] - images[False]).max(axis=-1)[fur].mean() < 0.01
         fade = renderer._shell_fade(size[1])

@@ -692,7 +692,9 @@ class ModelRenderer:
     the wind alone), ``floor`` (the same draws with a constant-colour fragment shader:
     the fill-rate floor of ``furfit bench viewer``), ``cull_hidden`` (leave out triangles
     that add no pixel, see the module docstring), ``lod`` (level of detail, :func:`lod_plan`;
-    on by default; ``lod_bias`` is added to the level), ``banks_shadow`` (eq. 2.5 instead of eq. 3.4 for fur over fur) and
+    on by default; ``lod_bias`` is added to the level; with it ``fade_edge_on``, on by
+    default: shells above the skin fade out where the surface is seen edge-on,
+    :meth:`_shell_fade`), ``banks_shadow`` (eq. 2.5 instead of eq. 3.4 for fur over fur) and
     ``msaa`` (0, 2 or 4 samples in :meth:`framebuffer`; with samples the fur is drawn with
     alpha-to-coverage instead of blending) and ``animation`` (a clip of the model's rig,
     :meth:`set_animation`). After a frame, ``last_fin_count``,
@@ -1023,7 +1025,7 @@ class ModelRenderer:
         set_uniform(prog, "density", textures.density)
         set_uniform(prog, "shell_layers", textures.shell_layers)
         set_uniform(prog, "fin_layers", textures.fin_layers)
-        set_uniform(prog, "edge_fade", int(self.fade_edge_on))
+        set_uniform(prog, "edge_fade", int(self.lod and self.fade_edge_on))
 
     def _shadow_pass(self, plans) -> None:
         """Draw the skin and the shells (every face, the frame's layers) into the shadow
@@ -1097,7 +1099,7 @@ class ModelRenderer:
         fbo.clear(*self.background, 1.0, depth=1.0)
         view_projection = self.camera.view_projection(width / max(height, 1))
         eye = self.camera.eye_uniform()
-        shell_fade = self._shell_fade(height) if self.fade_edge_on else None
+        shell_fade = self._shell_fade(height) if self.lod and self.fade_edge_on else None  # --lod off: every shell
         self._forces = force_texture(ctx, self.forces, self._forces, shell_fade)
         self._forces.use(2)
         if self._joint_matrices is not None:
