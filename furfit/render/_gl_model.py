@@ -68,7 +68,11 @@ varyings where the flat patch's instanced layers need three.
 Level of detail (``lod``, on by default; :func:`lod_level`, :func:`lod_plan`): per fur
 type, every 2nd, 4th or 8th layer by the fur's projected length, each drawn layer's alpha
 raised to stand for the ones dropped, blended over the last part of each level; from
-level 1 on each fin is one quad drawn before the type's shells. ``msaa``: a multisampled
+level 1 on each fin is one quad drawn before the type's shells; and (``fade_edge_on``)
+the shells above the skin fade out per vertex where the surface is seen edge-on at a
+width of under :data:`EDGE_ON_FADE` pixels (slivers that cost a triangle's set-up for a
+few pixels, where the fins are drawn), a face at 0 on all three corners drawing only its
+shell on the skin. ``msaa``: a multisampled
 framebuffer, the fur drawn with alpha-to-coverage instead of blending. ``shadows``: the key
 light's shadow map (:mod:`furfit.render._shadow`) on the skin, the fur and a floor.
 
