@@ -1,7 +1,7 @@
 #version 330 core
 // Fragment of a shell or fin. Alpha = map alpha * fade (a fin's eq. 3.2, a shell's edge-on
-// fade) where eq. 3.5 lets the texel
-// exist, else the fragment is discarded (identical to blending alpha 0). Colour:
+// fade) where eq. 3.5 lets the texel exist, else the fragment is discarded (identical to
+// blending alpha 0). Colour:
 // * default (the appendix listing's fragment program): the vertex's lit colour * variance,
 //   from one fetch of the packed (variance, dominance, alpha) shell map;
 // * PER_PIXEL: colour map * fur_light(T_pixel) * variance * exposure, T_pixel from the
