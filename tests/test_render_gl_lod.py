@@ -341,3 +341,37 @@ def test_edge_on_shells_fade_out_without_popping(gl_ctx, model, typesets, monkey
         np.testing.assert_array_equal(maps[0], maps[1])
     finally:
         renderer.release()
+
+
+def test_vertex_lit_fur_blends_alpha_0_out_instead_of_discarding(gl_ctx, model, typesets, monkeypatch):
+    """With no depth writes a fragment of alpha 0 blends to no change, so the vertex-lit fur
+    programs leave out eq. 3.5's ``discard`` (``ALPHA_BLENDS_OUT``; llvmpipe runs them
+    faster): the same image as with it, with MSAA's alpha-to-coverage too; the shadow pass
+    (which writes depth) and per-pixel lighting keep the discard."""
+    import furfit.render._gl as gl
+
+    renderer = _renderer(gl_ctx, model, typesets)
+    try:
+        for msaa in (0, 4):
+            renderer.msaa = msaa
+            renderer.shadows = True
+            blended = renderer.render_image((160, 120))
+            keys = [key for key in renderer._vaos if key[0] in ("fur", "fur_depth")]
+            assert all(("ALPHA_BLENDS_OUT" in key[3]) == (key[0] == "fur") for key in keys)
+            source = gl.glsl_source
+            with monkeypatch.context() as patch:
+                patch.setattr(gl, "glsl_source", lambda name, defines=(): source(name, tuple(d for d in defines if d != "ALPHA_BLENDS_OUT")))
+                gl._PROGRAMS.pop(gl_ctx, None)
+                for vao in renderer._vaos.values():
+                    vao.release()
+                renderer._vaos.clear()
+                np.testing.assert_array_equal(renderer.render_image((160, 120)), blended)
+            gl._PROGRAMS.pop(gl_ctx, None)
+            for vao in renderer._vaos.values():
+                vao.release()
+            renderer._vaos.clear()
+        renderer.msaa, renderer.shadows, renderer.per_pixel_lighting = 0, False, True
+        renderer.render_image((160, 120))
+        assert not any("ALPHA_BLENDS_OUT" in key[3] for key in renderer._vaos if key[0] == "fur")
+    finally:
+        renderer.release()

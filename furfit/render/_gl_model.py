@@ -955,6 +955,9 @@ class ModelRenderer:
         if kind == "fur":
             defines += ("PER_PIXEL",) * self.per_pixel_lighting + ("BANKS_SHADOW",) * self.banks_shadow
             defines += self.textures[k].defines + ("LOD_COVERAGE",) * coverage
+            # No depth writes: alpha 0 blends to no change, faster than discard on llvmpipe;
+            # per-pixel lighting keeps the discard, which skips its normal-map fetch.
+            defines += ("ALPHA_BLENDS_OUT",) * (not self.per_pixel_lighting)
         if kind.endswith("_depth"):  # the shadow pass: depth only (fur keeps its alpha test)
             fragment, defines = ("floor.frag" if kind == "skin_depth" else "fur.frag"), ()
         if kind in ("fur", "fur_depth") and self.subshells == 1:

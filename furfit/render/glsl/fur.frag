@@ -1,7 +1,8 @@
 #version 330 core
 // Fragment of a shell or fin. Alpha = map alpha * fade (a fin's eq. 3.2, a shell's edge-on
-// fade) where eq. 3.5 lets the texel exist, else the fragment is discarded (identical to
-// blending alpha 0). Colour:
+// fade) where eq. 3.5 lets the texel exist, else the fragment is discarded, or with
+// ALPHA_BLENDS_OUT (the model's vertex-lit fur, drawn without depth writes) blended with
+// alpha 0, the same image, which llvmpipe draws faster. Colour:
 // * default (the appendix listing's fragment program): the vertex's lit colour * variance,
 //   from one fetch of the packed (variance, dominance, alpha) shell map;
 // * PER_PIXEL: colour map * fur_light(T_pixel) * variance * exposure, T_pixel from the
@@ -63,7 +64,9 @@ void main() {
 #endif
     vec4 texel = texture(shell_maps, tex);
     float alpha = h <= existence_threshold(v_fur.z, texel.g) ? texel.b * v_fur.w : 0.0;
+#ifndef ALPHA_BLENDS_OUT
     if (alpha <= 0.0) discard;
+#endif
 #ifdef LOD_COVERAGE
     float clear = 1.0 - min(alpha, 0.9999);
     clear = coverage_squarings > 0 ? clear * clear : clear;
