@@ -613,6 +613,35 @@ def test_a_coat_s_guard_hairs_lift_eq_4_1_s_cap_and_round_trip(coated, tmp_path)
     assert load_typeset(tmp_path / "lifted.fts").settings == lifted
 
 
+def test_a_coat_s_locks_are_the_settings_clumping_round_trip_and_differentiate(coated, tmp_path):
+    """Coat.clumping (the thesis's proposed clumping, ch. 6.2.2, beyond the thesis) becomes
+    the settings' clumping and clump_guides: the same hairs as those settings draw; a coat
+    without it writes no key (its bytes kept); traced, it is the soft twin's blend weight k."""
+    from furfit.model._params import sample_hairs
+
+    assert "clumping" not in coated.manifest["settings"]["coat"] and "clumping" not in COAT.as_dict()
+    locks = _dataclasses.replace(COAT, clumping=0.8, clump_guides=20)
+    settings = _dataclasses.replace(SMALL, coat=locks)
+    assert (settings.clumping, settings.clump_guides) == (0.8, 20)
+    key = jax.random.key(5)
+    as_settings = sample_hairs(key, FURRY, settings=_dataclasses.replace(SMALL, clumping=0.8, clump_guides=20, coat=COAT))
+    np.testing.assert_array_equal(sample_hairs(key, FURRY, settings=settings).root, as_settings.root)
+    assert not np.array_equal(sample_hairs(key, FURRY, settings=COATED).root, as_settings.root)
+    # Phases blend (1 − k)·own + k·guide, linear in k: d/dk Σ phase1 by jax.grad against a
+    # central difference (a wide step: exact for a line, and above float32's rounding).
+    total = lambda k: jnp.sum(sample_hairs(key, FURRY, settings=settings, coat=_dataclasses.replace(locks, clumping=k)).phase1)  # noqa: E731
+    central = (float(total(0.9)) - float(total(0.7))) / 0.2
+    assert float(jax.grad(total)(0.8)) == pytest.approx(central, rel=1e-3)
+    typeset = generate_typeset(3, FURRY, settings=settings)
+    assert typeset.manifest["settings"]["coat"]["clumping"] == 0.8 and typeset.manifest["settings"]["clumping"] == 0.8
+    save_typeset(typeset, tmp_path / "locks.fts")
+    assert load_typeset(tmp_path / "locks.fts").settings == settings
+    with pytest.raises(InvalidInput, match="clumping"):
+        _dataclasses.replace(COAT, clumping=1.5)
+    with pytest.raises(InvalidInput, match="clump_guides"):
+        _dataclasses.replace(COAT, clumping=0.5, clump_guides=-1)
+
+
 def test_a_coat_in_settings_is_hashable_and_survives_json():
     settings = _dataclasses.replace(SMALL, coat=Coat(root_colour=np.array([0.1, 0.2, 0.3])))
     assert hash(settings) == hash(_dataclasses.replace(SMALL, coat=Coat(root_colour=(0.1, 0.2, 0.3))))

@@ -188,7 +188,7 @@ def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings):
     kernels = _kernels(_jax_settings(settings))
     as_scalar = functools.partial(jnp.asarray, dtype=jnp.float32)
     # The guard hairs read no undercoat value: without its (static) count, one compiled draw serves every coat.
-    coat = settings.coat if settings.coat is None else dataclasses.replace(settings.coat, undercoat_hairs=0, undercoat_density=0.0, guard_hairs=0)
+    coat = settings.coat if settings.coat is None else dataclasses.replace(settings.coat, undercoat_hairs=0, undercoat_density=0.0, guard_hairs=0, clump_guides=0)
     hairs = kernels.draw(key, as_scalar(params.density), as_scalar(params.thickness), as_scalar(params.curliness), coat)
     return kernels, hairs
 

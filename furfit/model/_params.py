@@ -87,6 +87,12 @@ class Coat(eqx.Module):
     * **No bare skin**: shell 0's alpha is ``1 − (1 − α)(1 − skin_cover)``, so where the
       coat is dense (``skin_cover`` 1) the bottom layer is opaque: under a hair its
       colour, between hairs the root colour at the mean brightness (:func:`bottom_colour`).
+    * **Locks**: ``clumping`` > 0 gathers the guard hairs into locks around
+      ``clump_guides`` guide hairs (0: the settings' count), the thesis's proposed
+      clumping (ch. 6.2.2, :func:`sample_hairs`); it becomes the settings' ``clumping``
+      (and ``clump_guides``), so every part that draws the coat draws the locks. Traced,
+      it is the blend weight k of the soft twin's draw. 0 (the default) leaves the
+      settings' own clumping, and writes no key: earlier coats keep their bytes.
     """
 
     length_mean: Float[Array, ""] | float = 0.25
@@ -103,6 +109,8 @@ class Coat(eqx.Module):
     skin_cover: Float[Array, ""] | float = 1.0
     undercoat_hairs: int = eqx.field(static=True, default=0)
     guard_hairs: int = eqx.field(static=True, default=0)
+    clumping: Float[Array, ""] | float = 0.0
+    clump_guides: int = eqx.field(static=True, default=0)
 
     SCALARS: ClassVar[tuple[str, ...]] = (
         "length_mean", "length_spread", "undercoat_density", "undercoat_length", "undercoat_thickness",
@@ -121,6 +129,12 @@ class Coat(eqx.Module):
             raise InvalidInput(f"undercoat_hairs must be an integer in [0, 100000], got {self.undercoat_hairs!r}")
         if not isinstance(self.guard_hairs, int) or isinstance(self.guard_hairs, bool) or not 0 <= self.guard_hairs <= 100_000:
             raise InvalidInput(f"guard_hairs must be an integer in [0, 100000] (0: the settings' max_hairs), got {self.guard_hairs!r}")
+        if not isinstance(self.clump_guides, int) or isinstance(self.clump_guides, bool) or not 0 <= self.clump_guides <= 100_000:
+            raise InvalidInput(f"clump_guides must be an integer in [0, 100000] (0: the settings' clump_guides), got {self.clump_guides!r}")
+        if not isinstance(self.clumping, jax.core.Tracer):
+            if np.ndim(self.clumping) != 0:
+                raise InvalidInput(f"clumping must be a number, got shape {np.shape(self.clumping)}")
+            check_range("clumping", float(self.clumping), 0.0, 1.0)
         concrete = {}
         for name in self.SCALARS:
             value = getattr(self, name)
@@ -151,13 +165,15 @@ class Coat(eqx.Module):
         """This coat with Python floats (hashable: a static part of ``GeneratorSettings``)."""
         values = {name: float(getattr(self, name)) for name in self.SCALARS}
         values |= {name: tuple(float(x) for x in np.asarray(getattr(self, name), np.float64)) for name in self.COLOURS}
-        return Coat(**values, undercoat_hairs=self.undercoat_hairs, guard_hairs=self.guard_hairs)
+        return Coat(**values, undercoat_hairs=self.undercoat_hairs, guard_hairs=self.guard_hairs, clumping=float(self.clumping), clump_guides=self.clump_guides)
 
     def as_dict(self) -> dict:
-        """JSON form (the type set manifest's ``settings['coat']``); ``guard_hairs`` only
-        when set, so coats without it keep their manifests' bytes."""
+        """JSON form (the type set manifest's ``settings['coat']``); ``guard_hairs`` and
+        the locks (``clumping``, ``clump_guides``) only when set, so coats without them
+        keep their manifests' bytes."""
         values = self.concrete()
         lifted = {"guard_hairs": self.guard_hairs} if self.guard_hairs else {}
+        lifted |= {"clumping": values.clumping, "clump_guides": self.clump_guides} if values.clumping > 0.0 else {}
         return {name: (list(getattr(values, name)) if name in self.COLOURS else getattr(values, name)) for name in (*self.SCALARS, *self.COLOURS)} | {"undercoat_hairs": self.undercoat_hairs} | lifted
 
     @classmethod
@@ -165,7 +181,7 @@ class Coat(eqx.Module):
         """The inverse of :meth:`as_dict`; unknown keys are an error."""
         if not isinstance(data, dict):
             raise InvalidInput(f"coat must be a mapping of its fields, got {type(data).__name__}")
-        names = {*cls.SCALARS, *cls.COLOURS, "undercoat_hairs", "guard_hairs"}
+        names = {*cls.SCALARS, *cls.COLOURS, "undercoat_hairs", "guard_hairs", "clumping", "clump_guides"}
         unknown = sorted(set(data) - names)
         if unknown:
             raise InvalidInput(f"unknown coat fields {unknown}")
@@ -224,6 +240,10 @@ class GeneratorSettings:
             object.__setattr__(self, "coat", self.coat.concrete())  # floats: hashable, a static argument
             if self.coat.guard_hairs:  # the coat's lifted cap is eq. 4.1's mh for every part that reads it
                 object.__setattr__(self, "max_hairs", self.coat.guard_hairs)
+            if self.coat.clumping > 0.0:  # the coat's locks are the settings' clumping (ch. 6.2.2)
+                object.__setattr__(self, "clumping", self.coat.clumping)
+                if self.coat.clump_guides:
+                    object.__setattr__(self, "clump_guides", self.coat.clump_guides)
 
     @property
     def thesis(self) -> GeneratorSettings:
@@ -300,7 +320,9 @@ def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSet
     coat = settings.coat if coat is None else coat
     hairs = _draw(key, params, settings, (attempts, settings.max_hairs), coat=coat)
     if settings.clumping > 0.0:
-        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings)
+        # A coat's locks (Coat.clumping) are its own k, traced where the coat is.
+        own = settings.coat is not None and settings.coat.clumping > 0.0
+        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings, coat.clumping if own else settings.clumping)
     return hairs
 
 
@@ -334,10 +356,10 @@ def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings, sha
     return hairs
 
 
-def _clump(key: PRNGKeyArray, params: FurParams, hairs: Hairs, settings: GeneratorSettings) -> Hairs:
-    """Gather ``hairs`` around guide paths (see :func:`sample_hairs`)."""
+def _clump(key: PRNGKeyArray, params: FurParams, hairs: Hairs, settings: GeneratorSettings, k) -> Hairs:
+    """Gather ``hairs`` around guide paths with blend weight ``k`` (see :func:`sample_hairs`)."""
     guides = _draw(key, params, settings, (settings.clump_guides,))
-    k, size = settings.clumping, settings.size
+    size = settings.size
     offset = hairs.root[..., None, :] - guides.root  # (..., n, guides, 2)
     offset = offset - size * jnp.round(offset / size)  # toroidal: the nearest image
     nearest = jnp.argmin(jnp.sum(offset**2, axis=-1), axis=-1)  # (..., n)
