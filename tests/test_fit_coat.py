@@ -162,17 +162,34 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     assert _judge.colour_delta_e(photo, render) < 1.5
 
 
-def test_a_fit_wearing_a_lifted_hair_cap_draws_its_soft_render(coat_fit):
-    """A coat with eq. 4.1's cap lifted (Coat.guard_hairs, the fine-guard candidate) draws
-    other hairs than the fit's collision outcome is of: compare.png's soft panel draws it
-    without that outcome, at the crop's size."""
+@pytest.mark.parametrize("change", [{"guard_hairs": 600}, {"clumping": 0.9, "clump_guides": 150}], ids=["lifted-cap", "locks"])
+def test_a_fit_wearing_a_lifted_hair_cap_or_locks_draws_its_soft_render(coat_fit, change):
+    """A coat with eq. 4.1's cap lifted (Coat.guard_hairs, the fine-guard candidate) or with
+    locks (Coat.clumping, ch. 6.2.2) draws other hairs than the fit's collision outcome is
+    of: compare.png's soft panel draws it without that outcome, at the crop's size."""
     from furfit.fit import soft_render
 
     photo, result = coat_fit
-    lifted = dataclasses.replace(result, coat=dataclasses.replace(result.coat, guard_hairs=4 * result.problem.settings.max_hairs))
-    assert lifted.settings.max_hairs == 4 * result.problem.settings.max_hairs
-    render = soft_render(lifted)
+    changed = dataclasses.replace(result, coat=dataclasses.replace(result.coat, **change))
+    assert (changed.settings.max_hairs, changed.settings.clumping) == (change.get("guard_hairs", result.problem.settings.max_hairs), change.get("clumping", result.coat.clumping))
+    render = soft_render(changed)
     assert render.shape == photo.shape and np.isfinite(render).all() and render.max() > 0.0
+
+
+def test_the_locks_candidate_draws_a_coat_with_the_settings_clumping():
+    """The locks round's values (``_coat.LOCKS``) make a Coat whose clumping and guides the
+    generator settings take (ch. 6.2.2's clumping); a candidate without them makes a coat
+    that writes no such key (earlier coats keep their bytes)."""
+    from furfit.model import GeneratorSettings
+
+    values = {**_coat.DRAWING, **_coat.START}
+    plain = _coat._coat(values, _coat.UNIT, 1500)
+    assert plain.clumping == 0.0 and "clumping" not in plain.as_dict()
+    locks = _coat._coat({**values, **_coat.LOCKS}, _coat.UNIT, 1500)
+    settings = GeneratorSettings(coat=locks)
+    assert (locks.clumping, locks.clump_guides) == (_coat.LOCKS["clumping"], _coat.LOCKS["clump_guides"])
+    assert (settings.clumping, settings.clump_guides) == (locks.clumping, locks.clump_guides)
+    assert Coat.from_dict(locks.as_dict()) == locks
 
 
 def test_the_coat_option_is_on_by_default_and_checked():

@@ -83,6 +83,9 @@ UNDERCOAT = {"undercoat_hairs": 4000, "undercoat_density": 1.0, "undercoat_thick
 #: Fine dense guard hairs: eq. 4.1's cap mh lifted 4× (``Coat.guard_hairs``), half as thick,
 #: so as many texels covered by four times the hairs.
 FINE_GUARD = {"hair_cap_factor": 4.0, "thickness_factor": 0.5}
+#: Locks: the guard hairs gathered around 150 guide hairs, k 0.9 (``Coat.clumping``, ch. 6.2.2):
+#: the photos' streaky clumps of strands, which independent hairs lack.
+LOCKS = {"clumping": 0.9, "clump_guides": 150}
 ROUNDS = (
     ({"length_mean": 0.5, "length_spread": 0.3, "fur_length_factor": 0.5}, {"length_mean": 0.6, "length_spread": 0.35, "fur_length_factor": 1.0}),
     ({"subshells": 2}, {"subshells": 4}),
@@ -90,6 +93,7 @@ ROUNDS = (
     (FINE_GUARD,),
     BRIGHTNESS,
     ({"band_width": 0.35},),
+    (LOCKS,),
 )
 #: The brightness spreads the brightness round scores.
 SPREADS = (0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
@@ -286,7 +290,8 @@ def _coat(values: dict, colours: dict, max_hairs: int) -> Coat:
     scalars = {name: values[name] for name in Coat.SCALARS if name in values}
     factor = values.get("hair_cap_factor", 1.0)
     guard = 0 if factor == 1.0 else int(round(factor * max_hairs))
-    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard)
+    locks = {"clumping": float(values["clumping"]), "clump_guides": int(values["clump_guides"])} if values.get("clumping", 0.0) > 0.0 else {}
+    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard, **locks)
 
 
 def fit_coat(result, photo, *, seed=None, ctx=None):

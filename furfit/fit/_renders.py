@@ -30,8 +30,9 @@ def soft_render(result: FitResult, height: int | None = None, width: int | None 
     problem = result.problem
     key = problem.pool_keys(result.key)[0]
     settings = dataclasses.replace(problem.settings, coat=result.coat)  # the coat stage's coat, if any
-    # A coat with a lifted hair cap (Coat.guard_hairs) draws other hairs than the fit's collision outcome is of.
-    placement = jnp.asarray(result.placement[0]) if problem.collisions and settings.max_hairs == problem.settings.max_hairs else None
+    # A coat with a lifted hair cap (Coat.guard_hairs) or locks (Coat.clumping) draws other hairs than the fit's collision outcome is of.
+    same_hairs = (settings.max_hairs, settings.clumping, settings.clump_guides) == (problem.settings.max_hairs, problem.settings.clumping, problem.settings.clump_guides)
+    placement = jnp.asarray(result.placement[0]) if problem.collisions and same_hairs else None
     maps = with_variance_low(soft_shell_maps(key, result.params, settings=settings, placement=placement), result.values["variance_low"], problem.settings)
     weights = result.weights
     return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
