@@ -642,6 +642,24 @@ def test_a_coat_s_locks_are_the_settings_clumping_round_trip_and_differentiate(c
         _dataclasses.replace(COAT, clumping=0.5, clump_guides=-1)
 
 
+def test_a_draw_memo_shares_one_draw_between_coats_that_differ_in_colour(coated):
+    """generate_typeset(memo=DrawMemo(...)), the memo its caller owns: type sets of one key,
+    params and guard hairs that differ only in what is drawn on the hairs share one draw
+    and collision placement (fig. 4.5), with the bytes of a fresh draw; the memo is bounded."""
+    from furfit.model._generator import DrawMemo
+
+    memo = DrawMemo(size=2)
+    recoloured = _dataclasses.replace(COATED, coat=_dataclasses.replace(COAT, root_colour=(0.1, 0.2, 0.3)))
+    assert _digest(generate_typeset(3, FURRY, settings=COATED, memo=memo)) == _digest(coated)
+    shared = generate_typeset(3, FURRY, settings=recoloured, memo=memo)
+    assert len(memo) == 1 and _digest(shared) == _digest(generate_typeset(3, FURRY, settings=recoloured))
+    np.testing.assert_array_equal(shared.shells, coated.shells)  # the same hairs ...
+    assert not np.array_equal(shared.colours, coated.colours)  # ... in other colours
+    for seed in (4, 5):
+        generate_typeset(seed, FURRY, settings=COATED, memo=memo)
+    assert len(memo) == 2
+
+
 def test_a_coat_in_settings_is_hashable_and_survives_json():
     settings = _dataclasses.replace(SMALL, coat=Coat(root_colour=np.array([0.1, 0.2, 0.3])))
     assert hash(settings) == hash(_dataclasses.replace(SMALL, coat=Coat(root_colour=(0.1, 0.2, 0.3))))

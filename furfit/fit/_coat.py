@@ -51,6 +51,7 @@ import time
 
 import numpy as np
 
+from ..model._generator import DrawMemo
 from ..model._params import Coat
 from ._stats import LUMA as _LUMA
 
@@ -249,17 +250,18 @@ UNIT = {"root_colour": (1.0, 0.0, 0.0), "tip_colour": (0.0, 1.0, 0.0), "band_col
 RENDER_ONLY = ("fur_length_factor", "subshells")
 
 
-def _bases(result, values: dict, *, seed, ctx, typesets: dict, seconds: dict) -> np.ndarray:
+def _bases(result, values: dict, *, seed, ctx, typesets: dict, seconds: dict, memo=None) -> np.ndarray:
     """The channel bases of a candidate's ``values`` (one GL render of its discrete type
-    set, taken from ``typesets`` when a candidate with the same type set made it); adds
-    its seconds to ``seconds``."""
+    set, taken from ``typesets`` when a candidate with the same type set made it, its
+    draw and placement from ``memo``, a :class:`~furfit.model._generator.DrawMemo`, when
+    one with the same guard hairs made them); adds its seconds to ``seconds``."""
     from ..model import generate_typeset
 
     clock = time.perf_counter()
     name = tuple(sorted((k, v) for k, v in values.items() if k not in RENDER_ONLY))
     if name not in typesets:
         settings = dataclasses.replace(result.settings, coat=_coat(values, UNIT, result.problem.settings.max_hairs))
-        typesets[name] = generate_typeset(seed, candidate_params(result, values), settings=settings)
+        typesets[name] = generate_typeset(seed, candidate_params(result, values), settings=settings, memo=memo)
         seconds["typesets"] = seconds.get("typesets", 0.0) + time.perf_counter() - clock
     clock = time.perf_counter()
     fur_length = result.values["fur_length"] * values["fur_length_factor"]
@@ -314,10 +316,11 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
     photo = without_shading(np.asarray(photo, np.float32))
 
     typesets = {}
+    memo = DrawMemo()  # the candidates' draws and placements: most share their guard hairs
 
     def tried_with(values, bases=None):
         values = {**DRAWING, **values}
-        candidate = _score(result, photo, values, _bases(result, values, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds) if bases is None else bases, seconds)
+        candidate = _score(result, photo, values, _bases(result, values, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds, memo=memo) if bases is None else bases, seconds)
         tried.append(candidate)
         return candidate
 
@@ -327,7 +330,7 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
         centre = best
         if options == BRIGHTNESS:
             low = centre.values["brightness_spread"]  # START's, below 1: no round before this one changes it
-            top = _bases(result, {**centre.values, "brightness_spread": 1.0}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds)
+            top = _bases(result, {**centre.values, "brightness_spread": 1.0}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds, memo=memo)
             changes = [({"brightness_spread": s}, centre.bases + (s - low) / (1.0 - low) * (top - centre.bases)) for s in SPREADS if s != low]
         else:
             changes = [(change, None) for change in options]

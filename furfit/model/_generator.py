@@ -193,28 +193,35 @@ def _draw(key: PRNGKeyArray, params: FurParams, settings: GeneratorSettings):
     return kernels, hairs
 
 
-#: The last few draws and placements, by what they depend on: type sets that differ only in
-#: what is drawn on the hairs (a coat's colours, brightness, band, undercoat, skin cover:
-#: the coat stage's candidates) share them. Placing fine hairs is seconds.
-_RECENT: collections.OrderedDict = collections.OrderedDict()
-_RECENT_SIZE = 4
+class DrawMemo:
+    """The last few draws and placements of :func:`generate_typeset`, by what they depend
+    on — owned by a caller that draws many type sets of one fur (the coat stage's
+    candidates) and passed as ``memo``: type sets that differ only in what is drawn on the
+    hairs (a coat's colours, brightness, band, undercoat, skin cover) share them, and
+    placing fine hairs is seconds. Holds at most ``size`` (draws are tens of MB)."""
 
+    def __init__(self, size: int = 4):
+        self.size = size
+        self._entries: collections.OrderedDict = collections.OrderedDict()
 
-def _recently_drawn(key, params: FurParams, settings: GeneratorSettings) -> dict:
-    """``{"kernels", "hairs"[, "placement"]}`` of :func:`_draw` (and :func:`_placement`,
-    once made) for this key, params and the settings' guard-hair draw: the guard hairs
-    read only the coat's lengths."""
-    coat = settings.coat
-    lengths = None if coat is None else (float(coat.length_mean), float(coat.length_spread))
-    name = (np.asarray(jax.random.key_data(key)).tobytes(), tuple(float(getattr(params, n)) for n in FurParams.NAMES), _jax_settings(settings), settings.thin_hairs, lengths)
-    if name in _RECENT:
-        _RECENT.move_to_end(name)
-        return _RECENT[name]
-    kernels, hairs = _draw(key, params, settings)
-    _RECENT[name] = {"kernels": kernels, "hairs": hairs}
-    while len(_RECENT) > _RECENT_SIZE:
-        _RECENT.popitem(last=False)
-    return _RECENT[name]
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def drawn(self, key, params: FurParams, settings: GeneratorSettings) -> dict:
+        """``{"kernels", "hairs"[, "placement"]}`` of :func:`_draw` (and :func:`_placement`,
+        once made) for this key, params and the settings' guard-hair draw: the guard
+        hairs read only the coat's lengths (and its cap and locks, in the settings)."""
+        coat = settings.coat
+        lengths = None if coat is None else (float(coat.length_mean), float(coat.length_spread))
+        name = (np.asarray(jax.random.key_data(key)).tobytes(), tuple(float(getattr(params, n)) for n in FurParams.NAMES), _jax_settings(settings), settings.thin_hairs, lengths)
+        if name in self._entries:
+            self._entries.move_to_end(name)
+            return self._entries[name]
+        kernels, hairs = _draw(key, params, settings)
+        self._entries[name] = {"kernels": kernels, "hairs": hairs}
+        while len(self._entries) > self.size:
+            self._entries.popitem(last=False)
+        return self._entries[name]
 
 
 def _quantise(root, centre, radius, settings: GeneratorSettings):
@@ -779,6 +786,7 @@ def generate_typeset(
     settings: GeneratorSettings = GeneratorSettings(),
     progress: bool = False,
     timings: dict | None = None,
+    memo: DrawMemo | None = None,
 ) -> TypeSet:
     """Generate a fur type set with FurMak (thesis ch. 4.2): shell, fin and normal maps
     plus the manifest. ``key`` is a ``jax.random`` key or an integer seed S (meaning
@@ -790,12 +798,14 @@ def generate_typeset(
     ``coverage`` the fraction of shell-0 texels with alpha > 0.
 
     ``timings``, when given, receives each stage's wall seconds by name (``furfit bench
-    generate`` reports them).
+    generate`` reports them). ``memo``, a :class:`DrawMemo` the caller owns, reuses the
+    hair draw and collision placement of an earlier type set of the same key, params and
+    guard hairs (the same bytes as drawing afresh); ``None`` draws afresh.
     """
-    return _generate(key, params, settings=settings, progress=progress, timings={} if timings is None else timings)
+    return _generate(key, params, settings=settings, progress=progress, timings={} if timings is None else timings, memo=DrawMemo(size=1) if memo is None else memo)
 
 
-def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: bool, timings: dict) -> TypeSet:
+def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: bool, timings: dict, memo: DrawMemo) -> TypeSet:
     from tqdm.auto import tqdm
 
     from .. import __version__
@@ -808,7 +818,7 @@ def _generate(key, params: FurParams, *, settings: GeneratorSettings, progress: 
     # disable=None: a bar only on a terminal, never in logs.
     with tqdm(total=3, desc="type set", disable=None if progress else True, file=sys.stderr, leave=False) as bar:
         clock = time.perf_counter()
-        drawn = _recently_drawn(key, params, settings)
+        drawn = memo.drawn(key, params, settings)
         kernels, hairs = drawn["kernels"], drawn["hairs"]
         jax.block_until_ready(hairs)
         timings["draw"] = time.perf_counter() - clock
