@@ -134,11 +134,11 @@ def channel_bases(result, typeset, *, fur_length: float, skin_shows: bool = True
     the skin's render, which is then black."""
     from ._renders import gl_render
 
+    fitted = result.view()
+
     def draw(fur, skin):
-        values = {**result.values, "fur_length": float(fur_length), "exposure": 1.0, "fur_colour": list(fur), "skin_colour": list(skin)}
-        # A result with a coat draws its values' colours, exposure and length (FitResult.view).
-        scene = dataclasses.replace(result, values=values, coat=result.coat or Coat())
-        return gl_render(typeset, scene, ctx=ctx, subshells=subshells)
+        scene = dataclasses.replace(fitted, fur_length=np.asarray(fur_length, np.float32), exposure=np.asarray(1.0, np.float32), fur_colour=np.asarray(fur, np.float32), skin_colour=np.asarray(skin, np.float32))
+        return gl_render(typeset, result, ctx=ctx, subshells=subshells, view=scene)
 
     hair = draw((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
     skin = draw((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0] if skin_shows else np.zeros_like(hair[..., 0])

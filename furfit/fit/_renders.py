@@ -38,15 +38,18 @@ def soft_render(result: FitResult, height: int | None = None, width: int | None 
     return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
 
 
-def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None, subshells: int | None = None) -> np.ndarray:
+def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None, subshells: int | None = None, view: PatchView | None = None) -> np.ndarray:
     """The GL render (``render_patch_gl``) of ``typeset`` — the discrete type set at the
     fit — in the fitted scene at the photo crop's scale (default size: the crop's), with
-    ``subshells`` geometric shells per layer (default: the coat stage's choice, else 1)."""
+    ``subshells`` geometric shells per layer (default: the coat stage's choice, else 1).
+    ``view``: that scene with other colours, exposure or length (the coat stage's channel
+    bases), instead of ``result.view(height, width)``."""
     from ..render._gl import render_patch_gl
 
     weights = result.weights
     subshells = fitted_subshells(result) if subshells is None else subshells
-    return _render_at(result, result.view(height, width), lambda view: render_patch_gl(typeset, view, weights=weights, bend=result.problem.bend, ctx=ctx, subshells=subshells))
+    view = result.view(height, width) if view is None else view
+    return _render_at(result, view, lambda big: render_patch_gl(typeset, big, weights=weights, bend=result.problem.bend, ctx=ctx, subshells=subshells))
 
 
 def fitted_subshells(result: FitResult) -> int:
