@@ -168,9 +168,13 @@ def test_a_fit_wearing_a_lifted_hair_cap_or_locks_draws_its_soft_render(coat_fit
     locks (Coat.clumping, ch. 6.2.2) draws other hairs than the fit's collision outcome is
     of: compare.png's soft panel draws it without that outcome, at the crop's size."""
     from furfit.fit import soft_render
+    from furfit.fit._renders import collision_outcome
 
     photo, result = coat_fit
     changed = dataclasses.replace(result, coat=dataclasses.replace(result.coat, **change))
+    plain = dataclasses.replace(result.coat, guard_hairs=0, clumping=0.0)
+    assert (collision_outcome(result, dataclasses.replace(result.problem.settings, coat=plain)) is not None) == result.problem.collisions
+    assert collision_outcome(changed, dataclasses.replace(result.problem.settings, coat=changed.coat)) is None
     assert (changed.settings.max_hairs, changed.settings.clumping) == (change.get("guard_hairs", result.problem.settings.max_hairs), change.get("clumping", result.coat.clumping))
     render = soft_render(changed)
     assert render.shape == photo.shape and np.isfinite(render).all() and render.max() > 0.0

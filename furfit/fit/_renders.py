@@ -30,12 +30,19 @@ def soft_render(result: FitResult, height: int | None = None, width: int | None 
     problem = result.problem
     key = problem.pool_keys(result.key)[0]
     settings = dataclasses.replace(problem.settings, coat=result.coat)  # the coat stage's coat, if any
-    # A coat with a lifted hair cap (Coat.guard_hairs) or locks (Coat.clumping) draws other hairs than the fit's collision outcome is of.
-    same_hairs = (settings.max_hairs, settings.clumping, settings.clump_guides) == (problem.settings.max_hairs, problem.settings.clumping, problem.settings.clump_guides)
-    placement = jnp.asarray(result.placement[0]) if problem.collisions and same_hairs else None
+    placement = collision_outcome(result, settings)
     maps = with_variance_low(soft_shell_maps(key, result.params, settings=settings, placement=placement), result.values["variance_low"], problem.settings)
     weights = result.weights
     return _render_at(result, result.view(height, width), lambda view: render_maps(maps, view, weights, problem.bend))
+
+
+def collision_outcome(result: FitResult, settings) -> jnp.ndarray | None:
+    """The fit's collision outcome (fig. 4.5: the attempt of each hair its first pool
+    placed) where ``settings`` draw the hairs it was made for — the same draw settings as
+    the fit's (``GeneratorSettings.thesis``: eq. 4.1's cap, the clumping, …; a coat's
+    ``guard_hairs`` or ``clumping`` change them) — else ``None`` (every hair's first attempt)."""
+    problem = result.problem
+    return jnp.asarray(result.placement[0]) if problem.collisions and settings.thesis == problem.settings.thesis else None
 
 
 def gl_render(typeset, result: FitResult, *, height: int | None = None, width: int | None = None, ctx=None, subshells: int | None = None, view: PatchView | None = None) -> np.ndarray:
