@@ -628,8 +628,9 @@ def test_a_coat_s_locks_are_the_settings_clumping_round_trip_and_differentiate(c
     np.testing.assert_array_equal(sample_hairs(key, FURRY, settings=settings).root, as_settings.root)
     assert not np.array_equal(sample_hairs(key, FURRY, settings=COATED).root, as_settings.root)
     # Phases blend (1 − k)·own + k·guide, linear in k: d/dk Σ phase1 by jax.grad against a
-    # central difference (a wide step: exact for a line, and above float32's rounding).
-    total = lambda k: jnp.sum(sample_hairs(key, FURRY, settings=settings, coat=_dataclasses.replace(locks, clumping=k)).phase1)  # noqa: E731
+    # central difference (a wide step: exact for a line, and above float32's rounding), the
+    # coat traced beside the settings without it, as the soft twin draws.
+    total = lambda k: jnp.sum(sample_hairs(key, FURRY, settings=settings.thesis, coat=_dataclasses.replace(locks, clumping=k)).phase1)  # noqa: E731
     central = (float(total(0.9)) - float(total(0.7))) / 0.2
     assert float(jax.grad(total)(0.8)) == pytest.approx(central, rel=1e-3)
     typeset = generate_typeset(3, FURRY, settings=settings)

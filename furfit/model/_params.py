@@ -320,9 +320,9 @@ def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSet
     coat = settings.coat if coat is None else coat
     hairs = _draw(key, params, settings, (attempts, settings.max_hairs), coat=coat)
     if settings.clumping > 0.0:
-        # A coat's locks (Coat.clumping) are its own k, traced where the coat is.
-        own = settings.coat is not None and settings.coat.clumping > 0.0
-        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings, coat.clumping if own else settings.clumping)
+        # A coat's locks (Coat.clumping > 0) are its own k, traced where the coat is (the soft twin's).
+        k = settings.clumping if coat is None else jnp.where(coat.clumping > 0.0, coat.clumping, settings.clumping)
+        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings, k)
     return hairs
 
 
