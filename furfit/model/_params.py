@@ -90,8 +90,8 @@ class Coat(eqx.Module):
     * **Locks**: ``clumping`` > 0 gathers the guard hairs into locks around
       ``clump_guides`` guide hairs (0: the settings' count), the thesis's proposed
       clumping (ch. 6.2.2, :func:`sample_hairs`); it becomes the settings' ``clumping``
-      (and ``clump_guides``), so every part that draws the coat draws the locks. Traced,
-      it is the blend weight k of the soft twin's draw. 0 (the default) leaves the
+      (and ``clump_guides``), so every part that draws the coat draws the locks. Traced
+      in a coat that names its guides, it is the blend weight k of the soft twin's draw. 0 (the default) leaves the
       settings' own clumping, and writes no key: earlier coats keep their bytes.
     """
 
@@ -320,9 +320,10 @@ def sample_hairs(key: PRNGKeyArray, params: FurParams, *, settings: GeneratorSet
     coat = settings.coat if coat is None else coat
     hairs = _draw(key, params, settings, (attempts, settings.max_hairs), coat=coat)
     if settings.clumping > 0.0:
-        # A coat's locks (Coat.clumping > 0) are its own k, traced where the coat is (the soft twin's).
-        k = settings.clumping if coat is None else jnp.where(coat.clumping > 0.0, coat.clumping, settings.clumping)
-        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings, k)
+        # A coat that names its locks' guides (static) gives its own k, traced where the coat
+        # is (the soft twin's); the discrete draw's coat names none and takes the settings'.
+        own = coat is not None and coat.clump_guides > 0
+        hairs = _clump(jax.random.fold_in(key, 1), params, hairs, settings, coat.clumping if own else settings.clumping)
     return hairs
 
 
