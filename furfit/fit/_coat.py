@@ -18,7 +18,7 @@ and the colours are solved per channel by bounded least squares on the photo's
 any render, so pixels cannot be compared one by one), each colour held to the hues the
 photo has (:func:`solve_colours`). The structural values (the lengths
 over the stack, sub-shells, an undercoat of fine strands and finer guard hairs,
-brightness spread, band, skin cover), which are not linear, are chosen from a handful of
+brightness spread, band, skin cover, locks), which are not linear, are chosen from a handful of
 candidates by the fitter's own statistics (:mod:`furfit.fit._stats`, on the GL render,
 whitened as the fit's loss is) — never by the judge of :mod:`furfit.fit._judge`. The
 candidates and the colour objective were chosen on the tuning crops of
@@ -75,7 +75,9 @@ MAX_COLOUR = 8.0
 #: beneath the guard hairs, and with them finer and denser guard hairs); fine guard hairs
 #: (:data:`FINE_GUARD`: eq. 4.1's cap lifted); the brightness
 #: spread (``BRIGHTNESS`` marks the round that scores :data:`SPREADS` without a type set
-#: each: a render is linear in the spread, see :func:`fit_coat`); the agouti band.
+#: each: a render is linear in the spread, see :func:`fit_coat`); the agouti band; last,
+#: :data:`LOCKS` on the coat so chosen (as a candidate beside the fine guard hairs they
+#: won by noise on a grass crop and misled the brightness round: docs/fitting.md).
 START = {"length_mean": 0.25, "length_spread": 0.25, "fur_length_factor": 1.0, "brightness_spread": 0.4, "skin_cover": 1.0, "band_width": 0.0, "band_position": 0.7}
 BRIGHTNESS = "brightness"
 #: The fine strands' undercoat: up to 4000 hairs (all drawn), 0.15 × max_radius, up to
