@@ -18,7 +18,7 @@ and the colours are solved per channel by bounded least squares on the photo's
 any render, so pixels cannot be compared one by one), each colour held to the hues the
 photo has (:func:`solve_colours`). The structural values (the lengths
 over the stack, sub-shells, an undercoat of fine strands and finer guard hairs,
-brightness spread, band, skin cover), which are not linear, are chosen from a handful of
+brightness spread, band, skin cover, locks), which are not linear, are chosen from a handful of
 candidates by the fitter's own statistics (:mod:`furfit.fit._stats`, on the GL render,
 whitened as the fit's loss is) — never by the judge of :mod:`furfit.fit._judge`. The
 candidates and the colour objective were chosen on the tuning crops of
@@ -51,6 +51,7 @@ import time
 
 import numpy as np
 
+from ..model._generator import DrawMemo
 from ..model._params import Coat
 from ._stats import LUMA as _LUMA
 
@@ -74,7 +75,9 @@ MAX_COLOUR = 8.0
 #: beneath the guard hairs, and with them finer and denser guard hairs); fine guard hairs
 #: (:data:`FINE_GUARD`: eq. 4.1's cap lifted); the brightness
 #: spread (``BRIGHTNESS`` marks the round that scores :data:`SPREADS` without a type set
-#: each: a render is linear in the spread, see :func:`fit_coat`); the agouti band.
+#: each: a render is linear in the spread, see :func:`fit_coat`); the agouti band; last,
+#: :data:`LOCKS` on the coat so chosen (as a candidate beside the fine guard hairs they
+#: won by noise on a grass crop and misled the brightness round: docs/fitting.md).
 START = {"length_mean": 0.25, "length_spread": 0.25, "fur_length_factor": 1.0, "brightness_spread": 0.4, "skin_cover": 1.0, "band_width": 0.0, "band_position": 0.7}
 BRIGHTNESS = "brightness"
 #: The fine strands' undercoat: up to 4000 hairs (all drawn), 0.15 × max_radius, up to
@@ -83,6 +86,9 @@ UNDERCOAT = {"undercoat_hairs": 4000, "undercoat_density": 1.0, "undercoat_thick
 #: Fine dense guard hairs: eq. 4.1's cap mh lifted 4× (``Coat.guard_hairs``), half as thick,
 #: so as many texels covered by four times the hairs.
 FINE_GUARD = {"hair_cap_factor": 4.0, "thickness_factor": 0.5}
+#: Locks: the guard hairs gathered around 150 guide hairs, k 0.9 (``Coat.clumping``, ch. 6.2.2):
+#: the photos' streaky clumps of strands, which independent hairs lack.
+LOCKS = {"clumping": 0.9, "clump_guides": 150}
 ROUNDS = (
     ({"length_mean": 0.5, "length_spread": 0.3, "fur_length_factor": 0.5}, {"length_mean": 0.6, "length_spread": 0.35, "fur_length_factor": 1.0}),
     ({"subshells": 2}, {"subshells": 4}),
@@ -90,6 +96,7 @@ ROUNDS = (
     (FINE_GUARD,),
     BRIGHTNESS,
     ({"band_width": 0.35},),
+    (LOCKS,),
 )
 #: The brightness spreads the brightness round scores.
 SPREADS = (0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
@@ -129,11 +136,11 @@ def channel_bases(result, typeset, *, fur_length: float, skin_shows: bool = True
     the skin's render, which is then black."""
     from ._renders import gl_render
 
+    fitted = result.view()
+
     def draw(fur, skin):
-        values = {**result.values, "fur_length": float(fur_length), "exposure": 1.0, "fur_colour": list(fur), "skin_colour": list(skin)}
-        # A result with a coat draws its values' colours, exposure and length (FitResult.view).
-        scene = dataclasses.replace(result, values=values, coat=result.coat or Coat())
-        return gl_render(typeset, scene, ctx=ctx, subshells=subshells)
+        scene = dataclasses.replace(fitted, fur_length=np.asarray(fur_length, np.float32), exposure=np.asarray(1.0, np.float32), fur_colour=np.asarray(fur, np.float32), skin_colour=np.asarray(skin, np.float32))
+        return gl_render(typeset, result, ctx=ctx, subshells=subshells, view=scene)
 
     hair = draw((1.0, 1.0, 1.0), (0.0, 0.0, 0.0))
     skin = draw((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))[..., 0] if skin_shows else np.zeros_like(hair[..., 0])
@@ -245,17 +252,18 @@ UNIT = {"root_colour": (1.0, 0.0, 0.0), "tip_colour": (0.0, 1.0, 0.0), "band_col
 RENDER_ONLY = ("fur_length_factor", "subshells")
 
 
-def _bases(result, values: dict, *, seed, ctx, typesets: dict, seconds: dict) -> np.ndarray:
+def _bases(result, values: dict, *, seed, ctx, typesets: dict, seconds: dict, memo=None) -> np.ndarray:
     """The channel bases of a candidate's ``values`` (one GL render of its discrete type
-    set, taken from ``typesets`` when a candidate with the same type set made it); adds
-    its seconds to ``seconds``."""
+    set, taken from ``typesets`` when a candidate with the same type set made it, its
+    draw and placement from ``memo``, a :class:`~furfit.model._generator.DrawMemo`, when
+    one with the same guard hairs made them); adds its seconds to ``seconds``."""
     from ..model import generate_typeset
 
     clock = time.perf_counter()
     name = tuple(sorted((k, v) for k, v in values.items() if k not in RENDER_ONLY))
     if name not in typesets:
         settings = dataclasses.replace(result.settings, coat=_coat(values, UNIT, result.problem.settings.max_hairs))
-        typesets[name] = generate_typeset(seed, candidate_params(result, values), settings=settings)
+        typesets[name] = generate_typeset(seed, candidate_params(result, values), settings=settings, memo=memo)
         seconds["typesets"] = seconds.get("typesets", 0.0) + time.perf_counter() - clock
     clock = time.perf_counter()
     fur_length = result.values["fur_length"] * values["fur_length_factor"]
@@ -286,7 +294,8 @@ def _coat(values: dict, colours: dict, max_hairs: int) -> Coat:
     scalars = {name: values[name] for name in Coat.SCALARS if name in values}
     factor = values.get("hair_cap_factor", 1.0)
     guard = 0 if factor == 1.0 else int(round(factor * max_hairs))
-    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard)
+    locks = {"clumping": float(values["clumping"]), "clump_guides": int(values["clump_guides"])} if values.get("clumping", 0.0) > 0.0 else {}
+    return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard, **locks)
 
 
 def fit_coat(result, photo, *, seed=None, ctx=None):
@@ -309,10 +318,11 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
     photo = without_shading(np.asarray(photo, np.float32))
 
     typesets = {}
+    memo = DrawMemo()  # the candidates' draws and placements: most share their guard hairs
 
     def tried_with(values, bases=None):
         values = {**DRAWING, **values}
-        candidate = _score(result, photo, values, _bases(result, values, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds) if bases is None else bases, seconds)
+        candidate = _score(result, photo, values, _bases(result, values, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds, memo=memo) if bases is None else bases, seconds)
         tried.append(candidate)
         return candidate
 
@@ -322,7 +332,7 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
         centre = best
         if options == BRIGHTNESS:
             low = centre.values["brightness_spread"]  # START's, below 1: no round before this one changes it
-            top = _bases(result, {**centre.values, "brightness_spread": 1.0}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds)
+            top = _bases(result, {**centre.values, "brightness_spread": 1.0}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds, memo=memo)
             changes = [({"brightness_spread": s}, centre.bases + (s - low) / (1.0 - low) * (top - centre.bases)) for s in SPREADS if s != low]
         else:
             changes = [(change, None) for change in options]
