@@ -90,19 +90,29 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
     # fit returns the best of them, never a later, worse one.
     history = [[[x[b, k].copy()] for k in range(K)] for b in range(B)]
 
+    # Each correction by the point it was made at (the solver's variables and the full
+    # vector: it depends on nothing else of a photo), so that a point met again — two
+    # starts at one point, a round's start scored again with curliness unchanged —
+    # reuses its renders: (placements, offset, corrected statistics).
+    made: dict = {}
+
     def correct(b, k):
         """Refresh the offset (and placements) of start k of photo b at x[b, k]."""
         if correction == "none" or not np.isfinite(x[b, k]).all():
             return
-        full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
-        placements[b, k] = problem.placements(key, full)
-        base = jnp.asarray(base_vectors[b])
-        if correction == "gl":
-            corrected = np.mean(np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, full, base_vectors[b], ctx=ctx)))), axis=0)
-        else:
-            corrected = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placements[b, k])))
-        smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
-        offsets[b, k] = corrected - smooth
+        point = (b, np.asarray(x[b, k], np.float32).tobytes(), np.asarray(fulls[b], np.float32).tobytes())
+        if point not in made:
+            full = np.asarray(problem.values(jnp.asarray(x[b, k]), jnp.asarray(fulls[b])))
+            placement = problem.placements(key, full)
+            base = jnp.asarray(base_vectors[b])
+            if correction == "gl":
+                corrected = np.mean(np.asarray(compiled.image_stats(jnp.asarray(gl_pool_renders(problem, key, full, base_vectors[b], ctx=ctx)))), axis=0)
+            else:
+                corrected = np.asarray(compiled.placed(key, jnp.asarray(full), base, jnp.asarray(placement)))
+            smooth = np.asarray(compiled.screen(key, jnp.asarray(x[b, k][None]), jnp.asarray(fulls[b]), base))[0]
+            made[point] = (placement, corrected - smooth, corrected)
+        placements[b, k], offsets[b, k], _ = made[point]
+        return made[point][2]
 
     for round_ in range(opts.rounds):
         report("solver steps", round_ * opts.steps, opts.rounds * opts.steps)
@@ -141,9 +151,13 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
         """The loss of start k of photo b at x[b, k], its correction refreshed there."""
         if not np.isfinite(x[b, k]).all():
             return np.inf  # a start that never left NaN keeps an infinite loss
-        correct(b, k)
-        args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]), jnp.asarray(whitens[b]))
-        loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args)) ** 2))
+        corrected = correct(b, k)
+        if corrected is None:  # no correction: the smooth model's own residuals
+            args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]), jnp.asarray(whitens[b]))
+            r = np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args))
+        else:  # smooth model + offset is the corrected statistics: no second soft render
+            r = corrected_residuals(problem, corrected, x[b, k], targets[b], scales[b], whitens[b], fulls[b])
+        loss = float(np.mean(r**2))
         return loss if np.isfinite(loss) else np.inf
 
     # Each start's points are scored on the final objective (the last correction and
@@ -164,6 +178,17 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
             x[b, k] = history[b][k][best]
             losses[b, k], offsets[b, k], placements[b, k] = scored[best]
     return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "regressions": regressions, "kept": kept, "screen_losses": screen_losses}
+
+
+def corrected_residuals(problem, corrected, x, target, scales, whiten, full) -> np.ndarray:
+    """:meth:`~furfit.fit._problem.Problem.residuals` at ``x`` whose corrected model
+    statistics (smooth model + offset) are ``corrected``: whiten · (corrected − target) /
+    scale, a non-finite entry replaced as there, then the scale prior's entry."""
+    r = np.asarray(whiten, np.float32) @ ((np.asarray(corrected, np.float32) - np.asarray(target, np.float32)) / np.asarray(scales, np.float32))
+    r = np.where(np.isfinite(r), r, np.float32(1e3))
+    if problem.has_scale_prior:
+        r = np.concatenate([r, np.asarray(problem.scale_prior_residual(jnp.asarray(x), jnp.asarray(full)))[None]])
+    return r
 
 
 def solve_exposure(problem, compiled, key, full, base, placements, images: np.ndarray) -> float:
