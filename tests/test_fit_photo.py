@@ -154,6 +154,33 @@ def test_a_failed_start_does_not_poison_the_batch(fits):
     assert np.isfinite(fit["losses"][0, 0]) and not np.isfinite(fit["losses"][0, 1])
 
 
+def test_a_point_met_again_reuses_its_correction(fits, monkeypatch):
+    """Two starts at one point: the GL correction there is drawn once, not once per start
+    and again when the points are scored (no point is drawn twice), and a scored loss,
+    read off the corrected statistics, is the compiled residuals' at that point and
+    offset (the scale prior's entry included)."""
+    _, results = fits
+    result = results[0]
+    problem = result.problem
+    compiled = _problem.compiled_steps(problem)
+    drawn = []
+    real = _refine.gl_pool_renders
+
+    def counted(problem, key, full, base, **kwargs):
+        drawn.append(np.asarray(full).tobytes())
+        return real(problem, key, full, base, **kwargs)
+
+    monkeypatch.setattr(_refine, "gl_pool_renders", counted)
+    x0 = np.stack([result.x, result.x])[None]
+    fit = _refine.refine_rounds(problem, compiled, _fit.FitOptions(**TINY), result.key, x0, result.target[None], result.scales[None], result.whiten[None], result.full[None], result.base.vector()[None], False, lambda stage, done, total: None)
+    assert len(drawn) == len(set(drawn))
+    assert len(drawn) <= 3  # the shared start, then at most one per start's round point
+    for k in range(2):
+        args = (result.key, *(jnp.asarray(a) for a in (result.target, result.scales, result.full, result.base.vector(), fit["offsets"][0, k], result.whiten)))
+        loss = float(np.mean(np.asarray(compiled.residuals(jnp.asarray(fit["x"][0, k]), args)) ** 2))
+        assert problem.has_scale_prior and fit["losses"][0, k] == pytest.approx(loss, rel=1e-4)
+
+
 def test_every_start_failing_raises(fits, monkeypatch):
     """When no start has a finite loss the fit raises FitFailed naming the results,
     never returns a NaN."""
