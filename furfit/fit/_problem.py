@@ -243,7 +243,13 @@ class Problem:
         ``args`` = (key, target, scales, full, base, offset, whiten) — ``whiten`` (n, n)
         decorrelates the statistics' seed-to-seed noise (identity: none)."""
         key, target, scales, full, base, offset, whiten = args
-        r = whiten @ ((self.model_statistics(key, self.values(x, full), base) + offset - target) / scales)
+        return self.statistics_residuals(self.model_statistics(key, self.values(x, full), base) + offset, x, target, scales, full, whiten)
+
+    def statistics_residuals(self, statistics, x, target, scales, full, whiten) -> Float[Array, "r"]:
+        """:meth:`residuals` from the corrected model ``statistics`` (n,) at ``x``:
+        whiten · (statistics − target) / scale, then the scale prior's entry — the one
+        definition, for the solver and for scoring a point whose statistics are known."""
+        r = whiten @ ((statistics - target) / scales)
         # A non-finite render must not poison the solve: give it a large, flat residual.
         r = jnp.where(jnp.isfinite(r), r, 1e3)
         if self.has_scale_prior:

@@ -156,7 +156,7 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
             args = (key, jnp.asarray(targets[b]), jnp.asarray(scales[b]), jnp.asarray(fulls[b]), jnp.asarray(base_vectors[b]), jnp.asarray(offsets[b, k]), jnp.asarray(whitens[b]))
             r = np.asarray(compiled.residuals(jnp.asarray(x[b, k]), args))
         else:  # smooth model + offset is the corrected statistics: no second soft render
-            r = corrected_residuals(problem, corrected, x[b, k], targets[b], scales[b], whitens[b], fulls[b])
+            r = np.asarray(problem.statistics_residuals(*(jnp.asarray(a) for a in (corrected, x[b, k], targets[b], scales[b], fulls[b], whitens[b]))))
         loss = float(np.mean(r**2))
         return loss if np.isfinite(loss) else np.inf
 
@@ -178,17 +178,6 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
             x[b, k] = history[b][k][best]
             losses[b, k], offsets[b, k], placements[b, k] = scored[best]
     return {"x": x, "losses": losses, "steps": steps, "codes": codes, "offsets": offsets, "placements": placements, "regressions": regressions, "kept": kept, "screen_losses": screen_losses}
-
-
-def corrected_residuals(problem, corrected, x, target, scales, whiten, full) -> np.ndarray:
-    """:meth:`~furfit.fit._problem.Problem.residuals` at ``x`` whose corrected model
-    statistics (smooth model + offset) are ``corrected``: whiten · (corrected − target) /
-    scale, a non-finite entry replaced as there, then the scale prior's entry."""
-    r = np.asarray(whiten, np.float32) @ ((np.asarray(corrected, np.float32) - np.asarray(target, np.float32)) / np.asarray(scales, np.float32))
-    r = np.where(np.isfinite(r), r, np.float32(1e3))
-    if problem.has_scale_prior:
-        r = np.concatenate([r, np.asarray(problem.scale_prior_residual(jnp.asarray(x), jnp.asarray(full)))[None]])
-    return r
 
 
 def solve_exposure(problem, compiled, key, full, base, placements, images: np.ndarray) -> float:
