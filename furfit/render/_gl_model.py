@@ -383,10 +383,7 @@ class ModelGeometry:
         edge_types = self.fur_type[self.edges[:, :2]]
         self.type_edges = [(edge_types == k).any(axis=1) for k in range(1, MAX_TYPES + 1)]
         self.center = 0.5 * (self.positions.min(axis=0) + self.positions.max(axis=0)).astype(np.float64)
-        # (V,) the mean length of the face edges at each vertex, world units (0 on no face)
-        ends = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)
-        lengths = np.repeat(np.linalg.norm(self.positions[ends[:, 0]] - self.positions[ends[:, 1]], axis=1), 2)
-        self.edge_length = (np.bincount(ends.reshape(-1), lengths, count) / np.maximum(np.bincount(ends.reshape(-1), minlength=count), 1)).astype(np.float32)
+        self.edge_length = mean_edge_length(self.positions, faces)
         # The order faces are drawn in: near each other on the surface, so that llvmpipe's
         # vertex cache (direct-mapped, per segment of ~1,000 indices) shades each corner ~once.
         self.face_order = morton_order(p.mean(axis=1))
@@ -448,6 +445,16 @@ class ModelGeometry:
         b0, b1, t0, t1 = 0, 1, 2, 3
         pattern = np.array([b0, b1, t1, b0, t1, t0], dtype=np.uint32)
         return fins.reshape(-1), (base + pattern).astype(np.uint32), edges
+
+
+def mean_edge_length(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) float32: per vertex of ``positions`` (V, 3), the mean length of the edges of
+    ``faces`` (F, 3) that meet there, world units (0 at a vertex on no face)."""
+    ends = np.stack([faces, np.roll(faces, -1, axis=1)], axis=-1).reshape(-1, 2)  # each face's three edges
+    lengths = np.repeat(np.linalg.norm(positions[ends[:, 0]] - positions[ends[:, 1]], axis=1), 2)  # one per end
+    total = np.bincount(ends.reshape(-1), lengths, len(positions))
+    count = np.bincount(ends.reshape(-1), minlength=len(positions))
+    return (total / np.maximum(count, 1)).astype(np.float32)
 
 
 def morton_order(points: np.ndarray) -> np.ndarray:
