@@ -1,6 +1,7 @@
 """What the model renderer leaves out (issue 19): triangles that add no pixel (per-face
 layer clipping, predicted back faces), level of detail (layers by projected size, coverage
-kept, blended transitions), alpha-to-coverage with MSAA, and eq. 2.5 (Banks) in the viewer."""
+kept, blended transitions, the coarse mesh for fins and upper shells), alpha-to-coverage
+with MSAA, and eq. 2.5 (Banks) in the viewer."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 
 from furfit import InvalidInput
 from furfit.render._gl import TypeSetTextures
-from furfit.render._gl_model import LOD_BLEND, ModelRenderer, OrbitCamera, lod_level, lod_plan
+from furfit.render._gl_model import LOD_BLEND, CoarseMesh, ModelGeometry, ModelRenderer, OrbitCamera, cluster_vertices, lod_level, lod_plan
 from _gl_helpers import synthetic_model, synthetic_typeset
 
 
@@ -218,8 +219,8 @@ def test_fur_programs_link_only_what_their_draws_read(gl_ctx, model, typesets):
             assert max(renderer.last_lod) == 0.0
             fur_keys = [key for key in renderer._vaos if key[0] == "fur"]
             assert fur_keys and not any("LOD_COVERAGE" in key[3] for key in fur_keys)
-            for kind, k, _, defines in fur_keys:
-                assert ("colour_layers" in renderer._vaos[kind, k, False, defines].program) == (sets[k] is coat)
+            for key in fur_keys:
+                assert ("colour_layers" in renderer._vaos[key].program) == (sets[key[1]] is coat)
             renderer.camera.fov_y = fov
             image = renderer.render_image((160, 120))
             assert min(renderer.last_lod[:3]) >= 1.0
@@ -373,5 +374,114 @@ def test_vertex_lit_fur_blends_alpha_0_out_instead_of_discarding(gl_ctx, model, 
         renderer.msaa, renderer.shadows, renderer.per_pixel_lighting = 0, False, True
         renderer.render_image((160, 120))
         assert not any("ALPHA_BLENDS_OUT" in key[3] for key in renderer._vaos if key[0] == "fur")
+    finally:
+        renderer.release()
+
+
+def test_cluster_vertices_match_a_direct_grouping():
+    """The coarse mesh's vertex clustering: vertices share a representative exactly when they
+    share a grid cell and their normals' dominant signed axis, and it is the member nearest
+    the cluster's mean (the first such on a tie)."""
+    rng = np.random.default_rng(3)
+    positions, normals = rng.uniform(-1.0, 1.0, (400, 3)), rng.normal(size=(400, 3))
+    rep = cluster_vertices(positions, normals, 0.5)
+    cell = np.floor((positions - positions.min(axis=0)) / 0.5).astype(int)
+    axis = np.argmax(np.abs(normals), axis=1)
+    side = 2 * axis + (normals[np.arange(400), axis] < 0)
+    groups: dict = {}
+    for v in range(400):
+        groups.setdefault((*cell[v], side[v]), []).append(v)
+    assert 20 < len(groups) < 400 and len(np.unique(rep)) == len(groups)
+    for members in groups.values():
+        offsets = positions[members] - positions[members].mean(axis=0)
+        assert (rep[members] == members[int(np.argmin((offsets**2).sum(axis=1)))]).all()
+
+
+def test_coarse_mesh_keeps_the_model_s_vertices_coordinates_and_sag(model):
+    """The coarse mesh: about a third of the faces, on model vertices (so the fur reads
+    the model's force and fade there) with the model's fur coordinates (one chart on the
+    test sphere), wound outwards; its sag is a ray cast down each vertex's normal onto
+    the coarse surface (brute force over every coarse face here)."""
+    geometry = ModelGeometry(model)
+    coarse = CoarseMesh.of(geometry)
+    mesh = coarse.geometry
+    assert 0.15 * geometry.face_count < len(mesh.triangles) < 0.5 * geometry.face_count
+    vertex = coarse.corner_vertex
+    np.testing.assert_array_equal(mesh.corner_positions, geometry.positions[vertex])
+    np.testing.assert_array_equal(mesh.fur_vertices["fur_uv"][: len(vertex)], np.asarray(model.tex_coords)[vertex, 2:])
+    assert np.isin(mesh.fur_vertices["vertex"], coarse.vertex).all()
+    centre = mesh.positions[mesh._faces].mean(axis=1)
+    assert (np.einsum("fi,fi->f", mesh.face_normals, centre) > 0).all()
+    # the ray from the sphere's centre through each vertex meets the convex coarse surface once
+    q = mesh.positions[mesh._faces].astype(np.float64)
+    n = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
+    d = geometry.positions / np.linalg.norm(geometry.positions, axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.einsum("fi,fi->f", q[:, 0], n)[None] / (d @ n.T)  # (V, Fc)
+        x = t[..., None] * d[:, None]
+        weights = [np.einsum("vfi,fi->vf", np.cross(q[None, :, (c + 1) % 3] - x, q[None, :, (c + 2) % 3] - x), n) for c in range(3)]
+    inside = (np.min(weights, axis=0) >= -1e-9) & (t > 0)
+    direct = 1.0 - np.where(inside, t, np.inf).min(axis=1)
+    error = np.abs(coarse.sag - np.maximum(direct, 0.0))
+    assert coarse.sag.max() > 0.01 and np.quantile(error, 0.95) < 1e-5 and error.max() < 0.1 * coarse.sag.max()
+    assert [coarse.first_layer(geometry, k, 8) for k in (1, 2, 3)] == [2, 2, 2]  # sag/length up to 0.17: from layer 2 of 8
+
+
+def test_coarse_fur_stays_close_and_cross_fades_without_popping(gl_ctx, model, typesets, monkeypatch):
+    """Where the model's faces are small on screen the fins and the shells above the skin
+    are drawn on the coarse mesh: fewer triangles; the fur's darkening within 15 % of the
+    model's and its image, averaged over 8×8-pixel blocks, within 0.04 (mean over the fur,
+    full scale 1) of ``lod`` off's (the strands themselves lie elsewhere);
+    with the blend at 0, and with ``lod`` off, bit for bit the model's alone; the blend is
+    linear in the median edge's pixels, and stepping it from 0 to 1 changes the image by a
+    fraction of the whole change at each step (no pop)."""
+    import furfit.render._gl_model as gm
+
+    renderer = _renderer(gl_ctx, model, typesets)
+    size = (160, 120)
+    try:
+        edge_pixels = renderer._median_edge * renderer._pixels_per_unit(size[1])
+        assert edge_pixels < gm.COARSE_EDGE_PIXELS[0] and renderer._coarse_blend(size[1]) == 1.0
+        images, triangles = {}, {}
+        for coarse in (False, True):
+            renderer.coarse_fur = coarse
+            images[coarse] = renderer.render_image(size)
+            triangles[coarse] = renderer.last_triangles
+            assert renderer.last_coarse == float(coarse)
+        assert triangles[True] < 0.7 * triangles[False]
+        renderer.lod = False
+        off = renderer.render_image(size)
+        assert renderer.last_coarse == 0.0
+        renderer.coarse_fur = False
+        np.testing.assert_array_equal(renderer.render_image(size), off)  # --lod off: the model's fur alone
+        renderer.lod = renderer.coarse_fur = True
+        renderer.show_shells = renderer.show_fins = False
+        skin = renderer.render_image(size)
+        renderer.show_shells = renderer.show_fins = True
+        fur = np.abs(off - skin).max(axis=-1) > 0.02
+        darkening = {key: float((skin - image)[fur].mean()) for key, image in images.items()}
+        assert abs(darkening[True] - darkening[False]) < 0.15 * darkening[False]
+        blocks = lambda image: image[:, :, :3].reshape(size[1] // 8, 8, size[0] // 8, 8, -1).mean(axis=(1, 3))  # noqa: E731
+        fur_blocks = blocks(fur[..., None].astype(float))[..., 0] > 0.5
+        assert np.abs(blocks(images[True]) - blocks(off)).max(axis=-1)[fur_blocks].mean() < 0.04  # the model's level of detail: 0.03
+        # The blend: linear in the edge's pixels across COARSE_EDGE_PIXELS.
+        low, high = gm.COARSE_EDGE_PIXELS
+        for pixels, blend in ((high + 1.0, 0.0), (high, 0.0), (0.75 * low + 0.25 * high, 0.75), (low, 1.0)):
+            monkeypatch.setattr(gm, "COARSE_EDGE_PIXELS", (low * edge_pixels / pixels, high * edge_pixels / pixels))
+            assert renderer._coarse_blend(size[1]) == pytest.approx(blend)
+        monkeypatch.setattr(gm, "COARSE_EDGE_PIXELS", (low * edge_pixels / (high + 1.0), high * edge_pixels / (high + 1.0)))
+        np.testing.assert_array_equal(renderer.render_image(size), images[False])  # blend 0: the model's fur alone
+        steps = []
+        for blend in np.linspace(0.0, 1.0, 11):
+            pixels = high - blend * (high - low)  # the edge seen at this many pixels gives this blend
+            monkeypatch.setattr(gm, "COARSE_EDGE_PIXELS", (low * edge_pixels / pixels, high * edge_pixels / pixels))
+            steps.append(renderer.render_image(size))
+            assert renderer.last_coarse == pytest.approx(blend)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(steps[0], images[False])
+        np.testing.assert_array_equal(steps[-1], images[True])
+        whole = np.abs(steps[-1] - steps[0]).mean()
+        assert whole > 0.002
+        assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.3 * whole
     finally:
         renderer.release()

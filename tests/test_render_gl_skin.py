@@ -71,8 +71,16 @@ def test_fins_are_selected_on_each_frames_pose(gl_ctx, creature, typesets):
         chosen = select_fins(posed, renderer.camera)
         assert set(chosen.tolist()) != set(bind.tolist())
         renderer.step(0.0)
+        renderer.coarse_fur = False
         renderer.render_image(SIZE)
         assert renderer.last_fin_count == sum(int(edges[chosen].sum()) for edges in renderer.geometry.type_edges)  # per type drawn
+        renderer.coarse_fur = True  # the coarse mesh's fins, on the same pose
+        renderer.render_image(SIZE)
+        assert renderer.last_coarse == 1.0
+        coarse = renderer.coarse.posed(posed)
+        coarse_chosen = select_fins(coarse, renderer.camera)
+        assert set(coarse_chosen.tolist()) != set(select_fins(renderer.coarse.geometry, renderer.camera).tolist())
+        assert renderer.last_fin_count == sum(int(edges[coarse_chosen].sum()) for edges in coarse.type_edges)
     finally:
         renderer.release()
 

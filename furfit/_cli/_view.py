@@ -231,6 +231,7 @@ def run_bench(args) -> dict:
                     "share": fps / floor_fps,
                     "distance": distance,
                     "lod_levels": [round(level, 2) for level in renderer.last_lod[: len(typesets)]],
+                    "coarse_blend": round(renderer.last_coarse, 2),
                     "faces": int(renderer.geometry.face_count),
                     "shells": renderer.shell_count,
                     "layers_drawn": [t.layers for t in renderer.textures],

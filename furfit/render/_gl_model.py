@@ -72,7 +72,10 @@ level 1 on each fin is one quad drawn before the type's shells; and (``fade_edge
 the shells above the skin fade out per vertex where the surface is seen edge-on at a
 width of under :data:`EDGE_ON_FADE` pixels (slivers that cost a triangle's set-up for a
 few pixels, where the fins are drawn), a face at 0 on all three corners drawing only its
-shell on the skin. ``msaa``: a multisampled
+shell on the skin; and (``coarse_fur``) where the model's median edge is seen at a few
+pixels, the fins and the shells above the skin are drawn on a coarser triangulation
+(:class:`CoarseMesh`: vertex clustering onto model vertices, about a third of the faces),
+cross-faded with the model's over a band of sizes so that nothing pops. ``msaa``: a multisampled
 framebuffer, the fur drawn with alpha-to-coverage instead of blending. ``shadows``: the key
 light's shadow map (:mod:`furfit.render._shadow`) on the skin, the fur and a floor.
 
@@ -140,6 +143,16 @@ LOD_BLEND = 0.3
 #: a small triangle is a sliver of a few pixels that costs a triangle's set-up all the same,
 #: and eq. 3.1 draws fins there (at |N·V| below about 0.55).
 EDGE_ON_FADE = (1.5, 3.0)
+#: The coarse mesh (:class:`CoarseMesh`): clusters this many median edge lengths wide; its
+#: fins and shells above the skin are drawn instead of the model's where the model's median
+#: edge is seen at the first of these pixels or fewer, blended in linearly up to the second.
+COARSE_CELL = 2.0
+COARSE_EDGE_PIXELS = (10.0, 14.0)
+#: A coarse fin's alpha a is drawn as 1 − (1 − a)^(2^this): it stands for the model's fins
+#: it replaces (chosen by the fins' darkening against ``lod`` off, docs/viewer.md).
+COARSE_FIN_SQUARINGS = 2
+#: The share of a fur type's vertices over which its coarse shells must stand above the skin.
+COARSE_ABOVE_SKIN = 0.99
 #: Multisampling choices (0: none; else alpha-to-coverage replaces the fur's blending).
 MSAA_SAMPLES = (0, 2, 4)
 GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
@@ -502,6 +515,177 @@ def surface_tangents(positions: np.ndarray, uv: np.ndarray, normals: np.ndarray,
     return tangent_u.astype(np.float32), _unit(acc_v).astype(np.float32)
 
 
+def cluster_vertices(positions: np.ndarray, normals: np.ndarray, cell: float) -> np.ndarray:
+    """(V,) for each of ``positions`` (V, 3) the vertex that stands for it: vertex clustering
+    on a grid of ``cell`` world units, each cell split by the normal's (``normals`` (V, 3))
+    dominant signed axis, so that two sheets of a thin part meeting in one cell (an ear's
+    two sides) are not merged; a cluster's representative is its vertex nearest its mean."""
+    p = np.asarray(positions, np.float64)
+    cells = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+    span = cells.max(axis=0) + 1
+    axis = np.argmax(np.abs(normals), axis=1)
+    side = 2 * axis + (np.take_along_axis(np.asarray(normals), axis[:, None], axis=1)[:, 0] < 0)
+    key = ((cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]) * 6 + side
+    _, cluster = np.unique(key, return_inverse=True)
+    count = np.bincount(cluster)
+    mean = np.stack([np.bincount(cluster, p[:, i]) for i in range(3)], axis=1) / count[:, None]
+    distance = np.einsum("vi,vi->v", p - mean[cluster], p - mean[cluster])
+    order = np.lexsort((distance, cluster))
+    first = order[np.r_[True, cluster[order][1:] != cluster[order][:-1]]]  # per cluster, nearest its mean
+    return first[cluster]
+
+
+def uv_gradients(positions: np.ndarray, coordinates: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(G, C, 3) per vertex, the world gradient (within the surface) of each of its
+    ``coordinates`` (G, C) over ``triangles`` (F, 3) at ``positions`` (G, 3): per face the
+    gradient in its plane, averaged over the vertex's faces weighted by area."""
+    p = positions.astype(np.float64)[triangles]
+    c = coordinates.astype(np.float64)[triangles]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]  # (F, C)
+    a, b, d = (np.einsum("fi,fi->f", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+    det = a * d - b * b
+    ok = det > 1e-30 * np.maximum(a * d, 1e-300)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    # gradient g = x e1 + y e2 with g·e1 = d1, g·e2 = d2 (the Gram system, solved in closed form)
+    x = (d[:, None] * d1 - b[:, None] * d2) * inv[:, None]
+    y = (a[:, None] * d2 - b[:, None] * d1) * inv[:, None]
+    gradient = x[..., None] * e1[:, None] + y[..., None] * e2[:, None]  # (F, C, 3)
+    area = np.sqrt(np.maximum(det, 0.0))[:, None, None]
+    total = np.zeros((len(positions), *gradient.shape[1:]))
+    weight = np.zeros(len(positions))
+    for corner in range(3):
+        np.add.at(total, triangles[:, corner], gradient * area)
+        np.add.at(weight, triangles[:, corner], area[:, 0, 0])
+    return total / np.maximum(weight, 1e-300)[:, None, None]
+
+
+def coarse_sag(positions: np.ndarray, normals: np.ndarray, rep: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) how far each vertex of ``positions`` (V, 3) stands above the coarse surface
+    ``faces`` (Fc, 3) (model vertices), world units along its normal (``normals`` (V, 3)),
+    0 where below: the ray down its normal met with the planes of the coarse faces around
+    its representative ``rep`` (V,), the highest hit inside a face (within a tenth of its
+    size), or the highest of all where the ray passes inside none (a fold)."""
+    corner, face = faces.ravel(), np.repeat(np.arange(len(faces)), 3)
+    order = np.argsort(corner, kind="stable")
+    corner, face = corner[order], face[order]
+    start = np.searchsorted(corner, rep)
+    count = np.searchsorted(corner, rep, side="right") - start
+    vertex = np.repeat(np.arange(len(rep)), count)
+    ring = face[np.repeat(start - np.cumsum(count) + count, count) + np.arange(count.sum())]
+    q = positions[faces[ring]]  # (pairs, 3, 3)
+    n = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
+    p, down = positions[vertex], np.asarray(normals, np.float64)[vertex]
+    along = np.einsum("pi,pi->p", down, n)
+    ok = np.abs(along) > 1e-12 * np.linalg.norm(n, axis=1)
+    height = np.where(ok, np.einsum("pi,pi->p", p - q[:, 0], n) / np.where(ok, along, 1.0), 0.0)
+    x = p - height[:, None] * down  # where the ray meets the face's plane
+    area = np.einsum("pi,pi->p", n, n)
+    weights = [np.einsum("pi,pi->p", np.cross(q[:, (c + 1) % 3] - x, q[:, (c + 2) % 3] - x), n) / np.maximum(area, 1e-300) for c in range(3)]
+    inside = ok & (np.min(weights, axis=0) > -0.1)
+    hit = np.full(len(rep), -np.inf)
+    np.maximum.at(hit, vertex[inside], height[inside])
+    anywhere = np.full(len(rep), -np.inf)
+    np.maximum.at(anywhere, vertex[ok], height[ok])
+    return np.maximum(np.where(np.isfinite(hit), hit, anywhere), 0.0)
+
+
+@dataclasses.dataclass
+class CoarseMesh:
+    """A coarser triangulation of a model for its fins and its shells above the skin (level
+    of detail): vertex clustering (:func:`cluster_vertices`, cells :data:`COARSE_CELL`
+    median edges wide) whose vertices are model vertices, so every per-vertex array
+    (direction, length, type, the frame's force and edge-on fade) is the model's.
+
+    ``geometry``: the :class:`ModelGeometry` of the coarse model, with its own edges and
+    fins; its GL vertices' ``vertex`` is the model vertex (where ``fur.vert`` reads the
+    force). ``vertex (R,)``: the model vertex of each coarse model vertex. ``sag (V,)``:
+    per model vertex how far it stands above the coarse surface (:func:`coarse_sag`), so
+    that a coarse shell at height h over it stays above the skin where h ≥ sag
+    (:meth:`first_layer`).
+
+    The coarse model has one texture coordinate per (representative, chart): a chart is a
+    connected piece of the model's GL mesh (its fur and colour coordinates continuous), so a
+    coarse face keeps the coordinates of the fine faces it replaces — the representative's
+    own where it lies in that chart, else extrapolated to it from the fine corners it stands
+    for along the coordinates' gradient (:func:`uv_gradients`). A fine face whose three
+    corners have three representatives becomes a coarse face (one per set of corners),
+    wound as it was; coarse faces turned against their corners' normals are dropped."""
+
+    geometry: ModelGeometry
+    vertex: np.ndarray
+    sag: np.ndarray
+
+    @classmethod
+    def of(cls, geometry: ModelGeometry) -> "CoarseMesh | None":
+        """The coarse mesh of ``geometry`` (None where clustering leaves no face)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        from ..model._mesh import FurModel
+
+        fine = geometry.triangles.astype(np.int64)  # (F, 3) GL vertices, wound from outside
+        shells = geometry.fur_vertices[: len(geometry.skin_vertices)]
+        gl_count = len(shells)
+        positions, normals = geometry.positions.astype(np.float64), geometry.normals
+        edge = geometry.edge_length
+        cell = COARSE_CELL * float(np.median(edge[edge > 0])) if (edge > 0).any() else 1.0
+        rep = cluster_vertices(positions, normals, cell)
+        ring = np.roll(fine, 1, axis=1).ravel()
+        links = coo_matrix((np.ones(2 * fine.size), (np.r_[fine.ravel(), ring], np.r_[ring, fine.ravel()])), shape=(gl_count, gl_count))
+        charts, chart = connected_components(links, directed=False)
+        corner_rep = rep[geometry.corner_vertex[fine]]  # (F, 3) model vertices
+        kept = (corner_rep[:, 0] != corner_rep[:, 1]) & (corner_rep[:, 1] != corner_rep[:, 2]) & (corner_rep[:, 0] != corner_rep[:, 2])
+        keys, inverse = np.unique(corner_rep[kept] * charts + chart[fine[kept]], return_inverse=True)
+        triangles = inverse.reshape(-1, 3)
+        _, first = np.unique(np.sort(triangles, axis=1), axis=0, return_index=True)  # one face per set of corners
+        triangles = triangles[np.sort(first)]
+        corner_vertex = keys // charts
+        # coordinates (colour u, v, fur u, v): the representative's own in the chart, else extrapolated
+        coordinates = np.concatenate([shells["colour_uv"], shells["fur_uv"]], axis=1).astype(np.float64)
+        own_keys = geometry.corner_vertex.astype(np.int64) * charts + chart
+        own_order = np.argsort(own_keys)
+        at = np.minimum(np.searchsorted(own_keys[own_order], keys), gl_count - 1)
+        own = own_keys[own_order][at] == keys
+        source = fine[kept].ravel()  # the fine corner each coarse corner stands for
+        gradient = uv_gradients(shells["position"], coordinates, geometry.triangles)[source]  # (n, 4, 3)
+        step = positions[corner_vertex[inverse.ravel()]] - shells["position"][source].astype(np.float64)
+        guess = coordinates[source] + np.einsum("nci,ni->nc", gradient, step)
+        counts = np.maximum(np.bincount(inverse.ravel(), minlength=len(keys)), 1)
+        extrapolated = np.stack([np.bincount(inverse.ravel(), guess[:, c], len(keys)) / counts for c in range(4)], axis=1)
+        coordinates = np.where(own[:, None], coordinates[own_order[at]], extrapolated)
+        p = positions[corner_vertex[triangles]]  # drop the folds of the clustering
+        facing = np.einsum("fi,fi->f", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), normals[corner_vertex[triangles]].sum(axis=1))
+        triangles = triangles[facing > 0.0]
+        if not len(triangles):
+            return None
+        vertex, faces = np.unique(corner_vertex[triangles], return_inverse=True)
+        model = FurModel(positions=geometry.positions[vertex], normals=normals[vertex], length=geometry.length[vertex], fur_type=geometry.fur_type[vertex],
+                         tex_coords=coordinates, faces=faces.reshape(-1, 3), face_tex=triangles, direction=geometry.direction[vertex])  # fmt: skip
+        coarse = ModelGeometry(model)
+        coarse.fur_vertices["vertex"] = vertex[coarse.fur_vertices["vertex"]]
+        return cls(coarse, vertex, coarse_sag(positions, normals, rep, corner_vertex[triangles]))
+
+    @property
+    def corner_vertex(self) -> np.ndarray:
+        """(G,) the model vertex of each coarse GL vertex."""
+        return self.vertex[self.geometry.corner_vertex]
+
+    def posed(self, pose: ModelGeometry) -> ModelGeometry:
+        """The coarse geometry at the model's ``pose`` (:meth:`ModelGeometry.posed`)."""
+        return self.geometry.posed(pose.positions[self.vertex], pose.normals[self.vertex], pose.direction[self.vertex])
+
+    def first_layer(self, geometry: ModelGeometry, fur_type: int, shell_count: int) -> int:
+        """The lowest layer (≥ 1) of fur type ``fur_type`` whose coarse shell stands above
+        the skin (height l/S of the fur length at least the vertex's ``sag``) at
+        :data:`COARSE_ABOVE_SKIN` of the type's furry vertices; ``shell_count`` if none has fur."""
+        mine = (geometry.fur_type == fur_type) & (geometry.length > 0)
+        if not mine.any():
+            return shell_count
+        ratio = float(np.quantile(self.sag[mine] / geometry.length[mine], COARSE_ABOVE_SKIN))
+        return max(1, math.ceil(ratio * shell_count - 1e-9))
+
+
 def select_fins(geometry: ModelGeometry, camera: OrbitCamera) -> np.ndarray:
     """Indices of the edges that get a fin this frame, sorted far to near: eq. 3.1's
     silhouette test, less the fins whose eq. 3.2 alpha (listing form, 1 − |3 T·V|) is 0 at
@@ -705,11 +889,14 @@ class ModelRenderer:
     that add no pixel, see the module docstring), ``lod`` (level of detail, :func:`lod_plan`;
     on by default; ``lod_bias`` is added to the level; with it ``fade_edge_on``, on by
     default: shells above the skin fade out where the surface is seen edge-on,
-    :meth:`_shell_fade`), ``banks_shadow`` (eq. 2.5 instead of eq. 3.4 for fur over fur) and
+    :meth:`_shell_fade`; and ``coarse_fur``, on by default: where the model's faces are small
+    on screen its fins and shells above the skin are drawn on :attr:`coarse`, a
+    :class:`CoarseMesh`, :meth:`_coarse_blend`), ``banks_shadow`` (eq. 2.5 instead of eq. 3.4 for fur over fur) and
     ``msaa`` (0, 2 or 4 samples in :meth:`framebuffer`; with samples the fur is drawn with
     alpha-to-coverage instead of blending) and ``animation`` (a clip of the model's rig,
     :meth:`set_animation`). After a frame, ``last_fin_count``,
-    ``last_triangles`` (triangles submitted) and ``last_lod`` (level per type) say what it drew.
+    ``last_triangles`` (triangles submitted), ``last_lod`` (level per type) and ``last_coarse``
+    (the coarse mesh's blend) say what it drew.
 
     Call :meth:`step` once per frame to advance the dynamics, then :meth:`render` with a
     framebuffer (the window's screen) or :meth:`render_image` for a numpy image.
@@ -774,6 +961,8 @@ class ModelRenderer:
         self.last_fin_count = self.last_triangles = 0
         self.cull_hidden = True
         self.fade_edge_on = True
+        self.coarse_fur = True
+        self.last_coarse = 0.0
         self.lod = bool(lod)
         self.lod_bias = 0.0
         self.banks_shadow = bool(banks_shadow)
@@ -838,12 +1027,36 @@ class ModelRenderer:
             by_layers = np.argsort(-layers, kind="stable")
             self._shadow_ibos.append(self._keep(ctx.buffer(geometry.triangles[faces[by_layers]].tobytes() or b"\0" * 4)))
         self._skin_all_ibo = self._keep(ctx.buffer(geometry.triangles.tobytes()))
+        # The coarse mesh (level of detail), per type as the model's: [room for every fin of the
+        # type | room for each layer's shell triangles], its faces, their layers with hair and
+        # the first layer its shells are drawn from.
+        self.coarse = CoarseMesh.of(geometry)
+        self._coarse_types = []
+        if self.coarse is not None:
+            coarse = self.coarse.geometry
+            self._coarse_vbo = self._keep(ctx.buffer(coarse.fur_vertices.tobytes()))
+            coarse_uv = coarse.fur_vertices["fur_uv"][: len(coarse.skin_vertices)]
+            for k in range(MAX_TYPES):
+                faces = coarse.type_faces[k]
+                faces = faces[np.argsort(coarse.face_rank[faces])]
+                layers = self.textures[k].face_layers(coarse_uv[coarse.triangles[faces]]) if k < len(self.textures) and len(faces) else np.full(len(faces), self.shell_count)
+                fin_room = int(coarse.type_edges[k].sum()) * 6
+                buffer = self._keep(ctx.buffer(reserve=max((fin_room + 3 * len(faces) * self.shell_count) * 4, 4)))
+                self._coarse_types.append((buffer, fin_room, faces, layers, self.coarse.first_layer(geometry, k + 1, self.shell_count)))
+        edge = geometry.edge_length
+        self._median_edge = float(np.median(edge[edge > 0])) if (edge > 0).any() else 0.0
         low, high = geometry.positions.min(axis=0).astype(np.float64), geometry.positions.max(axis=0).astype(np.float64)
         reach = 2.5 * geometry.radius
         ground_y = low[1] - 1e-3 * geometry.radius
         corners = [(geometry.center[0] + sx * reach, ground_y, geometry.center[2] + sz * reach) for sx, sz in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
         self._ground_vbo = self._keep(ctx.buffer(np.asarray(corners, np.float32).tobytes()))
         self._weights_vbo = None if geometry.skin_weights is None else self._keep(ctx.buffer(geometry.skin_weights.tobytes()))
+        self._coarse_weights_vbo = None
+        if geometry.rig is not None and self.coarse is not None:
+            vertex = self.coarse.geometry.fur_vertices["vertex"]
+            weights = np.zeros(len(vertex), SKIN_WEIGHTS)
+            weights["joints"], weights["weights"] = geometry.rig.joints[vertex], geometry.rig.weights[vertex]
+            self._coarse_weights_vbo = self._keep(ctx.buffer(weights.tobytes()))
         kinds = geometry.fur_type
         self._type_lengths = [float(geometry.length[kinds == k + 1].max(initial=0.0)) for k in range(MAX_TYPES)]
         self._whisker_vbo = None
@@ -907,17 +1120,20 @@ class ModelRenderer:
         """The geometry of this frame: the pose while an animation plays, else the model's."""
         return self.geometry if self.pose is None else self.pose
 
-    def _drawn_faces(self, heights: tuple[float, ...] = _CULL_HEIGHTS) -> np.ndarray:
-        """(1 + len(heights), F) bool: the faces GL might not cull this frame — front-facing
-        (within :data:`CULL_MARGIN`) at the skin (row 0) and at each of ``heights`` up the
-        hair (:func:`front_faces` per height)."""
+    def _drawn_faces(self, heights: tuple[float, ...] = _CULL_HEIGHTS, *, coarse: ModelGeometry | None = None) -> np.ndarray:
+        """(1 + len(heights), F) bool: the faces (of the frame's ``coarse`` mesh, if given) GL
+        might not cull this frame — front-facing (within :data:`CULL_MARGIN`) at the skin
+        (row 0) and at each of ``heights`` up the hair (:func:`front_faces` per height)."""
         geometry = self.frame_geometry
+        if coarse is not None:
+            corners, model_vertex, triangles = coarse.corner_positions, self.coarse.corner_vertex, coarse.triangles
+        else:
+            corners, model_vertex, triangles = geometry.corner_positions, geometry.corner_vertex, geometry.triangles
         if not self.cull_hidden:
-            return np.ones((1 + len(heights), geometry.face_count), bool)
-        corners, model_vertex = geometry.corner_positions, geometry.corner_vertex
+            return np.ones((1 + len(heights), len(triangles)), bool)
         eye = self.camera.rotation()[2] if self.camera.orthographic else self.camera.eye_position()
         return front_faces(corners, geometry.direction[model_vertex], self.forces[model_vertex], geometry.length[model_vertex],
-                           geometry.triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True, heights=heights)  # fmt: skip
+                           triangles, eye, self.bend, orthographic=self.camera.orthographic, per_height=True, heights=heights)  # fmt: skip
 
     def _shell_fade(self, height: int) -> np.ndarray:
         """(V,) float32 in [0, 1]: per model vertex, the alpha multiplier of its shells above
@@ -940,23 +1156,38 @@ class ModelRenderer:
         t = np.clip((facing * self.geometry.edge_length * pixels - low) / (high - low), 0.0, 1.0)
         return (t * t * (3.0 - 2.0 * t)).astype(np.float32)
 
-    def _type_length_pixels(self, k: int, height: int) -> float:
-        """Fur type ``k``'s longest fur projected on screen, pixels: at the model's centre
-        for a perspective camera (``height`` pixels over the field of view)."""
+    def _pixels_per_unit(self, height: int) -> float:
+        """Pixels a world unit is seen at: at the model's centre for a perspective camera
+        (``height`` pixels over the field of view)."""
         camera = self.camera
         half = camera.distance * math.tan(camera.fov_y / 2.0)
         if not camera.orthographic:
             half = max(float(np.linalg.norm(self.geometry.center - camera.eye_position())), 1e-9) * math.tan(camera.fov_y / 2.0)
-        return self._type_lengths[k] * height / (2.0 * half)
+        return height / (2.0 * half)
+
+    def _type_length_pixels(self, k: int, height: int) -> float:
+        """Fur type ``k``'s longest fur projected on screen, pixels."""
+        return self._type_lengths[k] * self._pixels_per_unit(height)
+
+    def _coarse_blend(self, height: int) -> float:
+        """How far the fins and the layers above the skin have gone over to the coarse mesh,
+        0 to 1: linear in the model's median edge on screen from :data:`COARSE_EDGE_PIXELS`'
+        second value down to its first, so that nothing pops (0 with ``lod`` or ``coarse_fur``
+        off). The model's fur fades out by it while the coarse mesh's fades in."""
+        if not (self.lod and self.coarse_fur and self.coarse is not None):
+            return 0.0
+        low, high = COARSE_EDGE_PIXELS
+        return float(np.clip((high - self._median_edge * self._pixels_per_unit(height)) / (high - low), 0.0, 1.0))
 
     def _keep(self, thing):
         self._buffers.append(thing)
         return thing
 
-    def _vao(self, kind: str, k: int = 0, *, coverage: bool = False):
+    def _vao(self, kind: str, k: int = 0, *, coverage: bool = False, coarse: bool = False):
         """The vertex array of ``kind`` (skin, fur per type, whiskers) for the current
         program set (full or floor; fur lit per vertex or per pixel; ``coverage``: fur whose
-        layers stand for more or fewer than one, the level of detail's ``LOD_COVERAGE``)."""
+        layers stand for more or fewer than one, the level of detail's ``LOD_COVERAGE``);
+        ``coarse``: type ``k``'s fur on the coarse mesh (the same program as on the model's)."""
         fragment = "floor.frag" if self.floor else None
         defines = ("SHADOW_MAP",) * (self.shadows and kind in ("skin", "fur", "ground"))
         if kind == "fur":
@@ -971,7 +1202,7 @@ class ModelRenderer:
             defines += ("LAYER_A_DRAW",)  # layer and shell height from uniforms, not varyings
         skinned = self._joint_matrices is not None and self._weights_vbo is not None and kind in ("skin", "skin_depth", "fur", "fur_depth")
         defines += ("SKINNING",) * skinned
-        key = (kind, k, self.floor if not kind.endswith("_depth") else False, defines)
+        key = (kind, k, self.floor if not kind.endswith("_depth") else False, defines, coarse)
         if key not in self._vaos:
             ctx = self.ctx
             if kind == "skin":
@@ -982,8 +1213,11 @@ class ModelRenderer:
                 vao = ctx.vertex_array(prog, [vertex_content(prog, self._skin_vbo, *SKIN_FORMAT), *self._skin_content(prog, skinned)], self._skin_all_ibo)
             elif kind in ("fur", "fur_depth"):
                 prog = program(ctx, "fur.vert", fragment or "fur.frag", defines)
-                ibo = self._type_ibos[k][0] if kind == "fur" else self._shadow_ibos[k]
-                vao = ctx.vertex_array(prog, [vertex_content(prog, self._fur_vbo, *FUR_FORMAT), *self._skin_content(prog, skinned)], ibo, index_element_size=4)
+                if coarse:
+                    vbo, weights, ibo = self._coarse_vbo, self._coarse_weights_vbo, self._coarse_types[k][0]
+                else:
+                    vbo, weights, ibo = self._fur_vbo, self._weights_vbo, self._type_ibos[k][0] if kind == "fur" else self._shadow_ibos[k]
+                vao = ctx.vertex_array(prog, [vertex_content(prog, vbo, *FUR_FORMAT), *self._skin_content(prog, skinned, weights)], ibo, index_element_size=4)
             elif kind == "ground":
                 prog = program(ctx, "ground.vert", fragment or "ground.frag", defines)
                 vao = ctx.vertex_array(prog, [(self._ground_vbo, "3f", "in_position")])
@@ -993,9 +1227,10 @@ class ModelRenderer:
             self._vaos[key] = vao
         return self._vaos[key]
 
-    def _skin_content(self, prog, skinned: bool) -> list:
-        """The joints-and-weights buffer of a skinning program's vertex array (none unskinned)."""
-        return [vertex_content(prog, self._weights_vbo, *SKIN_WEIGHTS_FORMAT)] if skinned else []
+    def _skin_content(self, prog, skinned: bool, weights=None) -> list:
+        """The joints-and-weights buffer (default the model's GL vertices') of a skinning
+        program's vertex array (none unskinned)."""
+        return [vertex_content(prog, self._weights_vbo if weights is None else weights, *SKIN_WEIGHTS_FORMAT)] if skinned else []
 
     # --- per frame ---------------------------------------------------------------
     def step(self, dt: float = 1.0 / 30.0) -> None:
@@ -1012,6 +1247,21 @@ class ModelRenderer:
         else:
             self.forces = np.broadcast_to(wind, self.geometry.positions.shape).copy()
 
+    def _draw_mesh_fins(self, k: int, meshes, layer: int) -> None:
+        """Type ``k``'s fins of each of ``meshes`` (the model's, the coarse one's: (coarse?,
+        index count, _, fade-out)) as the sub-fins below ``layer``. A coarse fin stands for
+        several of the model's (eq. 3.1 picks edges in a band of angles, where a mesh with
+        longer edges has fewer): its alpha a becomes 1 − (1 − a)^(2^:data:`COARSE_FIN_SQUARINGS`),
+        as the level of detail thickens the layers it keeps."""
+        for is_coarse, count, _, fade_out in meshes:
+            if count:
+                vao = self._vao("fur", k, coverage=is_coarse, coarse=is_coarse)
+                if is_coarse:
+                    set_uniform(vao.program, "coverage_squarings", COARSE_FIN_SQUARINGS)
+                    set_uniform(vao.program, "coverage_blend", 0.0)
+                set_uniform(vao.program, "mesh_fade_out", fade_out)
+                self._draw_fins(vao, count, layer)
+
     def _draw_fins(self, vao, count: int, layer: int) -> None:
         """The frame's ``count`` fin indices as the sub-fins below ``layer``, culling off."""
         import moderngl
@@ -1023,6 +1273,27 @@ class ModelRenderer:
         self.ctx.enable(moderngl.CULL_FACE)
         set_uniform(vao.program, "drawing_fins", 0)
         self.last_triangles += count // 3
+
+    def _shell_ranges(self, buffer, offset: int, triangles, corner_vertex, faces, face_layers, drawn, layers, shell_fade, textures) -> dict:
+        """Write each of ``layers``' shell triangles into ``buffer`` from index ``offset`` and
+        return {layer: (first index, count)}: of ``faces`` (into ``triangles`` (F, 3), GL
+        vertices of model vertices ``corner_vertex``) those facing the eye in a row of
+        ``drawn`` (rows, F) with more than the layer in ``face_layers``, in surface order;
+        one faded out at all three corners (``shell_fade`` (V,), or None) draws layer 0 only."""
+        keep = drawn[:, faces].any(axis=0)
+        shells = triangles[faces[keep]]
+        face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
+        if shell_fade is not None:
+            faded = faded_out(shell_fade, corner_vertex[shells])
+            face_layers = np.where(faded, np.minimum(face_layers, 1), face_layers)
+        ranges = {}
+        for layer in layers:
+            layer_shells = shells[face_layers > layer]
+            if len(layer_shells):
+                buffer.write(layer_shells.tobytes(), offset=offset * 4)
+                ranges[layer] = (offset, layer_shells.size)
+                offset += layer_shells.size
+        return ranges
 
     def _fur_uniforms(self, prog, k: int, view_projection, eye) -> None:
         """The uniforms of fur type ``k``'s program (textures bound to their units)."""
@@ -1040,6 +1311,7 @@ class ModelRenderer:
         set_uniform(prog, "shell_layers", textures.shell_layers)
         set_uniform(prog, "fin_layers", textures.fin_layers)
         set_uniform(prog, "edge_fade", int(self.lod and self.fade_edge_on))
+        set_uniform(prog, "mesh_fade_out", 0.0)
 
     def _shadow_pass(self, plans) -> None:
         """Draw the skin and the shells (every face, the frame's layers) into the shadow
@@ -1131,7 +1403,13 @@ class ModelRenderer:
             self.last_lod[k] = level
             plans.append(lod_plan(level, textures.shell_layers, textures.fin_layers))
             cull_rows.append(back_face_rows(plans[-1][1], textures.shell_layers, self.shell_count))
-        drawn = self._drawn_faces(_CULL_HEIGHTS[: max(cull_rows, default=1) - 1])  # only the heights some type needs
+        heights = _CULL_HEIGHTS[: max(cull_rows, default=1) - 1]  # only the heights some type needs
+        drawn = self._drawn_faces(heights)
+        coarse_blend = self.last_coarse = self._coarse_blend(height)
+        coarse = None  # the frame's coarse mesh, while the level of detail draws with it
+        if coarse_blend > 0.0:
+            coarse = self.coarse.geometry if self.pose is None else self.coarse.posed(self.pose)
+            coarse_drawn = self._drawn_faces(heights, coarse=coarse)
         if self.shadows:
             self._shadow_pass(plans)
             fbo.use()
@@ -1174,7 +1452,9 @@ class ModelRenderer:
             vao.render(moderngl.TRIANGLE_STRIP, vertices=16, instances=len(self.whiskers.vertex))
             ctx.enable(moderngl.CULL_FACE)
 
-        fins = select_fins(self.frame_geometry, self.camera) if self.show_fins else np.zeros(0, np.int64)
+        none = np.zeros(0, np.int64)
+        fins = select_fins(self.frame_geometry, self.camera) if self.show_fins and coarse_blend < 1.0 else none
+        coarse_fins = select_fins(coarse, self.camera) if self.show_fins and coarse is not None else none
         self.last_fin_count = 0
         if self.msaa:
             ctx.enable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)  # alpha picks the samples covered: no blending
@@ -1183,29 +1463,28 @@ class ModelRenderer:
             ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
         fbo.depth_mask = False  # fur without depth writes (fig. 5.7): ModernGL's Context has no depth_mask, the framebuffer has
         for k, textures in enumerate(self.textures):
-            buffer, fin_room = self._type_ibos[k]
-            type_fins = fins[self.geometry.type_edges[k][fins]]
-            fin_indices = self.geometry.fin_indices[type_fins].reshape(-1)
-            self.last_fin_count += len(type_fins)
-            if len(fin_indices):
-                buffer.write(fin_indices.tobytes())
-            faces, face_layers = self._type_faces[k]
             span, shell_plan = plans[k]
-            keep = drawn[: cull_rows[k], faces].any(axis=0) if self.show_shells else np.zeros(len(faces), bool)
-            shells = self.geometry.triangles[faces[keep]]
-            face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
-            if shell_fade is not None:
-                faded = faded_out(shell_fade, self.geometry.corner_vertex[shells])
-                face_layers = np.where(faded, np.minimum(face_layers, 1), face_layers)
-            # Layer l draws the frame's faces with more than l layers, in surface order.
-            shell_ranges, offset = {}, fin_room
-            for layer, coverage in shell_plan:
-                layer_shells = shells[face_layers > layer] if coverage > 0.0 and layer < textures.shell_layers else shells[:0]
-                if len(layer_shells):
-                    buffer.write(layer_shells.tobytes(), offset=offset * 4)
-                    shell_ranges[layer] = (offset, layer_shells.size)
-                    offset += layer_shells.size
-            if not len(fin_indices) and not shell_ranges:
+            drawable = [layer for layer, coverage in shell_plan if coverage > 0.0 and layer < textures.shell_layers] if self.show_shells else []
+            # The coarse mesh's fins, and its shells from first_coarse up, fade in as the model's fade out.
+            first_coarse = self._coarse_types[k][4] if coarse is not None else self.shell_count
+            meshes = []  # (coarse?, fin indices written, {layer: (first index, count)}, how far it fades out)
+            for geometry, type_fins, rows, ranges_of in ((self.geometry, fins, drawn, self._type_ibos[k] + self._type_faces[k]),
+                                                         (coarse, coarse_fins, coarse_drawn if coarse is not None else None, self._coarse_types[k][:4] if coarse is not None else None)):  # fmt: skip
+                if geometry is None:
+                    continue
+                is_coarse = geometry is coarse
+                buffer, fin_room, faces, face_layers = ranges_of
+                type_fins = type_fins[geometry.type_edges[k][type_fins]]
+                fin_indices = geometry.fin_indices[type_fins].reshape(-1)
+                self.last_fin_count += len(type_fins)
+                if len(fin_indices):
+                    buffer.write(fin_indices.tobytes())
+                layers = [l for l in drawable if l >= first_coarse] if is_coarse else [l for l in drawable if l < first_coarse or coarse_blend < 1.0]
+                corner_vertex = self.coarse.corner_vertex if is_coarse else geometry.corner_vertex
+                ranges = self._shell_ranges(buffer, fin_room, geometry.triangles, corner_vertex, faces, face_layers, rows[: cull_rows[k]], layers, shell_fade, textures)
+                fade_out = (1.0 - coarse_blend if is_coarse else coarse_blend) if coarse is not None else 0.0
+                meshes.append((is_coarse, len(fin_indices), ranges, fade_out))
+            if not any(count or ranges for _, count, ranges, _ in meshes):
                 continue
             vao = self._vao("fur", k)
             prog = vao.program
@@ -1215,24 +1494,26 @@ class ModelRenderer:
             whole_fins = span > 1
             fin_span = max(textures.fin_layers - 1, 1) if whole_fins else span
             set_uniform(prog, "fin_span", fin_span)
-            if whole_fins and len(fin_indices):
-                self._draw_fins(vao, len(fin_indices), fin_span)
-            covered = None  # the LOD_COVERAGE program, for the layers standing for other than one
+            # The LOD_COVERAGE program: layers standing for other than one, the coarse mesh's fins.
+            covered = self._vao("fur", k, coverage=True).program if coarse is not None or any(c != 1.0 for _, c in shell_plan) else None
+            if covered is not None:
+                self._fur_uniforms(covered, k, view_projection, eye)
+                set_uniform(covered, "fin_span", fin_span)
+            if whole_fins:
+                self._draw_mesh_fins(k, meshes, fin_span)
             for layer, coverage in shell_plan:
-                if not whole_fins and len(fin_indices) and layer >= 1 and layer - span < textures.fin_layers - 1:
-                    self._draw_fins(vao, len(fin_indices), layer)
-                if layer in shell_ranges:
-                    shell_vao = vao
+                if not whole_fins and layer >= 1 and layer - span < textures.fin_layers - 1:
+                    self._draw_mesh_fins(k, meshes, layer)
+                for is_coarse, _, ranges, fade_out in meshes:
+                    if layer not in ranges:
+                        continue
+                    shell_vao = self._vao("fur", k, coverage=coverage != 1.0, coarse=is_coarse)
                     if coverage != 1.0:
-                        if covered is None:
-                            covered = self._vao("fur", k, coverage=True)
-                            self._fur_uniforms(covered.program, k, view_projection, eye)
-                            set_uniform(covered.program, "fin_span", fin_span)
-                        shell_vao = covered
-                        set_uniform(covered.program, "coverage_squarings", int(round(math.log2(span))))
-                        set_uniform(covered.program, "coverage_blend", coverage / span - 1.0)
+                        set_uniform(covered, "coverage_squarings", int(round(math.log2(span))))
+                        set_uniform(covered, "coverage_blend", coverage / span - 1.0)
+                    set_uniform(shell_vao.program, "mesh_fade_out", fade_out if layer >= first_coarse else 0.0)
                     set_uniform(shell_vao.program, "first_layer", layer)
-                    first, count = shell_ranges[layer]
+                    first, count = ranges[layer]
                     shell_vao.render(moderngl.TRIANGLES, vertices=count, first=first, instances=self.subshells)
                     self.last_triangles += count // 3
         fbo.depth_mask = True

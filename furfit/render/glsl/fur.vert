@@ -39,6 +39,8 @@ uniform float fur_type;  // the type drawn by this pass, 1..3
 uniform sampler2D forces;  // RGBA32F, the force on model vertex i at texel (i % width, i / width);
                            // alpha: its shells' fade where it is seen edge-on (edge_fade)
 uniform int edge_fade;     // 1: shells above the skin take the alpha of forces (the model's frame)
+uniform float mesh_fade_out;  // 0..1: how far this draw's fur fades out (the model's and its coarse
+                              // mesh's blend, ModelRenderer's level of detail; unset: 0, none)
 uniform float depth_bias;  // clip-space nudge towards the eye, so shell 0 passes LEQUAL over the skin
 uniform sampler2D colour_map;  // RGB fur colour over the colour coordinates
 uniform vec3 fur_colour;
@@ -112,6 +114,7 @@ void main() {
     // Fin alpha, the listing's form of eq. 3.2: 1 - |3 T.V|, zero well inside eq. 3.1's cut-off.
     // Shells above the skin fade out where the surface is seen edge-on (the fins cover there).
     float fade = fin ? clamp(1.0 - abs(3.0 * dot(direction, V)), 0.0, 1.0) : (edge_fade != 0 && layer >= 1 ? force.w : 1.0);
+    fade *= 1.0 - mesh_fade_out;
     float existence = abs(in_type - fur_type) < 0.5 ? 1.0 : 0.0;
     v_fur = vec4(fin ? vec2(in_fur_uv.x, u) : in_fur_uv, existence, fade);
 #ifndef LAYER_A_DRAW
