@@ -143,10 +143,17 @@ def set_uniform(prog, name: str, value) -> None:
             member.value = tuple(float(x) for x in array.ravel())
 
 
+def weight_uniforms(weights: LightingWeights) -> dict[str, float]:
+    """The ``LightingWeights`` struct uniform of ``shading.glsl``, {uniform name: value}
+    (read once: an equinox field costs tens of µs a read)."""
+    fields = ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening", "occlusion")
+    return {f"weights.{field}": float(getattr(weights, field)) for field in fields}
+
+
 def set_weights(prog, weights: LightingWeights) -> None:
     """The ``LightingWeights`` struct uniform of ``shading.glsl``."""
-    for field in ("ambient", "diffuse", "lambert", "specular", "exponent", "shell_shadow_offset", "fin_shadow_offset", "pore_darkening", "occlusion"):
-        set_uniform(prog, f"weights.{field}", float(getattr(weights, field)))
+    for name, value in weight_uniforms(weights).items():
+        set_uniform(prog, name, value)
 
 
 def _check_maps(name: str, array, ndim: int) -> np.ndarray:

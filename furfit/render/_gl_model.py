@@ -121,7 +121,7 @@ from ._gl import (
     read_rgb,
     roots_texture,
     set_uniform,
-    set_weights,
+    weight_uniforms,
     solid_texture,
     vertex_content,
 )
@@ -1358,10 +1358,10 @@ class ModelRenderer:
         set_uniform(prog, "light", self.light)
         set_uniform(prog, "light_colour", self.light_colour)
         set_uniform(prog, "exposure", self.exposure)
-        set_uniform(prog, "bend", np.asarray(self.bend.as_tuple()))
         set_uniform(prog, "forces", 2)
         set_uniform(prog, "joint_matrices", JOINT_UNIT)
-        set_weights(prog, self.weights)
+        for name, value in self._frame_uniforms.items():
+            set_uniform(prog, name, value)
         if self._shadow_map is not None and self.shadows:
             self._shadow_map.texture.use(5)
             set_uniform(prog, "shadow_map", 5)
@@ -1376,6 +1376,8 @@ class ModelRenderer:
         ctx = self.ctx
         make_current(ctx)
         check_bend(self.bend)
+        # The scene's equinox modules, read once a frame for every program's uniforms.
+        self._frame_uniforms = {"bend": np.asarray(self.bend.as_tuple()), **weight_uniforms(self.weights)}
         fbo = target if target is not None else self._own_fbo
         if fbo is None:
             raise InvalidInput("render() needs a target framebuffer (or use render_image)")
@@ -1403,13 +1405,16 @@ class ModelRenderer:
             self.last_lod[k] = level
             plans.append(lod_plan(level, textures.shell_layers, textures.fin_layers))
             cull_rows.append(back_face_rows(plans[-1][1], textures.shell_layers, self.shell_count))
-        heights = _CULL_HEIGHTS[: max(cull_rows, default=1) - 1]  # only the heights some type needs
-        drawn = self._drawn_faces(heights)
         coarse_blend = self.last_coarse = self._coarse_blend(height)
+        fine_rows = cull_rows  # the model's faces, only up to the coarse mesh's first layer once it has taken over
+        if coarse_blend >= 1.0:
+            fine_rows = [back_face_rows([(layer, c) for layer, c in plan if layer < self._coarse_types[k][4]], t.shell_layers, self.shell_count)
+                         for k, ((_, plan), t) in enumerate(zip(plans, self.textures))]  # fmt: skip
+        drawn = self._drawn_faces(_CULL_HEIGHTS[: max(fine_rows, default=1) - 1])  # only the heights some type needs
         coarse = None  # the frame's coarse mesh, while the level of detail draws with it
         if coarse_blend > 0.0:
             coarse = self.coarse.geometry if self.pose is None else self.coarse.posed(self.pose)
-            coarse_drawn = self._drawn_faces(heights, coarse=coarse)
+            coarse_drawn = self._drawn_faces(_CULL_HEIGHTS[: max(cull_rows, default=1) - 1], coarse=coarse)
         if self.shadows:
             self._shadow_pass(plans)
             fbo.use()
@@ -1468,8 +1473,8 @@ class ModelRenderer:
             # The coarse mesh's fins, and its shells from first_coarse up, fade in as the model's fade out.
             first_coarse = self._coarse_types[k][4] if coarse is not None else self.shell_count
             meshes = []  # (coarse?, fin indices written, {layer: (first index, count)}, how far it fades out)
-            for geometry, type_fins, rows, ranges_of in ((self.geometry, fins, drawn, self._type_ibos[k] + self._type_faces[k]),
-                                                         (coarse, coarse_fins, coarse_drawn if coarse is not None else None, self._coarse_types[k][:4] if coarse is not None else None)):  # fmt: skip
+            for geometry, type_fins, rows, ranges_of in ((self.geometry, fins, drawn[: fine_rows[k]], self._type_ibos[k] + self._type_faces[k]),
+                                                         (coarse, coarse_fins, coarse_drawn[: cull_rows[k]] if coarse is not None else None, self._coarse_types[k][:4] if coarse is not None else None)):  # fmt: skip
                 if geometry is None:
                     continue
                 is_coarse = geometry is coarse
@@ -1481,7 +1486,7 @@ class ModelRenderer:
                     buffer.write(fin_indices.tobytes())
                 layers = [l for l in drawable if l >= first_coarse] if is_coarse else [l for l in drawable if l < first_coarse or coarse_blend < 1.0]
                 corner_vertex = self.coarse.corner_vertex if is_coarse else geometry.corner_vertex
-                ranges = self._shell_ranges(buffer, fin_room, geometry.triangles, corner_vertex, faces, face_layers, rows[: cull_rows[k]], layers, shell_fade, textures)
+                ranges = self._shell_ranges(buffer, fin_room, geometry.triangles, corner_vertex, faces, face_layers, rows, layers, shell_fade, textures)
                 fade_out = (1.0 - coarse_blend if is_coarse else coarse_blend) if coarse is not None else 0.0
                 meshes.append((is_coarse, len(fin_indices), ranges, fade_out))
             if not any(count or ranges for _, count, ranges, _ in meshes):
