@@ -1031,7 +1031,7 @@ class ModelRenderer:
         # type | room for each layer's shell triangles], its faces, their layers with hair and
         # the first layer its shells are drawn from.
         self.coarse = CoarseMesh.of(geometry)
-        self._coarse_types = []
+        self._coarse_ibos, self._coarse_faces, self._coarse_first = [], [], []
         if self.coarse is not None:
             coarse = self.coarse.geometry
             self._coarse_vbo = self._keep(ctx.buffer(coarse.fur_vertices.tobytes()))
@@ -1042,7 +1042,9 @@ class ModelRenderer:
                 layers = self.textures[k].face_layers(coarse_uv[coarse.triangles[faces]]) if k < len(self.textures) and len(faces) else np.full(len(faces), self.shell_count)
                 fin_room = int(coarse.type_edges[k].sum()) * 6
                 buffer = self._keep(ctx.buffer(reserve=max((fin_room + 3 * len(faces) * self.shell_count) * 4, 4)))
-                self._coarse_types.append((buffer, fin_room, faces, layers, self.coarse.first_layer(geometry, k + 1, self.shell_count)))
+                self._coarse_ibos.append((buffer, fin_room))
+                self._coarse_faces.append((faces, layers))
+                self._coarse_first.append(self.coarse.first_layer(geometry, k + 1, self.shell_count))
         edge = geometry.edge_length
         self._median_edge = float(np.median(edge[edge > 0])) if (edge > 0).any() else 0.0
         low, high = geometry.positions.min(axis=0).astype(np.float64), geometry.positions.max(axis=0).astype(np.float64)
@@ -1214,7 +1216,7 @@ class ModelRenderer:
             elif kind in ("fur", "fur_depth"):
                 prog = program(ctx, "fur.vert", fragment or "fur.frag", defines)
                 if coarse:
-                    vbo, weights, ibo = self._coarse_vbo, self._coarse_weights_vbo, self._coarse_types[k][0]
+                    vbo, weights, ibo = self._coarse_vbo, self._coarse_weights_vbo, self._coarse_ibos[k][0]
                 else:
                     vbo, weights, ibo = self._fur_vbo, self._weights_vbo, self._type_ibos[k][0] if kind == "fur" else self._shadow_ibos[k]
                 vao = ctx.vertex_array(prog, [vertex_content(prog, vbo, *FUR_FORMAT), *self._skin_content(prog, skinned, weights)], ibo, index_element_size=4)
@@ -1408,7 +1410,7 @@ class ModelRenderer:
         coarse_blend = self.last_coarse = self._coarse_blend(height)
         fine_rows = cull_rows  # the model's faces, only up to the coarse mesh's first layer once it has taken over
         if coarse_blend >= 1.0:
-            fine_rows = [back_face_rows([(layer, c) for layer, c in plan if layer < self._coarse_types[k][4]], t.shell_layers, self.shell_count)
+            fine_rows = [back_face_rows([(layer, c) for layer, c in plan if layer < self._coarse_first[k]], t.shell_layers, self.shell_count)
                          for k, ((_, plan), t) in enumerate(zip(plans, self.textures))]  # fmt: skip
         drawn = self._drawn_faces(_CULL_HEIGHTS[: max(fine_rows, default=1) - 1])  # only the heights some type needs
         coarse = None  # the frame's coarse mesh, while the level of detail draws with it
@@ -1461,6 +1463,11 @@ class ModelRenderer:
         fins = select_fins(self.frame_geometry, self.camera) if self.show_fins and coarse_blend < 1.0 else none
         coarse_fins = select_fins(coarse, self.camera) if self.show_fins and coarse is not None else none
         self.last_fin_count = 0
+        # (coarse?, the frame's geometry, the model vertex of its GL vertices, its fins, its faces facing the eye,
+        #  their rows per type, per type its index buffer and fin room, its faces and their layers)
+        mesh_sources = [(False, self.frame_geometry, self.geometry.corner_vertex, fins, drawn, fine_rows, self._type_ibos, self._type_faces)]
+        if coarse is not None:
+            mesh_sources.append((True, coarse, self.coarse.corner_vertex, coarse_fins, coarse_drawn, cull_rows, self._coarse_ibos, self._coarse_faces))
         if self.msaa:
             ctx.enable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)  # alpha picks the samples covered: no blending
         else:
@@ -1471,22 +1478,20 @@ class ModelRenderer:
             span, shell_plan = plans[k]
             drawable = [layer for layer, coverage in shell_plan if coverage > 0.0 and layer < textures.shell_layers] if self.show_shells else []
             # The coarse mesh's fins, and its shells from first_coarse up, fade in as the model's fade out.
-            first_coarse = self._coarse_types[k][4] if coarse is not None else self.shell_count
+            first_coarse = self._coarse_first[k] if coarse is not None else self.shell_count
             meshes = []  # (coarse?, fin indices written, {layer: (first index, count)}, how far it fades out)
-            for geometry, type_fins, rows, ranges_of in ((self.geometry, fins, drawn[: fine_rows[k]], self._type_ibos[k] + self._type_faces[k]),
-                                                         (coarse, coarse_fins, coarse_drawn[: cull_rows[k]] if coarse is not None else None, self._coarse_types[k][:4] if coarse is not None else None)):  # fmt: skip
-                if geometry is None:
-                    continue
-                is_coarse = geometry is coarse
-                buffer, fin_room, faces, face_layers = ranges_of
-                type_fins = type_fins[geometry.type_edges[k][type_fins]]
+            for is_coarse, geometry, corner_vertex, mesh_fins, facing, rows, ibos, type_faces in mesh_sources:
+                (buffer, fin_room), (faces, face_layers) = ibos[k], type_faces[k]
+                type_fins = mesh_fins[geometry.type_edges[k][mesh_fins]]
                 fin_indices = geometry.fin_indices[type_fins].reshape(-1)
                 self.last_fin_count += len(type_fins)
                 if len(fin_indices):
                     buffer.write(fin_indices.tobytes())
-                layers = [l for l in drawable if l >= first_coarse] if is_coarse else [l for l in drawable if l < first_coarse or coarse_blend < 1.0]
-                corner_vertex = self.coarse.corner_vertex if is_coarse else geometry.corner_vertex
-                ranges = self._shell_ranges(buffer, fin_room, geometry.triangles, corner_vertex, faces, face_layers, rows, layers, shell_fade, textures)
+                if is_coarse:
+                    layers = [layer for layer in drawable if layer >= first_coarse]
+                else:
+                    layers = [layer for layer in drawable if layer < first_coarse or coarse_blend < 1.0]
+                ranges = self._shell_ranges(buffer, fin_room, geometry.triangles, corner_vertex, faces, face_layers, facing[: rows[k]], layers, shell_fade, textures)
                 fade_out = (1.0 - coarse_blend if is_coarse else coarse_blend) if coarse is not None else 0.0
                 meshes.append((is_coarse, len(fin_indices), ranges, fade_out))
             if not any(count or ranges for _, count, ranges, _ in meshes):
