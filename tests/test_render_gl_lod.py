@@ -401,7 +401,8 @@ def test_coarse_mesh_keeps_the_model_s_vertices_coordinates_and_sag(model):
     """The coarse mesh: about a third of the faces, on model vertices (so the fur reads
     the model's force and fade there) with the model's fur coordinates (one chart on the
     test sphere), wound outwards; its sag is a ray cast down each vertex's normal onto
-    the coarse surface (brute force over every coarse face here)."""
+    the coarse surface (brute force over every coarse face here); an edit of the fur alone
+    keeps the clustering."""
     geometry = ModelGeometry(model)
     coarse = CoarseMesh.of(geometry)
     mesh = coarse.geometry
@@ -425,6 +426,14 @@ def test_coarse_mesh_keeps_the_model_s_vertices_coordinates_and_sag(model):
     error = np.abs(coarse.sag - np.maximum(direct, 0.0))
     assert coarse.sag.max() > 0.01 and np.quantile(error, 0.95) < 1e-5 and error.max() < 0.1 * coarse.sag.max()
     assert [coarse.first_layer(geometry, k, 8) for k in (1, 2, 3)] == [2, 2, 2]  # sag/length up to 0.17: from layer 2 of 8
+    # An edit of the fur keeps the clustering and reads the new fur; a moved surface clusters anew.
+    edited = copy.copy(model)
+    edited.length = np.asarray(model.length) * 2.0
+    again = CoarseMesh.of(ModelGeometry(edited), previous=coarse)
+    assert again.vertex is coarse.vertex
+    np.testing.assert_allclose(again.geometry.length, 2.0 * mesh.length)
+    edited.positions = np.asarray(model.positions) * 1.5
+    assert CoarseMesh.of(ModelGeometry(edited), previous=coarse).vertex is not coarse.vertex
 
 
 def test_coarse_fur_stays_close_and_cross_fades_without_popping(gl_ctx, model, typesets, monkeypatch):

@@ -615,10 +615,22 @@ class CoarseMesh:
     geometry: ModelGeometry
     vertex: np.ndarray
     sag: np.ndarray
+    model: object  # the coarse FurModel
+    surface: tuple  # what the clustering read: the model's positions, normals, GL triangles and coordinates
+
+    @staticmethod
+    def _surface(geometry: ModelGeometry) -> tuple:
+        shells = geometry.fur_vertices[: len(geometry.skin_vertices)]
+        return geometry.positions, geometry.normals, geometry.triangles, shells["fur_uv"], shells["colour_uv"]
 
     @classmethod
-    def of(cls, geometry: ModelGeometry) -> "CoarseMesh | None":
-        """The coarse mesh of ``geometry`` (None where clustering leaves no face)."""
+    def of(cls, geometry: ModelGeometry, *, previous: "CoarseMesh | None" = None) -> "CoarseMesh | None":
+        """The coarse mesh of ``geometry`` (None where clustering leaves no face). An edit of
+        the fur alone (length, comb, type) keeps the surface: then the ``previous`` mesh's
+        clustering is kept and only its per-vertex fur is read anew."""
+        surface = cls._surface(geometry)
+        if previous is not None and all(np.array_equal(a, b) for a, b in zip(surface, previous.surface)):
+            return cls._with_fur(geometry, previous.vertex, previous.sag, previous.model, surface)
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
@@ -662,9 +674,15 @@ class CoarseMesh:
         vertex, faces = np.unique(corner_vertex[triangles], return_inverse=True)
         model = FurModel(positions=geometry.positions[vertex], normals=normals[vertex], length=geometry.length[vertex], fur_type=geometry.fur_type[vertex],
                          tex_coords=coordinates, faces=faces.reshape(-1, 3), face_tex=triangles, direction=geometry.direction[vertex])  # fmt: skip
+        return cls._with_fur(geometry, vertex, coarse_sag(positions, normals, rep, corner_vertex[triangles]), model, surface)
+
+    @classmethod
+    def _with_fur(cls, geometry: ModelGeometry, vertex: np.ndarray, sag: np.ndarray, model, surface: tuple) -> "CoarseMesh":
+        """The coarse mesh of coarse ``model`` on model vertices ``vertex`` with ``geometry``'s fur."""
+        model = model.replace(length=geometry.length[vertex], fur_type=geometry.fur_type[vertex], direction=geometry.direction[vertex])
         coarse = ModelGeometry(model)
         coarse.fur_vertices["vertex"] = vertex[coarse.fur_vertices["vertex"]]
-        return cls(coarse, vertex, coarse_sag(positions, normals, rep, corner_vertex[triangles]))
+        return cls(coarse, vertex, sag, model, surface)
 
     @property
     def corner_vertex(self) -> np.ndarray:
@@ -983,6 +1001,7 @@ class ModelRenderer:
         self._vaos: dict = {}
         self._whiskers_given = whiskers
         self._dynamics = None
+        self.coarse = None  # the coarse mesh (CoarseMesh, level of detail), made by set_model
         self.animation = None  # the playing clip (furfit.model.Animation) of the model's rig
         self.animation_time = 0.0  # seconds into it
         self.pose = None  # this frame's posed ModelGeometry while an animation plays
@@ -1030,7 +1049,7 @@ class ModelRenderer:
         # The coarse mesh (level of detail), per type as the model's: [room for every fin of the
         # type | room for each layer's shell triangles], its faces, their layers with hair and
         # the first layer its shells are drawn from.
-        self.coarse = CoarseMesh.of(geometry)
+        self.coarse = CoarseMesh.of(geometry, previous=self.coarse)
         self._coarse_ibos, self._coarse_faces, self._coarse_first = [], [], []
         if self.coarse is not None:
             coarse = self.coarse.geometry
