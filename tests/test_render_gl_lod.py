@@ -378,6 +378,13 @@ def test_vertex_lit_fur_blends_alpha_0_out_instead_of_discarding(gl_ctx, model, 
         renderer.release()
 
 
+def _block_difference(image: np.ndarray, reference: np.ndarray, fur: np.ndarray) -> float:
+    """Mean over the 8×8-pixel blocks mostly in ``fur`` (H, W) of the largest channel's |Δ|
+    between the blocks' means of ``image`` and ``reference`` (H, W, 3): the coverage, not
+    where each strand lies."""
+    blocks = lambda a: a.reshape(a.shape[0] // 8, 8, a.shape[1] // 8, 8, -1).mean(axis=(1, 3))  # noqa: E731
+    return float(np.abs(blocks(image) - blocks(reference)).max(axis=-1)[blocks(fur[..., None].astype(float))[..., 0] > 0.5].mean())
+
 def test_cluster_vertices_match_a_direct_grouping():
     """The coarse mesh's vertex clustering: vertices share a representative exactly when they
     share a grid cell and their normals' dominant signed axis, and it is the member nearest
@@ -470,9 +477,7 @@ def test_coarse_fur_stays_close_and_cross_fades_without_popping(gl_ctx, model, t
         fur = np.abs(off - skin).max(axis=-1) > 0.02
         darkening = {key: float((skin - image)[fur].mean()) for key, image in images.items()}
         assert abs(darkening[True] - darkening[False]) < 0.15 * darkening[False]
-        blocks = lambda image: image[:, :, :3].reshape(size[1] // 8, 8, size[0] // 8, 8, -1).mean(axis=(1, 3))  # noqa: E731
-        fur_blocks = blocks(fur[..., None].astype(float))[..., 0] > 0.5
-        assert np.abs(blocks(images[True]) - blocks(off)).max(axis=-1)[fur_blocks].mean() < 0.04  # the model's level of detail: 0.03
+        assert _block_difference(images[True], off, fur) < 0.04  # the model's level of detail: 0.03
         # The blend: linear in the edge's pixels across COARSE_EDGE_PIXELS.
         low, high = gm.COARSE_EDGE_PIXELS
         for pixels, blend in ((high + 1.0, 0.0), (high, 0.0), (0.75 * low + 0.25 * high, 0.75), (low, 1.0)):
@@ -492,5 +497,38 @@ def test_coarse_fur_stays_close_and_cross_fades_without_popping(gl_ctx, model, t
         whole = np.abs(steps[-1] - steps[0]).mean()
         assert whole > 0.002
         assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.3 * whole
+    finally:
+        renderer.release()
+
+
+def test_the_bunny_s_coarse_fur_stays_close_to_lod_off(gl_ctx, typesets, bunny_path):
+    """The Stanford bunny as the viewer bench prepares it, 320×240: the coarse mesh takes
+    over (its median edge ~2 px), the frame submits under 75 % of the triangles, the fur
+    darkens the skin within 15 % of the model's level of detail, and over 8×8-pixel blocks
+    the image is within 0.04 of ``lod`` off's (full scale 1; the model's level of detail
+    0.034, the coarse 0.026 when written)."""
+    from furfit._cli._view import _bench_models
+
+    bunny = next(m for name, m, _ in _bench_models(bunny_path) if name == "stanford bunny")
+    renderer = ModelRenderer(gl_ctx, bunny, typesets, wind=(0.6, 0.0, 0.2))
+    size = (320, 240)
+    try:
+        renderer.step(0.1)
+        assert renderer._coarse_blend(size[1]) == 1.0
+        renderer.lod = False
+        off = renderer.render_image(size)
+        renderer.lod = True
+        images, triangles = {}, {}
+        for coarse in (False, True):
+            renderer.coarse_fur = coarse
+            images[coarse] = renderer.render_image(size)
+            triangles[coarse] = renderer.last_triangles
+        assert triangles[True] < 0.75 * triangles[False]
+        renderer.show_shells = renderer.show_fins = False
+        skin = renderer.render_image(size)
+        fur = np.abs(off - skin).max(axis=-1) > 0.02
+        darkening = {key: float((skin - image)[fur].mean()) for key, image in images.items()}
+        assert abs(darkening[True] - darkening[False]) < 0.15 * darkening[False]
+        assert _block_difference(images[True], off, fur) < 0.04
     finally:
         renderer.release()
