@@ -69,9 +69,10 @@ def main() -> None:
     for floor in (False, True):
         r.floor = floor
         _time_frames(ctx, r, fbo, 2)
-    drawn, fins = r._drawn_faces(), gm.select_fins(r.frame_geometry, r.camera)
-    r._drawn_faces = lambda *heights: drawn
-    gm.select_fins = lambda geometry, camera: fins
+    # frozen per mesh (the model's, the coarse one's): the first frame's faces and fins
+    drawn_faces, select_fins, drawn, fins = r._drawn_faces, gm.select_fins, {}, {}
+    r._drawn_faces = lambda heights=(), *, coarse=None: drawn.setdefault(coarse is None, drawn_faces(coarse=coarse))
+    gm.select_fins = lambda geometry, camera: fins.setdefault(id(geometry), select_fins(geometry, camera))
 
     replacements, source = {}, gl.glsl_source
 
