@@ -74,9 +74,9 @@ width of under :data:`EDGE_ON_FADE` pixels (slivers that cost a triangle's set-u
 few pixels, where the fins are drawn), a face at 0 on all three corners drawing only its
 shell on the skin; and (``coarse_fur``) where the model's median edge is seen at a few
 pixels, the fins and the shells above the skin are drawn on a coarser triangulation
-(:class:`CoarseMesh`: vertex clustering onto model vertices, about a third of the faces),
-cross-faded with the model's over a band of sizes so that nothing pops. ``msaa``: a multisampled
-framebuffer, the fur drawn with alpha-to-coverage instead of blending. ``shadows``: the key
+(:class:`CoarseMesh`: vertex clustering onto model vertices, fewer and larger faces),
+cross-faded with the model's over a band of sizes so that nothing pops. ``msaa``: a
+multisampled framebuffer, the fur drawn with alpha-to-coverage instead of blending. ``shadows``: the key
 light's shadow map (:mod:`furfit.render._shadow`) on the skin, the fur and a floor.
 
 Skinned models (``animation``; issue 19): a model with a :class:`~furfit.model.Rig` plays a
