@@ -630,7 +630,9 @@ class CoarseMesh:
         clustering is kept and only its per-vertex fur is read anew."""
         surface = cls._surface(geometry)
         if previous is not None and all(np.array_equal(a, b) for a, b in zip(surface, previous.surface)):
-            return cls._with_fur(geometry, previous.vertex, previous.sag, previous.model, surface)
+            vertex = previous.vertex
+            model = previous.model.replace(length=geometry.length[vertex], fur_type=geometry.fur_type[vertex], direction=geometry.direction[vertex])
+            return cls._on(model, vertex, previous.sag, surface)
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
@@ -674,12 +676,11 @@ class CoarseMesh:
         vertex, faces = np.unique(corner_vertex[triangles], return_inverse=True)
         model = FurModel(positions=geometry.positions[vertex], normals=normals[vertex], length=geometry.length[vertex], fur_type=geometry.fur_type[vertex],
                          tex_coords=coordinates, faces=faces.reshape(-1, 3), face_tex=triangles, direction=geometry.direction[vertex])  # fmt: skip
-        return cls._with_fur(geometry, vertex, coarse_sag(positions, normals, rep, corner_vertex[triangles]), model, surface)
+        return cls._on(model, vertex, coarse_sag(positions, normals, rep, corner_vertex[triangles]), surface)
 
     @classmethod
-    def _with_fur(cls, geometry: ModelGeometry, vertex: np.ndarray, sag: np.ndarray, model, surface: tuple) -> "CoarseMesh":
-        """The coarse mesh of coarse ``model`` on model vertices ``vertex`` with ``geometry``'s fur."""
-        model = model.replace(length=geometry.length[vertex], fur_type=geometry.fur_type[vertex], direction=geometry.direction[vertex])
+    def _on(cls, model, vertex: np.ndarray, sag: np.ndarray, surface: tuple) -> "CoarseMesh":
+        """The coarse mesh whose coarse ``model`` stands on the model vertices ``vertex``."""
         coarse = ModelGeometry(model)
         coarse.fur_vertices["vertex"] = vertex[coarse.fur_vertices["vertex"]]
         return cls(coarse, vertex, sag, model, surface)
