@@ -33,6 +33,23 @@ def _renderer(ctx, model, typesets, **kwargs):
     return renderer
 
 
+def _both_ways(renderer, toggle: str, size) -> tuple[dict, dict]:
+    """{False: image, True: image} and the triangles submitted, ``renderer``'s ``toggle``
+    off and then on (left on)."""
+    images, triangles = {}, {}
+    for on in (False, True):
+        setattr(renderer, toggle, on)
+        images[on] = renderer.render_image(size)
+        triangles[on] = renderer.last_triangles
+    return images, triangles
+
+def _largest_step(steps: list, *, least: float) -> float:
+    """The largest mean |Δ| between neighbouring images of ``steps``, as a fraction of the
+    whole change from the first to the last (itself more than ``least``): small where nothing pops."""
+    whole = np.abs(steps[-1] - steps[0]).mean()
+    assert whole > least
+    return max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) / whole
+
 def test_face_layers_match_a_direct_count(gl_ctx):
     """Per face, one more than the highest layer with hair in the uv box (widened a texel,
     wrapped), counted directly over the texels of each box."""
@@ -62,11 +79,7 @@ def test_culling_drops_triangles_and_no_pixel(gl_ctx, model, typesets):
     try:
         for yaw in (0.4, 2.0):
             renderer.camera.yaw = yaw
-            images, triangles = {}, {}
-            for cull in (False, True):
-                renderer.cull_hidden = cull
-                images[cull] = renderer.render_image((128, 96))
-                triangles[cull] = renderer.last_triangles
+            images, triangles = _both_ways(renderer, "cull_hidden", (128, 96))
             np.testing.assert_array_equal(images[True], images[False])
             assert triangles[True] < 0.7 * triangles[False]
             assert np.abs(images[True] - 1.0).max(axis=-1).mean() > 0.05  # something drawn
@@ -131,9 +144,7 @@ def test_lod_keeps_coverage_and_does_not_pop(gl_ctx, model, typesets):
             renderer.lod_bias = level - base
             steps.append(renderer.render_image(size))
         assert renderer.last_lod[0] == pytest.approx(2.0)
-        whole = np.abs(steps[-1] - steps[0]).mean()
-        assert whole > 0.002
-        assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.5 * whole
+        assert _largest_step(steps, least=0.002) < 0.5
     finally:
         renderer.release()
 
@@ -302,11 +313,7 @@ def test_edge_on_shells_fade_out_without_popping(gl_ctx, model, typesets, monkey
     renderer = _renderer(gl_ctx, model, typesets)
     size = (160, 120)
     try:
-        images, triangles = {}, {}
-        for fade in (False, True):
-            renderer.fade_edge_on = fade
-            images[fade] = renderer.render_image(size)
-            triangles[fade] = renderer.last_triangles
+        images, triangles = _both_ways(renderer, "fade_edge_on", size)
         assert triangles[True] < 0.97 * triangles[False]
         renderer.lod = False  # --lod off draws every shell, fade or not
         every_shell = renderer.render_image(size)
@@ -329,9 +336,7 @@ def test_edge_on_shells_fade_out_without_popping(gl_ctx, model, typesets, monkey
             monkeypatch.setattr(gm, "EDGE_ON_FADE", (scale * low - 1e-6, scale * high))
             steps.append(renderer.render_image(size))
         monkeypatch.undo()
-        whole = np.abs(steps[-1] - steps[0]).mean()
-        assert whole > 0.001
-        assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.3 * whole
+        assert _largest_step(steps, least=0.001) < 0.3
         # The shadow map is the light's view: the eye's fade does not touch it.
         renderer.shadows = True
         maps = []
@@ -458,12 +463,8 @@ def test_coarse_fur_stays_close_and_cross_fades_without_popping(gl_ctx, model, t
     try:
         edge_pixels = renderer._median_edge * renderer._pixels_per_unit(size[1])
         assert edge_pixels < gm.COARSE_EDGE_PIXELS[0] and renderer._coarse_blend(size[1]) == 1.0
-        images, triangles = {}, {}
-        for coarse in (False, True):
-            renderer.coarse_fur = coarse
-            images[coarse] = renderer.render_image(size)
-            triangles[coarse] = renderer.last_triangles
-            assert renderer.last_coarse == float(coarse)
+        images, triangles = _both_ways(renderer, "coarse_fur", size)
+        assert renderer.last_coarse == 1.0
         assert triangles[True] < 0.7 * triangles[False]
         renderer.lod = False
         off = renderer.render_image(size)
@@ -494,9 +495,7 @@ def test_coarse_fur_stays_close_and_cross_fades_without_popping(gl_ctx, model, t
         monkeypatch.undo()
         np.testing.assert_array_equal(steps[0], images[False])
         np.testing.assert_array_equal(steps[-1], images[True])
-        whole = np.abs(steps[-1] - steps[0]).mean()
-        assert whole > 0.002
-        assert max(np.abs(b - a).mean() for a, b in zip(steps, steps[1:])) < 0.3 * whole
+        assert _largest_step(steps, least=0.002) < 0.3
     finally:
         renderer.release()
 
@@ -518,11 +517,7 @@ def test_the_bunny_s_coarse_fur_stays_close_to_lod_off(gl_ctx, typesets, bunny_p
         renderer.lod = False
         off = renderer.render_image(size)
         renderer.lod = True
-        images, triangles = {}, {}
-        for coarse in (False, True):
-            renderer.coarse_fur = coarse
-            images[coarse] = renderer.render_image(size)
-            triangles[coarse] = renderer.last_triangles
+        images, triangles = _both_ways(renderer, "coarse_fur", size)
         assert triangles[True] < 0.75 * triangles[False]
         renderer.show_shells = renderer.show_fins = False
         skin = renderer.render_image(size)
