@@ -122,7 +122,7 @@ def _viewer_table(result: dict) -> list[str]:
     target, met = result.get("target", {}), result.get("target_met")
     met = met if isinstance(met, dict) else {}  # results saved before issue 19 have one bool
     return [
-        *text_table(["model", "size", "lod", "msaa", "shadows", "animation", "distance", "faces", "fins drawn", "fps", "floor fps", "share", "CPU ms/frame", "thesis fps"], rows),
+        *text_table(["model", "size", "lod", "msaa", "shadows", "animation", "distance", "faces", "fins (1st frame)", "fps", "floor fps", "share", "CPU ms/frame", "thesis fps"], rows),
         "",
         f"GL renderer {result.get('renderer')}, {result.get('cpu_count')} cores, load {' '.join(f'{x:.2f}' for x in result.get('load_average') or [])}; best of {result.get('rounds')} rounds of {result.get('frames_per_round')} frames",
         f"targets at 1280x960: creature >= {target.get('creature_1280x960_share')} of its floor (met: {_cell(met.get('creature'))}); "

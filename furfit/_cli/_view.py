@@ -208,16 +208,17 @@ def run_bench(args) -> dict:
                 renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, distance=3.2 * distance)
                 fbo = renderer.framebuffer((width, height))
                 best = {False: (math.inf, math.inf), True: (math.inf, math.inf)}
-                fins = 0
+                renderer.floor = False
+                _time_frames(ctx, renderer, fbo, 1)  # the row's first frame: the fins column is its count
+                fins = renderer.last_fin_count  # (they change as the camera orbits)
                 for floor in (False, True):  # warm-up: compile programs, first uploads
                     renderer.floor = floor
-                    _time_frames(ctx, renderer, fbo, 2)
+                    _time_frames(ctx, renderer, fbo, 2 if floor else 1)  # the full program has drawn one above
                 for _ in range(args.rounds):  # interleaved, best kept: the machine is shared
                     for floor in (False, True):
                         renderer.floor = floor
                         wall, cpu = _time_frames(ctx, renderer, fbo, args.frames)
                         best[floor] = (min(best[floor][0], wall), min(best[floor][1], cpu))
-                        fins = fins if floor else renderer.last_fin_count
                 fps, floor_fps = args.frames / best[False][0], args.frames / best[True][0]
                 rows.append({
                     "model": name,
