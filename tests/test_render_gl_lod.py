@@ -286,22 +286,6 @@ def test_back_face_rows_reach_the_top_shell_drawn():
     assert back_face_rows([], shell_layers=8, shell_count=16) == 2
 
 
-def test_layer_rows_bracket_the_layer_s_heights():
-    """A shell layer's faces are tested only at the test heights around its own (the skin
-    at 0, then 0.5 and 1.0 up the hair): layer 0 at the skin alone, a layer at a test height
-    there alone, sub-shells widening the span; the last row made if none is above."""
-    from furfit.render._gl_model import layer_rows
-
-    assert layer_rows(0, 16, 1, rows=3) == (0, 0)  # on the skin: exactly what GL culls
-    assert layer_rows(2, 16, 1, rows=3) == (0, 1)  # 2/16
-    assert layer_rows(8, 16, 1, rows=3) == (1, 1)  # 8/16: halfway
-    assert layer_rows(10, 16, 1, rows=3) == (1, 2)
-    assert layer_rows(7, 16, 2, rows=3) == (0, 1)  # two sub-shells: 7/16 and 7.5/16
-    assert layer_rows(8, 16, 2, rows=3) == (1, 2)  # 8/16 and 8.5/16
-    assert layer_rows(0, 16, 4, rows=3) == (0, 1)  # sub-shells leave the skin
-    assert layer_rows(10, 16, 1, rows=2) == (1, 1)  # the tips' row not made
-
-
 def test_fur_writes_no_depth(gl_ctx, model, typesets):
     """The fur is drawn without depth writes (fig. 5.7): with the skin left out, a frame full
     of fur leaves the depth buffer cleared, so fur behind other fur still blends in."""

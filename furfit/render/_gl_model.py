@@ -822,19 +822,6 @@ def back_face_rows(shell_plan, shell_layers: int, shell_count: int) -> int:
     return 1 + next((i + 1 for i, height in enumerate(_CULL_HEIGHTS) if height >= reach), len(_CULL_HEIGHTS))
 
 
-def layer_rows(layer: int, shell_count: int, subshells: int, rows: int) -> tuple[int, int]:
-    """The rows [first, last] of the back-face test (:meth:`ModelRenderer._drawn_faces`: the
-    skin, then each of :data:`_CULL_HEIGHTS`; ``rows`` of them made) that bracket shell
-    ``layer``'s heights, layer/S to (layer + (m − 1)/m)/S with m ``subshells``: the last test
-    height at or below its lowest to the first at or above its highest (the last made if
-    none). A layer at a test height, as layer 0 at the skin, needs that row alone."""
-    heights = (0.0, *_CULL_HEIGHTS)[:rows]
-    low, high = layer / shell_count, (layer + (subshells - 1) / subshells) / shell_count
-    first = max(i for i, height in enumerate(heights) if height <= low)
-    last = next((i for i, height in enumerate(heights) if height >= high), rows - 1)
-    return first, last
-
-
 def front_faces(corners, direction, force, length, triangles, eye, bend: BendCoefficients, *, orthographic: bool,
                 per_height: bool = False, heights: tuple[float, ...] = _CULL_HEIGHTS) -> np.ndarray:  # fmt: skip
     """(F,) bool: the triangles (F, 3) over GL vertices at ``corners`` (G, 3) that face the
@@ -1313,24 +1300,17 @@ class ModelRenderer:
         """Write each of ``layers``' shell triangles into ``buffer`` from index ``offset`` and
         return {layer: (first index, count)}: of ``faces`` (into ``triangles`` (F, 3), GL
         vertices of model vertices ``corner_vertex``) those facing the eye in a row of
-        ``drawn`` (rows, F) that brackets the layer's height (:func:`layer_rows`) with more
-        than the layer in ``face_layers``, in surface order; one faded out at all three
-        corners (``shell_fade`` (V,), or None) draws layer 0 only."""
-        facing = drawn[:, faces]
-        keep = facing.any(axis=0)
-        shells, facing = triangles[faces[keep]], facing[:, keep]
+        ``drawn`` (rows, F) with more than the layer in ``face_layers``, in surface order;
+        one faded out at all three corners (``shell_fade`` (V,), or None) draws layer 0 only."""
+        keep = drawn[:, faces].any(axis=0)
+        shells = triangles[faces[keep]]
         face_layers = face_layers[keep] if self.cull_hidden else np.full(len(shells), textures.layers)
         if shell_fade is not None:
             faded = faded_out(shell_fade, corner_vertex[shells])
             face_layers = np.where(faded, np.minimum(face_layers, 1), face_layers)
-        ranges, spans = {}, {}
+        ranges = {}
         for layer in layers:
-            # Only the rows around the layer's height: a face turned away there is culled by GL,
-            # which llvmpipe would still set up (layer 0, on the skin, is its row 0 exactly).
-            first, last = layer_rows(layer, self.shell_count, self.subshells, len(drawn))
-            if (first, last) not in spans:
-                spans[first, last] = facing[first : last + 1].any(axis=0)
-            layer_shells = shells[spans[first, last] & (face_layers > layer)]
+            layer_shells = shells[face_layers > layer]
             if len(layer_shells):
                 buffer.write(layer_shells.tobytes(), offset=offset * 4)
                 ranges[layer] = (offset, layer_shells.size)
