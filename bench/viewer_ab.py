@@ -31,7 +31,7 @@ import numpy as np
 
 import furfit.render._gl as gl
 import furfit.render._gl_model as gm
-from furfit._cli._view import _bench_models, _bench_typesets
+from furfit._cli._view import _bench_model, _bench_typesets
 from furfit.render import create_context
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -98,7 +98,7 @@ def main() -> None:
     print(f"load {os.getloadavg()} before; {args.model} {size} LOD {args.lod}, distance {args.distance}", flush=True)
 
     typesets = _bench_typesets(None)
-    model = next(m for n, m, a in _bench_models(args.bunny if args.model == "stanford bunny" else None) if n == args.model and a is None)
+    model = _bench_model(args.model, args.bunny)
     with tempfile.TemporaryDirectory() as tmp:
         base_module, base_glsl = load_revision(args.rev, Path(tmp))
         sides = {}

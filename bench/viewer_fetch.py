@@ -26,7 +26,7 @@ import numpy as np
 
 import furfit.render._gl as gl
 import furfit.render._gl_model as gm
-from furfit._cli._view import _bench_models, _bench_typesets, _time_frames
+from furfit._cli._view import _bench_model, _bench_typesets, _time_frames
 from furfit.render import create_context
 
 FETCH = "vec4 texel = texture(shell_maps, tex);"
@@ -62,7 +62,7 @@ def main() -> None:
 
     ctx = create_context()
     typesets = _bench_typesets(None)
-    model = next(m for n, m, a in _bench_models(args.bunny if args.model == "stanford bunny" else None) if n == args.model and a is None)
+    model = _bench_model(args.model, args.bunny)
     r = gm.ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2))
     r.camera = gm.OrbitCamera.framing(r.geometry.center, r.geometry.radius, distance=3.2)
     fbo = r.framebuffer(size)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import furfit.render._gl_model as gm
-from furfit._cli._view import _bench_models, _bench_typesets, _time_frames
+from furfit._cli._view import _bench_model, _bench_typesets, _time_frames
 from furfit.render import create_context
 
 PARTS = ("everything", "no skin", "no fins", "no shells on the model's mesh", "no shells on the coarse mesh")
@@ -38,11 +38,10 @@ def main() -> None:
     parser.add_argument("--first-coarse", action="append", default=[], metavar="L1,L2,L3", help="a mode with these first coarse layers per type")
     parser.add_argument("--bunny", type=Path, default=Path("../shared/data/stanford-bunny/bunny.obj"))
     args = parser.parse_args()
+    model = _bench_model(args.model, args.bunny)
     size = tuple(int(v) for v in args.size.split("x"))
     print(f"load {os.getloadavg()} before; {args.model} {size} LOD on", flush=True)
-
     typesets = _bench_typesets(None)
-    model = next(m for n, m, a in _bench_models(args.bunny if args.model == "stanford bunny" else None) if n == args.model and a is None)
     ctx = create_context()
     renderer = gm.ModelRenderer(ctx, model, typesets, wind=(0.6, 0.0, 0.2))
     renderer.camera = gm.OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius)

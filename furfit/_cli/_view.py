@@ -161,6 +161,11 @@ def _bench_models(bunny: Path):
         yield "stanford bunny", model, None
 
 
+def _bench_model(name: str, bunny: Path):
+    """The bench's unanimated model called ``name`` (the bunny read from ``bunny``)."""
+    return next(m for n, m, a in _bench_models(bunny if name == "stanford bunny" else None) if n == name and a is None)
+
+
 def _time_frames(ctx, renderer, fbo, frames: int) -> tuple[float, float]:
     """(wall seconds, process CPU seconds) of ``frames`` frames: orbit, dynamics, draw."""
     ctx.finish()
