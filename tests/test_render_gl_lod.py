@@ -527,3 +527,30 @@ def test_the_bunny_s_coarse_fur_stays_close_to_lod_off(gl_ctx, typesets, bunny_p
         assert _block_difference(images[True], off, fur) < 0.04
     finally:
         renderer.release()
+
+
+def test_the_viewer_bench_s_fins_are_its_first_frame_s(gl_ctx, model, typesets, monkeypatch):
+    """``furfit bench viewer``'s ``fins`` column is the count of the row's first frame (the
+    camera turned once from its framing), not of a frame some rounds later (the camera
+    orbits, so eq. 3.1 picks other edges)."""
+    import argparse
+
+    from furfit._cli import _view
+
+    monkeypatch.setattr(_view, "_bench_models", lambda bunny: iter([("synthetic", model, None)]))
+    monkeypatch.setattr(_view, "_bench_typesets", lambda types: typesets)
+    monkeypatch.setattr(_view, "_bench_configs", lambda quick: [((160, 120), 1.0, True, 0, False)])
+    row = _view.run_bench(argparse.Namespace(types=None, bunny=None, quick=True, per_pixel=False, frames=8, rounds=3))["rows"][0]
+    renderer = ModelRenderer(gl_ctx, model, typesets, wind=(0.6, 0.0, 0.2))
+    try:
+        renderer.camera = OrbitCamera.framing(renderer.geometry.center, renderer.geometry.radius, distance=3.2)
+        counts = []
+        for _ in range(2 + 2 + 3 * 2 * 8):  # the first frame, the warm-up, the rounds (full and floor)
+            renderer.camera.rotate(0.02, 0.0)
+            renderer.step(1.0 / 30.0)
+            renderer.render_image((160, 120))
+            counts.append(renderer.last_fin_count)
+        assert row["fins"] == counts[0]
+        assert len(set(counts)) > 1  # a later frame's count would differ
+    finally:
+        renderer.release()
