@@ -35,7 +35,7 @@ def test_a_step_is_exported_once_and_loaded_by_a_new_one(folder):
     expected = np.asarray(_solve(a, b))
     np.testing.assert_allclose(np.asarray(first(a, b)), expected, rtol=1e-5)
     assert list(first.sources.values()) == ["exported"]
-    assert len(list(folder.iterdir())) == 1
+    assert len(list(folder.rglob("*.jaxexport"))) == 1
     again = PersistentStep("solve", _solve, "test")  # as a new process would make it
     np.testing.assert_allclose(np.asarray(again(a, b)), expected, rtol=1e-5)
     assert list(again.sources.values()) == ["loaded"]
@@ -44,7 +44,58 @@ def test_a_step_is_exported_once_and_loaded_by_a_new_one(folder):
     other(a, b)
     again(a[:4], b[:4])
     assert list(other.sources.values()) == ["exported"] and sorted(again.sources.values()) == ["exported", "loaded"]
-    assert len(list(folder.iterdir())) == 3
+    assert len(list(folder.rglob("*.jaxexport"))) == 3
+
+
+def test_a_prefetched_step_is_ready_before_its_first_call(folder):
+    """A new process's step loads and compiles what an earlier one exported on the
+    prefetch thread: its first call then compiles nothing and gives the same numbers."""
+    a = jnp.asarray(np.random.default_rng(1).normal(size=(5, 3)), jnp.float32)
+    b = jnp.arange(5.0, dtype=jnp.float32)
+    expected = np.asarray(PersistentStep("solve", _solve, "prefetch")(a, b))
+    again = PersistentStep("solve", _solve, "prefetch")  # as a new process would make it
+    thread = _exported.prefetch([again])
+    thread.join()
+    assert list(again.sources.values()) == ["prefetched"]
+    with CompileCount() as count:
+        np.testing.assert_array_equal(np.asarray(again(a, b)), expected)
+    assert count.counts["compile_or_load_seconds"] == 0.0 and count.counts["cache_hits"] == 0
+    other = PersistentStep("solve", _solve, "another identity")
+    other.prefetch()
+    assert not other.sources  # nothing exported under its identity
+
+
+def test_a_call_waits_for_the_prefetch_of_its_signature(folder, monkeypatch):
+    """A call that arrives while the prefetch thread loads its signature waits for that
+    load instead of loading the step a second time."""
+    import threading
+
+    a = jnp.ones((4, 3), jnp.float32)
+    b = jnp.ones(4, jnp.float32)
+    PersistentStep("solve", _solve, "wait")(a, b)
+    again = PersistentStep("solve", _solve, "wait")
+    started, release = threading.Event(), threading.Event()
+    compiled = again._compiled
+
+    def slow(*args):
+        started.set()
+        release.wait()
+        return compiled(*args)
+
+    monkeypatch.setattr(again, "_compiled", slow)
+    thread = _exported.prefetch([again])
+    started.wait()
+    made = []
+    monkeypatch.setattr(again, "_step", lambda *args: made.append(args))
+    caller = threading.Thread(target=lambda: made.append(again(a, b)))
+    caller.start()
+    caller.join(timeout=0.5)
+    assert caller.is_alive()  # waiting for the prefetch, not loading the step itself
+    release.set()
+    caller.join()
+    thread.join()
+    assert list(again.sources.values()) == ["prefetched"]
+    assert len(made) == 1 and isinstance(made[0], jax.Array)  # the call's result, no load of its own
 
 
 def test_a_step_takes_keys_numpy_arrays_and_python_numbers(folder):
@@ -64,7 +115,7 @@ def test_a_step_takes_keys_numpy_arrays_and_python_numbers(folder):
 def test_a_damaged_file_is_exported_again(folder):
     a, b = jnp.eye(3, dtype=jnp.float32), jnp.ones(3, jnp.float32)
     PersistentStep("solve", _solve, "test")(a, b)
-    (path,) = folder.iterdir()
+    (path,) = folder.rglob("*.jaxexport")
     path.write_bytes(b"not an export")
     step = PersistentStep("solve", _solve, "test")
     np.testing.assert_allclose(np.asarray(step(a, b)), np.ones(3), rtol=1e-5)
@@ -114,7 +165,8 @@ def test_a_second_process_compiles_nothing_new(tmp_path):
     assert first["cache_misses"] > 0
     assert second["cache_misses"] == 0
     assert first["sources"] and set(first["sources"]) == {"exported"}
-    assert len(second["sources"]) == len(first["sources"]) and set(second["sources"]) == {"loaded"}
+    assert len(second["sources"]) == len(first["sources"]) and set(second["sources"]) <= {"loaded", "prefetched"}
+    assert "prefetched" in second["sources"]  # loaded on the prefetch thread before the fit called it
     assert second["loss"] == pytest.approx(first["loss"], rel=1e-5)
 
 

@@ -9,15 +9,23 @@ over the starts) that tracing alone costs more than loading its executable. An e
 step is already lowered: the process deserializes it, and its compilation is then a hit
 in the persistent cache. Without a compile cache folder (``FURFIT_NO_CACHE=1``, library
 use without one) every step is an ordinary ``jax.jit``.
+
+Loading a step is still work — XLA rebuilds the executable's thunks from the cache entry,
+seconds for the solver — so :func:`prefetch` loads, on a thread of its own, every step an
+earlier process exported for the same problem, while the fit's first stages run
+(docs/fitting.md, "Where a fresh process spends its time").
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import os
 import re
+import threading
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -57,18 +65,37 @@ def _spec(leaf) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype)
 
 
+def _signature(treedef, specs) -> tuple:
+    """What a step is exported per: the arguments' pytree structure, shapes and dtypes."""
+    return (str(treedef), tuple((tuple(s.shape), str(s.dtype)) for s in specs))
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+#: Signatures of one step that :meth:`PersistentStep.prefetch` loads, the most recently used
+#: first: a problem fitted with other options before keeps its files without costing every fit.
+PREFETCH_SIGNATURES = 4
+
+
 class PersistentStep:
     """``jax.jit(function)`` that, with a compile cache folder, is exported per argument
     signature (pytree structure, shapes and dtypes) under ``identity`` (what the function
     closes over, as text: the same identity and code must mean the same function) and
     loaded from there by later processes. Called like the function; not differentiable
-    (the fit's steps are only ever called)."""
+    (the fit's steps are only ever called). Thread-safe: :meth:`prefetch` loads on another
+    thread, and a call waits for a signature that is being loaded there."""
 
     def __init__(self, name: str, function: Callable, identity: str):
         self.name, self.identity = name, identity
         self.jitted = jax.jit(function)
         self._steps: dict = {}
-        #: How each signature's step was obtained this process: "exported" or "loaded".
+        self._loading: dict = {}  # signature -> threading.Event, while prefetch loads it
+        self._called: set = set()
+        self._lock = threading.Lock()
+        #: How each signature's step was obtained this process: "exported", "loaded" (when
+        #: first called) or "prefetched" (loaded and compiled ahead of the call, :meth:`prefetch`).
         self.sources: dict = {}
 
     def __call__(self, *args):
@@ -77,16 +104,77 @@ class PersistentStep:
             return self.jitted(*args)
         leaves, treedef = jax.tree_util.tree_flatten(args)
         specs = [_spec(leaf) for leaf in leaves]
-        signature = (str(treedef), tuple((tuple(s.shape), str(s.dtype)) for s in specs))
-        step = self._steps.get(signature)
-        if step is None:
-            step = self._steps[signature] = self._step(folder, signature, jax.tree_util.tree_unflatten(treedef, specs))
+        signature = _signature(treedef, specs)
+        make = lambda: self._step(folder, signature, jax.tree_util.tree_unflatten(treedef, specs))  # noqa: E731
+        step = self._obtain(signature, make) or self._obtain(signature, make)  # None: a prefetch of it failed
+        if signature not in self._called:
+            self._called.add(signature)
+            with contextlib.suppress(OSError):  # most recently called: prefetched first
+                os.utime(self._path(folder, signature))
         return step(*args)
 
-    def _step(self, folder: Path, signature, specs) -> Callable:
+    def _obtain(self, signature, make: Callable[[], Callable | None]) -> Callable | None:
+        """The step of ``signature``, from ``make()`` once, by whichever thread asks first
+        (the others wait for it); ``None`` if that thread's ``make`` gave none."""
+        with self._lock:
+            step, loading = self._steps.get(signature), self._loading.get(signature)
+            mine = step is None and loading is None
+            if mine:
+                loading = self._loading[signature] = threading.Event()
+        if not mine:
+            if step is None:
+                loading.wait()
+            return self._steps.get(signature)
+        try:
+            step = make()
+            if step is not None:
+                self._steps[signature] = step
+            return step
+        finally:
+            with self._lock:
+                del self._loading[signature]
+            loading.set()
+
+    def _folder(self, folder: Path) -> Path:
         # The backend and x64 too: a cache folder shared by CPU and GPU runs keeps one step each.
-        text = "\n".join((code_digest(), jax.default_backend(), str(jax.config.jax_enable_x64), self.name, self.identity, repr(signature)))
-        path = folder / f"{self.name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}.jaxexport"
+        text = "\n".join((code_digest(), jax.default_backend(), str(jax.config.jax_enable_x64), self.name, self.identity))
+        return folder / f"{self.name}-{_digest(text)}"
+
+    def prefetch(self) -> None:
+        """Load and compile (a hit in the compile cache) the signatures an earlier process
+        exported for this step, up to :data:`PREFETCH_SIGNATURES`, so that their first call
+        finds them ready. A file that does not load is left to the call."""
+        folder = export_folder()
+        if folder is None:
+            return
+        paths = sorted(self._folder(folder).glob("*.jaxexport"), key=lambda path: path.stat().st_mtime, reverse=True)
+        for path in paths[:PREFETCH_SIGNATURES]:
+            try:
+                exported = jax.export.deserialize(bytearray(path.read_bytes()))
+            except Exception:  # noqa: BLE001
+                continue
+            args = jax.tree_util.tree_unflatten(exported.in_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in exported.in_avals])[0]
+            leaves, treedef = jax.tree_util.tree_flatten(args)
+            signature = _signature(treedef, leaves)
+            self._obtain(signature, lambda: self._compiled(signature, exported, args))
+
+    def _compiled(self, signature, exported, args) -> Callable | None:
+        """The step of ``exported``, lowered and compiled for ``args`` (JAX keeps the
+        executable: a call with these shapes and dtypes runs it); ``None`` if that fails
+        (the call then loads or exports it itself)."""
+        try:
+            step = self._jit(exported)
+            step.lower(*args).compile()
+        except Exception:  # noqa: BLE001
+            return None
+        self.sources[signature] = "prefetched"
+        return step
+
+    def _path(self, folder: Path, signature) -> Path:
+        return self._folder(folder) / f"{_digest(repr(signature))}.jaxexport"
+
+    def _step(self, folder: Path, signature, specs) -> Callable:
+        path = self._path(folder, signature)
         if path.is_file():
             try:
                 exported = jax.export.deserialize(bytearray(path.read_bytes()))
@@ -105,7 +193,7 @@ class PersistentStep:
         try:
             from .._io import write_bytes_atomic
 
-            folder.mkdir(parents=True, exist_ok=True)
+            path.parent.mkdir(parents=True, exist_ok=True)
             write_bytes_atomic(path, bytes(exported.serialize()))
         except Exception:  # an unwritable cache only costs the next process a trace  # noqa: BLE001
             pass
@@ -118,6 +206,17 @@ class PersistentStep:
 
         call.__name__ = call.__qualname__ = self.name  # so that JAX's logs name the step
         return jax.jit(call)
+
+
+def prefetch(steps: Sequence[PersistentStep]) -> threading.Thread | None:
+    """Start a thread that runs :meth:`PersistentStep.prefetch` of each of ``steps`` in turn
+    (put them in the order the fit first calls them); ``None`` without a compile cache
+    folder. Not a daemon: the interpreter finishes a load before it exits."""
+    if export_folder() is None:
+        return None
+    thread = threading.Thread(target=lambda: [step.prefetch() for step in steps], name="furfit-prefetch")
+    thread.start()
+    return thread
 
 
 _MISS, _HIT = "/jax/compilation_cache/cache_misses", "/jax/compilation_cache/cache_hits"

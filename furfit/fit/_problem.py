@@ -20,7 +20,7 @@ from ..model._params import FurParams, GeneratorSettings
 from ..render._patch import PatchView
 from ..render._shading import LightingWeights
 from . import _stats
-from ._exported import PersistentStep
+from ._exported import PersistentStep, prefetch
 from ._solver import least_squares_starts
 from ._space import BOUNDS, FUR, NAMES, PER_VIEW, fur_at, scene
 
@@ -303,7 +303,8 @@ class CompiledSteps(NamedTuple):
 @functools.lru_cache(maxsize=16)
 def compiled_steps(problem: Problem) -> CompiledSteps:
     """The jitted steps of ``problem``, compiled once per distinct problem (and, with a
-    compile cache folder, exported for later processes: :class:`PersistentStep`)."""
+    compile cache folder, exported for later processes, and those an earlier process
+    exported loaded ahead of their first call: :class:`PersistentStep`, :func:`prefetch`)."""
     def screen(key, xs, full, base):
         return jax.lax.map(lambda x: problem.model_statistics(key, problem.values(x, full), base), xs)
 
@@ -322,7 +323,7 @@ def compiled_steps(problem: Problem) -> CompiledSteps:
     def step(name, function):
         return PersistentStep(name, function, identity)
 
-    return CompiledSteps(
+    steps = CompiledSteps(
         image_stats=step("image_stats", jax.vmap(problem.statistics)),
         screen=step("screen", screen),
         placed=step("placed", problem.model_statistics),
@@ -331,3 +332,6 @@ def compiled_steps(problem: Problem) -> CompiledSteps:
         render=step("render", problem.render),
         samples=step("samples", lambda keys, fulls, base, placements: jax.lax.map(lambda a: problem.statistics(problem.render(a[0], a[1], base, a[2])), (keys, fulls, placements))),
     )
+    # What an earlier process exported for this problem loads while the fit starts, in the order a fit first calls them.
+    prefetch([steps.image_stats, steps.screen, steps.refine, steps.samples, steps.residuals, steps.render, steps.placed])
+    return steps
