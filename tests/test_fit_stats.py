@@ -152,6 +152,26 @@ def test_statistic_scales_recover_noise_and_floor():
     assert scales[2] == pytest.approx(0.5 * 0.1, rel=0.2)  # zero noise: the group's floor
 
 
+def test_group_medians_are_each_group_s_median_in_one_compilation():
+    """The scales' group medians (``_group_medians``) are each statistic's group median of
+    the noise and the spread, the same numbers as eager per-group medians, and any values
+    of one group layout share one compilation (eager, each group size was a compilation in
+    every new process)."""
+    rng = np.random.default_rng(5)
+    groups = S.group_index()
+    layout = tuple(int(g) for g in groups)
+    compilations = []
+    for trial in range(2):
+        noise, spread = (jnp.asarray(rng.uniform(0.01, 3.0, len(groups)), jnp.float32) for _ in range(2))
+        group_noise, group_spread = S._group_medians(noise, spread, groups=layout)
+        for g in np.unique(groups):
+            member = groups == g
+            np.testing.assert_array_equal(np.asarray(group_noise)[member], np.asarray(jnp.median(noise[member])))
+            np.testing.assert_array_equal(np.asarray(group_spread)[member], np.asarray(jnp.median(spread[member])))
+        compilations.append(S._group_medians._cache_size())
+    assert compilations[1] == compilations[0]
+
+
 def test_bad_shapes_are_clear_errors():
     with pytest.raises(InvalidInput, match="shape"):
         S.texture_statistics(jnp.zeros((32, 32)))

@@ -370,11 +370,20 @@ def statistic_scales(
     if spread is None:
         pool = samples.reshape(-1, samples.shape[-1]) if spread_samples is None else jnp.asarray(spread_samples)
         spread = jnp.std(pool, axis=0)
-    spread = jnp.asarray(spread)
+    group_noise, group_spread = _group_medians(noise, jnp.asarray(spread), groups=tuple(int(g) for g in groups))
+    return jnp.sqrt(noise**2 + (noise_floor * group_noise) ** 2 + (spread_floor * group_spread) ** 2 + 1e-12)
+
+
+@functools.partial(jax.jit, static_argnames=("groups",))
+def _group_medians(noise: Float[Array, " n"], spread: Float[Array, " n"], *, groups: tuple[int, ...]) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    """Each statistic's group median of ``noise`` and of ``spread`` (``groups``: each
+    statistic's group). One compilation: eager, a median and a mask per group size were
+    each a compilation, or a compile-cache load, in every new process."""
+    groups = np.asarray(groups)
     group_noise = jnp.zeros_like(noise)
     group_spread = jnp.zeros_like(spread)
     for g in np.unique(groups):
-        member = jnp.asarray(groups == g)
-        group_noise = jnp.where(member, jnp.median(noise[groups == g]), group_noise)
-        group_spread = jnp.where(member, jnp.median(spread[groups == g]), group_spread)
-    return jnp.sqrt(noise**2 + (noise_floor * group_noise) ** 2 + (spread_floor * group_spread) ** 2 + 1e-12)
+        member = groups == g
+        group_noise = jnp.where(member, jnp.median(noise[member]), group_noise)
+        group_spread = jnp.where(member, jnp.median(spread[member]), group_spread)
+    return group_noise, group_spread
