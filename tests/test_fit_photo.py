@@ -544,6 +544,26 @@ def test_gauss_newton_sd_of_a_linear_problem_is_the_textbook_one():
     np.testing.assert_allclose([out["sd"]["density"], out["sd"]["thickness"]], expected, rtol=0.05)
 
 
+def test_gauss_newton_takes_the_residuals_at_the_fit_it_already_has():
+    """``at``: the residuals at x the fit computed for its loss; the same answer from one
+    evaluation fewer (f, not f + 1)."""
+    from furfit.fit import _uncertainty
+
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(40, 2))
+    b = rng.normal(size=40)
+    calls = []
+
+    def residuals(x):
+        calls.append(x)
+        return A @ x - b
+
+    plain = _uncertainty.gauss_newton(residuals, np.zeros(2), ("density", "thickness"))
+    given = _uncertainty.gauss_newton(residuals, np.zeros(2), ("density", "thickness"), at=residuals(np.zeros(2)))
+    assert given == plain
+    assert len(calls) == 3 + 1 + 2  # f + 1 without at; then the caller's one and f
+
+
 def test_gauss_newton_calibration_factors_are_per_parameter():
     """A mapping scales each value's sd by its own factor (the bench calibrates density and
     thickness apart: SD_CALIBRATION); names it lacks take SD_CALIBRATION_OTHER."""

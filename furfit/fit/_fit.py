@@ -434,7 +434,7 @@ def _result(problem, compiled, fit, j, free, fixed, full0, base, images, zoom, n
     fitted.update(fur_colour=fur.tolist(), skin_colour=skin.tolist(), exposure=base.exposure, light_direction=light.tolist())
     loss = float(np.mean(whitened**2))
     prior_rows = int(problem.has_scale_prior)
-    uncertainty = gauss_newton(lambda point: np.asarray(compiled.residuals(jnp.asarray(point, jnp.float32), args)), x, problem.free, prior_rows=prior_rows)
+    uncertainty = gauss_newton(lambda point: np.asarray(compiled.residuals(jnp.asarray(point, jnp.float32), args)), x, problem.free, prior_rows=prior_rows, at=whitened)
     sd = dict(uncertainty["sd"])
     if "pixels_per_texel" in sd:
         sd["pixels_per_texel"] /= zoom  # reported in crop pixels, as the value is

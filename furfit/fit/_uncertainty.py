@@ -32,7 +32,7 @@ def prior_sd(name: str) -> float:
     return (high - low) / math.sqrt(12.0)
 
 
-def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, names: Sequence[str], *, calibration: float | Mapping[str, float] | None = None, prior_rows: int = 0) -> dict:
+def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, names: Sequence[str], *, calibration: float | Mapping[str, float] | None = None, prior_rows: int = 0, at: np.ndarray | None = None) -> dict:
     """``sd`` by name (value units) and ``weakest`` (the least-pinned direction, its unit
     components by name, largest first, and its sd along it) at the solver's variables ``x``
     (of ``names``) for the whitened residual function ``residuals``.
@@ -44,12 +44,13 @@ def gauss_newton(residuals: Callable[[np.ndarray], np.ndarray], x: np.ndarray, n
     bound's spread (range/√12): a value the statistics do not pin is reported as its bound
     allows. The last ``prior_rows`` residuals are priors (the scale prior): they count in
     J (the covariance is that of the objective the solver minimised) but not in s² nor in
-    ``weakest``, the direction the statistics alone pin least."""
+    ``weakest``, the direction the statistics alone pin least. ``at``: ``residuals(x)``,
+    when the caller has it (one evaluation fewer)."""
     if calibration is None:
         calibration = SD_CALIBRATION
     factors = np.array([calibration.get(name, SD_CALIBRATION_OTHER) if isinstance(calibration, Mapping) else float(calibration) for name in names])
     x = np.asarray(x, np.float64)
-    r0 = np.asarray(residuals(x), np.float64)
+    r0 = np.asarray(residuals(x) if at is None else at, np.float64)
     n, f = len(r0), len(x)
     if f == 0:
         return {"sd": {}, "weakest": None}
