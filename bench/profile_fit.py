@@ -1,7 +1,7 @@
 """Where a photo fit's time goes: fit a bundled crop several times in one process and print
 the seconds spent in each stage, then the parts of one solver Jacobian.
 
-    python bench/profile_fit.py [--photo chelsea-crown] [--reps 3] [--json] [FIT OPTION=VALUE ...]
+    python bench/profile_fit.py [--photo chelsea-crown | --image PATH] [--reps 3] [--json] [FIT OPTION=VALUE ...]
 
 Stages are the fitter's compiled steps (``screen``, ``refine``, ``image_stats``,
 ``samples``, …) and its discrete + GL work (``gl_renders``: the generator and GL, for
@@ -33,7 +33,7 @@ from furfit._cli._fit import enable_compilation_cache  # noqa: E402
 from furfit.fit import _problem  # noqa: E402
 
 #: Functions of the fitter's modules timed besides its compiled steps.
-TIMED_FUNCTIONS = ("screen_starts", "refine_rounds", "regress_curliness", "gl_renders", "solve_exposure", "amortised_points", "features", "gauss_newton", "fit_coat", "collision_outcomes")
+TIMED_FUNCTIONS = ("screen_starts", "refine_rounds", "regress_curliness", "gl_renders", "solve_exposure", "amortised_points", "features", "gauss_newton", "fit_coat", "collision_outcomes", "statistic_scales", "stroke_orientation")
 
 
 def fitter_modules() -> list:
@@ -125,6 +125,7 @@ def jacobian_parts(result: furfit.fit.FitResult, repeats: int = 5) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--photo", default=furfit.fit.BUNDLED_PHOTOS[0], choices=furfit.fit.BUNDLED_PHOTOS)
+    parser.add_argument("--image", type=Path, default=None, help="fit this image file instead of a bundled photo (e.g. a `furfit bench cli` crop)")
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("options", nargs="*", metavar="OPTION=VALUE", help="fit options (integers, true/false or words), e.g. curl_samples=16 start=screen coat=false")
@@ -141,7 +142,7 @@ def main(argv=None) -> int:
         timer.clear()
         start, cpu = time.perf_counter(), time.process_time()
         with furfit.fit.CompileCount() as compiles:
-            result = furfit.fit.fit_photo(furfit.fit.bundled_photo(args.photo), key=jax.random.key(0), **options)
+            result = furfit.fit.fit_photo(furfit.fit.bundled_photo(args.photo) if args.image is None else args.image, key=jax.random.key(0), **options)
         reps.append({
             "seconds": round(time.perf_counter() - start, 2), "cpu_seconds": round(time.process_time() - cpu, 2), "loss": result.loss,
             "fur": {name: result.values[name] for name in furfit.fit.FUR}, "compilation": compiles.as_dict(), "stages": timer.table(),
@@ -154,7 +155,7 @@ def main(argv=None) -> int:
                 print(f"    {name:20s} {row['seconds']:7.2f} s  ({row['calls']} calls)")
     jacobian = jacobian_parts(result)
     if args.json:
-        print(json.dumps({"photo": args.photo, "options": options, "reps": reps, "jacobian": jacobian}, indent=1))
+        print(json.dumps({"photo": args.photo if args.image is None else str(args.image), "options": options, "reps": reps, "jacobian": jacobian}, indent=1))
     else:
         print("one solver step's parts at the fit (ms):", jacobian["milliseconds"], "free:", ", ".join(jacobian["free"]))
     return 0
