@@ -211,8 +211,10 @@ class PersistentStep:
 def prefetch(steps: Sequence[PersistentStep]) -> threading.Thread | None:
     """Start a thread that runs :meth:`PersistentStep.prefetch` of each of ``steps`` in turn
     (put them in the order the fit first calls them); ``None`` without a compile cache
-    folder. Not a daemon: the interpreter finishes a load before it exits."""
-    if export_folder() is None:
+    folder or with several devices (the fit then commits a step's arguments to the device
+    it runs on, which lowers to another compile-cache key than the prefetch's: it would
+    compile the step afresh). Not a daemon: the interpreter finishes a load before it exits."""
+    if export_folder() is None or jax.device_count() > 1:
         return None
     thread = threading.Thread(target=lambda: [step.prefetch() for step in steps], name="furfit-prefetch")
     thread.start()

@@ -121,8 +121,9 @@ def refine_rounds(problem, compiled, opts, key, x0s, targets, scales, whitens, f
                 correct(b, k)
         pending = []
         for b in range(B):
-            device = devices[b % len(devices)]
-            args = [jax.device_put(np.asarray(a), device) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
+            args = [np.asarray(a) for a in (x[b], targets[b], scales[b], fulls[b], base_vectors[b], offsets[b], whitens[b])]
+            if len(devices) > 1:  # committed only to spread photos: a committed argument lowers to another compile-cache key than the prefetch's
+                args = [jax.device_put(a, devices[b % len(devices)]) for a in args]
             pending.append(compiled.refine(args[0], key, *args[1:]) if problem.free else None)
         round_losses = np.zeros((B, K))
         for b, out in enumerate(pending):
