@@ -212,3 +212,12 @@ def test_coat_colours_compile_once_for_any_hair_count():
         np.testing.assert_array_equal(_generator._coat_colours(coat, heights, lengths, brightness), reference)
         sizes.append(_generator._JITTED[hair_colour]._cache_size())
     assert sizes[0] == sizes[1]
+
+
+def test_a_fit_command_does_not_import_trimesh():
+    """``furfit fit`` reads no mesh, so the command line's held-signal imports leave trimesh
+    (about a second of a fresh process) out for it, and keep it for the commands that do."""
+    code = "import sys, furfit._cli as c; c._import_heavy(sys.argv[1]); print('trimesh' in sys.modules)"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    seen = {command: subprocess.run([sys.executable, "-c", code, command], env=env, capture_output=True, text=True, check=True).stdout.strip() for command in ("fit", "render")}
+    assert seen == {"fit": "False", "render": "True"}

@@ -27,6 +27,8 @@ from ._common import EXIT_USER, FurfitArgumentParser, interrupted, run_command
 #: while an extension module initialises (jaxlib, moderngl) crashes the interpreter
 #: (ImportError, SIGSEGV, SIGABRT) instead of stopping it; held, it is honoured just after.
 HEAVY_IMPORTS = ("numpy", "jax", "jax.numpy", "moderngl", "PIL.Image", "trimesh")
+#: Commands that read no mesh: trimesh, about a second of imports, is left out for them.
+MESHLESS_COMMANDS = ("fit",)
 
 #: (subcommand, module) in the order ``furfit --help`` lists them.
 COMMANDS = (
@@ -121,8 +123,10 @@ def _enable_compile_cache() -> None:
         os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
-def _import_heavy() -> None:
+def _import_heavy(command: str | None) -> None:
     for name in HEAVY_IMPORTS:
+        if name == "trimesh" and command in MESHLESS_COMMANDS:
+            continue
         with contextlib.suppress(ImportError):  # an optional one missing fails later, clearly
             importlib.import_module(name)
 
@@ -144,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                 if getattr(args, "run", None) is None:
                     parser.print_help()
                     return EXIT_USER
-                _import_heavy()
+                _import_heavy(args.command)
             with _library_logging(getattr(args, "debug", False)):
                 return run_command(args)
         except KeyboardInterrupt as error:  # while importing or parsing, before any output
