@@ -3,11 +3,12 @@ process and print the wall-clock time at which each stage began (imports, the fi
 stages, writing, the end) and, per jitted function, how long JAX spent tracing, lowering
 and compiling or loading it from the compile cache (JAX's ``jax_log_compiles`` records).
 
-    python bench/cli_timeline.py [--json] -- fit PHOTO -o OUTDIR [FIT OPTIONS]
+    python bench/cli_timeline.py [--json] [--again] -- fit PHOTO -o OUTDIR [FIT OPTIONS]
 
 Run it twice on the same compile cache (``XDG_CACHE_HOME`` or ``JAX_COMPILATION_CACHE_DIR``)
 to time a warm process; ``--again`` runs the same command a second time in the process
-(into OUTDIR-again), the in-process fit to compare a fresh one with.
+(into OUTDIR-again), the in-process fit to compare a fresh one with. The timeline goes to
+stderr (the command's own output keeps stdout).
 """
 
 from __future__ import annotations
@@ -122,14 +123,15 @@ def main(argv=None) -> int:
         timeline.mark(f"again done (exit {code})")
     table = timeline.table()
     table["load_average"] = os.getloadavg()[0]
+    say = lambda text: print(text, file=sys.stderr)  # noqa: E731
     if args.json:
-        print(json.dumps(table, indent=1))
+        say(json.dumps(table, indent=1))
     else:
         for seconds, what in table["marks"]:
-            print(f"{seconds:8.2f} s  {what}")
-        print(f"{table['compilations']} compilations ({table['cache_hits']} from the compile cache), seconds by part: {table['seconds_by_part']}")
+            say(f"{seconds:8.2f} s  {what}")
+        say(f"{table['compilations']} compilations ({table['cache_hits']} from the compile cache), seconds by part: {table['seconds_by_part']}")
         for row in table["functions"][:15]:
-            print(f"    {row['name'][:40]:40s} {row['compilations']:4d}  trace {row['trace']:6.2f}  lower {row['lower']:6.2f}  compile/load {row['compile_or_load']:6.2f}")
+            say(f"    {row['name'][:40]:40s} {row['compilations']:4d}  trace {row['trace']:6.2f}  lower {row['lower']:6.2f}  compile/load {row['compile_or_load']:6.2f}")
     return code
 
 
