@@ -210,6 +210,29 @@ def test_loss_slices_have_their_minimum_near_the_fit(fits):
         assert np.isfinite(losses).all() and len(values) == 5
 
 
+def test_loss_slices_batched_equal_the_sequential_residuals(fits):
+    """The loss figure's slices come from one compiled call over every point
+    (``residual_curve``, lax.map); each point's loss equals the one-point ``residuals``
+    step's, evaluated one after another as the figure did before, to float32 rounding (the
+    loop's body is fused as its own program: about 1e-6 relative, far below the figure's
+    resolution)."""
+    _, results = fits
+    result = results[0]
+    compiled = _problem.compiled_steps(result.problem)
+    args = result.residual_args()
+    slices = _renders.loss_slices(result, points=4, half_width=0.2)
+    assert set(slices) == {"density", "thickness"}
+    for name, (values, losses) in slices.items():
+        n = result.problem.free.index(name)
+        sequential = []
+        for value in values:
+            x = np.array(result.x, np.float32)
+            x[n] = _space.BOUNDS[name].to_free(value)
+            sequential.append(float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x), args)) ** 2)))
+        np.testing.assert_allclose(losses, sequential, rtol=1e-5, atol=0, err_msg=name)
+        assert losses.dtype == np.float64 and len(set(losses.tolist())) > 1  # the slice moves
+
+
 def test_bundled_photos_load():
     from furfit._images import load_image
 

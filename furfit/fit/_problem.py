@@ -296,6 +296,7 @@ class CompiledSteps(NamedTuple):
     placed: Callable  # (key, full, base, placements (pools, M)) -> (n,) statistics with collisions
     refine: Callable  # (x0 (K, f), key, target (n,), scale, full, base, offsets (K, n), whiten (n, n)) -> values, losses, steps, codes
     residuals: Callable  # (x (f,), args) -> (n,)
+    residual_curve: Callable  # (xs (P, f), args) -> (P, n): residuals at each point, one after another in one call
     render: Callable  # (key, full, base, placement (M,) or None) -> (H, W, 3)
     samples: Callable  # (keys (N,), fulls (N, p), base, placements (N, M)) -> (N, n), each its own pool
 
@@ -329,9 +330,10 @@ def compiled_steps(problem: Problem) -> CompiledSteps:
         placed=step("placed", problem.model_statistics),
         refine=step("refine", refine),
         residuals=step("residuals", problem.residuals),
+        residual_curve=step("residual_curve", lambda xs, args: jax.lax.map(lambda x: problem.residuals(x, args), xs)),
         render=step("render", problem.render),
         samples=step("samples", lambda keys, fulls, base, placements: jax.lax.map(lambda a: problem.statistics(problem.render(a[0], a[1], base, a[2])), (keys, fulls, placements))),
     )
     # What an earlier process exported for this problem loads while the fit starts, in the order a fit first calls them.
-    prefetch([steps.image_stats, steps.screen, steps.refine, steps.samples, steps.residuals, steps.render, steps.placed])
+    prefetch([steps.image_stats, steps.screen, steps.refine, steps.samples, steps.residuals, steps.render, steps.placed, steps.residual_curve])
     return steps

@@ -68,19 +68,22 @@ def fitted_subshells(result: FitResult) -> int:
 def loss_slices(result: FitResult, *, points: int = 9, half_width: float = 0.25) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """For each fitted fur parameter, (values, losses): the loss (mean squared residual)
     along that parameter through the fit, everything else held (hair pools and collision
-    correction included) — a picture of how well the statistics pin it."""
-    compiled = compiled_steps(result.problem)
+    correction included) — a picture of how well the statistics pin it. Every point in one
+    compiled call (``residual_curve``)."""
     args = result.residual_args()
-    slices = {}
+    grid, points_x = {}, []
     for n, name in enumerate(result.problem.free):
         if name not in FUR:
             continue
         centre = result.values[name]
-        values = np.linspace(max(0.01, centre - half_width), min(0.99, centre + half_width), points)
-        losses = []
-        for value in values:
+        grid[name] = np.linspace(max(0.01, centre - half_width), min(0.99, centre + half_width), points)
+        for value in grid[name]:
             x = np.array(result.x, np.float32)
             x[n] = BOUNDS[name].to_free(value)
-            losses.append(float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x), args)) ** 2)))
-        slices[name] = (values, np.asarray(losses))
-    return slices
+            points_x.append(x)
+    if not points_x:
+        return {}
+    # Every point's residuals in one compiled call (lax.map: the same residuals, one after another).
+    residuals = np.asarray(compiled_steps(result.problem).residual_curve(jnp.asarray(np.stack(points_x)), args))
+    losses = np.array([np.mean(r**2) for r in residuals], np.float64)
+    return {name: (values, losses[k * points : (k + 1) * points]) for k, (name, values) in enumerate(grid.items())}
