@@ -152,10 +152,12 @@ def enable_compilation_cache() -> Path | None:
     return folder
 
 
-#: Seconds the first fit of a size spends tracing and compiling on the 2-core reference
-#: machine (docs/fitting.md, "Time per photo"): with an empty compile cache, and loading
-#: from it (a process's wall time less the fit's warm time, on a quiet machine).
-COMPILE_SECONDS = {"cold": 120, "cached": 30}
+#: Seconds the first fit of a size costs on top of the fit itself on the 2-core reference
+#: machine: with an empty compile cache (a quiet first process, 155 s, less the ≈ 32 s of
+#: warm fitting; docs/fitting.md, "Time per photo"), and with one an earlier process
+#: filled (the steps loaded, not compiled: a process's first fit against its second,
+#: ≈ 14 s at load 3–4; docs/fitting.md, "Where a fresh process spends its time").
+COMPILE_SECONDS = {"cold": 120, "cached": 15}
 
 
 class StageBars:
