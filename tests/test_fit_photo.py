@@ -210,6 +210,29 @@ def test_loss_slices_have_their_minimum_near_the_fit(fits):
         assert np.isfinite(losses).all() and len(values) == 5
 
 
+def test_loss_slices_batched_equal_the_sequential_residuals(fits):
+    """The loss figure's slices come from one compiled call over every point
+    (``residual_curve``, lax.map); each point's loss equals the one-point ``residuals``
+    step's, evaluated one after another as the figure did before, to float32 rounding (the
+    loop's body is fused as its own program: about 1e-6 relative, far below the figure's
+    resolution)."""
+    _, results = fits
+    result = results[0]
+    compiled = _problem.compiled_steps(result.problem)
+    args = result.residual_args()
+    slices = _renders.loss_slices(result, points=4, half_width=0.2)
+    assert set(slices) == {"density", "thickness"}
+    for name, (values, losses) in slices.items():
+        n = result.problem.free.index(name)
+        sequential = []
+        for value in values:
+            x = np.array(result.x, np.float32)
+            x[n] = _space.BOUNDS[name].to_free(value)
+            sequential.append(float(np.mean(np.asarray(compiled.residuals(jnp.asarray(x), args)) ** 2)))
+        np.testing.assert_allclose(losses, sequential, rtol=1e-5, atol=0, err_msg=name)
+        assert losses.dtype == np.float64 and len(set(losses.tolist())) > 1  # the slice moves
+
+
 def test_bundled_photos_load():
     from furfit._images import load_image
 
@@ -542,6 +565,26 @@ def test_gauss_newton_sd_of_a_linear_problem_is_the_textbook_one():
     slope = 0.25  # d sigmoid / dx at 0, density and thickness in [0, 1]
     expected = slope * np.sqrt(np.diag(s2 * np.linalg.inv(A.T @ A)))
     np.testing.assert_allclose([out["sd"]["density"], out["sd"]["thickness"]], expected, rtol=0.05)
+
+
+def test_gauss_newton_takes_the_residuals_at_the_fit_it_already_has():
+    """``at``: the residuals at x the fit computed for its loss; the same answer from one
+    evaluation fewer (f, not f + 1)."""
+    from furfit.fit import _uncertainty
+
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(40, 2))
+    b = rng.normal(size=40)
+    calls = []
+
+    def residuals(x):
+        calls.append(x)
+        return A @ x - b
+
+    plain = _uncertainty.gauss_newton(residuals, np.zeros(2), ("density", "thickness"))
+    given = _uncertainty.gauss_newton(residuals, np.zeros(2), ("density", "thickness"), at=residuals(np.zeros(2)))
+    assert given == plain
+    assert len(calls) == 3 + 1 + 2  # f + 1 without at; then the caller's one and f
 
 
 def test_gauss_newton_calibration_factors_are_per_parameter():
