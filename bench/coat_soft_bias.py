@@ -1,9 +1,10 @@
 """The soft twin's bias with a coat (issue 18): ``measure_bias`` (furfit/render/_soft_bias.py,
 as ``furfit bench soft`` runs it) on a grid that includes the coat's values — two coats
-(long lying guard hairs with and without an undercoat, banding and brightness spread) at
-the corners of (density, thickness) — against the targets max |z| <= 2, mean |z| <= 0.5.
+(long lying guard hairs with and without an undercoat, banding and brightness spread; the
+banded one gathered into locks, ``Coat.clumping``) at the corners of (density, thickness) —
+against the targets max |z| <= 2, mean |z| <= 0.5.
 
-    python bench/coat_soft_bias.py [--seeds N] [--json OUT.json]
+    python bench/coat_soft_bias.py [--seeds N] [--coats NAME ...] [--json OUT.json]
 
 Small maps (64 x 64, 300 hairs, 16 shells) so that it runs on a shared CPU in minutes.
 """
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 
 from furfit.model import Coat, GeneratorSettings
 from furfit.render import PatchView
-from furfit.render._soft_bias import bias_report, measure_bias
+from furfit.validate._soft_bias import bias_report, measure_bias
 
 COATS = {
     "long-banded": Coat(length_mean=0.6, length_spread=0.35, root_colour=(0.5, 0.35, 0.25), tip_colour=(0.9, 0.8, 0.6),
@@ -26,6 +27,8 @@ COATS = {
     "undercoat": Coat(length_mean=0.45, length_spread=0.3, undercoat_density=0.6, undercoat_hairs=600, undercoat_thickness=0.3,
                       undercoat_length=0.3, root_colour=(0.4, 0.3, 0.25), tip_colour=(0.8, 0.7, 0.55), brightness_spread=0.2, skin_cover=0.6),
 }  # fmt: skip
+#: The coat stage's locks (k 0.9, one guide for every 10 guard hairs, as its 150 for 1500) on the banded coat.
+COATS["long-banded-locks"] = Coat(**{**COATS["long-banded"].as_dict(), "clumping": 0.9, "clump_guides": 30})
 POINTS = ((0.4, 0.4, 0.3), (0.9, 0.4, 0.6), (0.4, 0.8, 0.6), (0.9, 0.8, 0.3))
 VIEW = PatchView(height=64, width=64, fur_length=30.0, comb_tilt=1.1, fur_colour=jnp.ones(3))
 
@@ -33,10 +36,12 @@ VIEW = PatchView(height=64, width=64, fur_length=30.0, comb_tilt=1.1, fur_colour
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=6)
+    parser.add_argument("--coats", nargs="*", choices=tuple(COATS), default=tuple(COATS))
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     out = {"seeds": args.seeds, "points": POINTS, "coats": {}}
-    for name, coat in COATS.items():
+    for name in args.coats:
+        coat = COATS[name]
         settings = GeneratorSettings(shells=16, size=64, max_hairs=300, coat=coat)
         start = time.perf_counter()
         rows, names = measure_bias(POINTS, seeds=args.seeds, settings=settings, view=VIEW)
