@@ -128,3 +128,52 @@ def test_subshells_and_coat_options_are_checked():
             render_patch_soft(maps, VIEW, subshells=bad)
     with pytest.raises(InvalidInput, match="coat"):
         soft_shell_maps(KEY, PARAMS, settings=SETTINGS, coat={"length_mean": 0.5})
+
+
+def test_every_renderer_draws_the_root_colour_beneath_and_the_tip_on_top(tmp_path, gl_ctx):
+    """Shell 0 holds the root, the top shells the tips, in the generator, the ``.fts``, the
+    GL patch renderer, the soft renderer on those maps, the soft twin drawn from the
+    parameters, and the model renderer wearing the fit folder: upright hairs seen from
+    straight above, root red and tip green, over an opaque bottom layer. Every renderer
+    shows the same share of green (tips) pixels; a stack drawn upside down would show the
+    opaque bottom layer only (no green), a hair coloured tip to root the complement."""
+    import json
+
+    from test_render_fitted import _PatchCamera, _quad
+
+    from furfit.model import load_typeset, save_typeset
+    from furfit.render import apply_fitted, load_fitted, render_patch_gl
+
+    coat = Coat(length_mean=0.6, length_spread=0.0, root_colour=(1.0, 0.0, 0.0), tip_colour=(0.0, 1.0, 0.0), brightness_spread=0.0, skin_cover=1.0)
+    settings = GeneratorSettings(shells=8, size=32, fin_height=8, max_hairs=120, thin_hairs=True, coat=coat)
+    params = FurParams(density=0.8, thickness=0.6, curliness=0.0)
+    save_typeset(generate_typeset(KEY, params, settings=settings), tmp_path / "fitted.fts")
+    typeset = load_typeset(tmp_path / "fitted.fts")
+    top = typeset.colours[4][typeset.shells[4, ..., 2] > 0] / 255.0  # shell 4 of 8 at 0.5 / 0.6 of each hair
+    np.testing.assert_array_equal(typeset.colours[0, 0, 0], [255, 0, 0])
+    np.testing.assert_allclose(top.mean(axis=0), [1 / 6, 5 / 6, 0.0], atol=0.01)
+    values = {"fur_length": 12.0, "pixels_per_texel": 1.5, "comb_tilt": 0.0, "comb_azimuth": 0.0, "fur_colour": [1.0, 1.0, 1.0], "skin_colour": [0.0, 0.0, 1.0],
+              "light_direction": [0.0, 0.0, 1.0], "exposure": 1.0, "ambient": 0.3, "diffuse": 0.4, "lambert": 0.15, "specular": 0.2, "exponent": 30.0}  # fmt: skip
+    (tmp_path / "fitted.json").write_text(json.dumps({"density": 0.8, "values": values}))
+    fitted = load_fitted(tmp_path)
+    view = PatchView(height=48, width=48, pixels_per_texel=1.5, fur_length=fitted.fur_length, comb_tilt=fitted.comb_tilt, comb_azimuth=fitted.comb_azimuth,
+                     light_direction=jnp.asarray(fitted.light_direction), fur_colour=jnp.asarray(fitted.fur_colour), skin_colour=jnp.asarray(fitted.skin_colour))  # fmt: skip
+    renders = {
+        "gl patch": render_patch_gl(typeset, view, weights=fitted.weights, ctx=gl_ctx),
+        "soft on the maps": render_patch_soft(SoftMaps.from_typeset(typeset), view, weights=fitted.weights),
+        "soft twin": soft_render_patch(KEY, params, view, settings=settings, weights=fitted.weights, mode="straight_through"),
+    }
+    direction = np.asarray(view.hair_direction(), np.float64)
+    scene = apply_fitted(_quad(32, direction=direction / np.linalg.norm(direction)), fitted)
+    renderer = scene.renderer(gl_ctx, dynamics=False, camera=_PatchCamera(view), lod=False)
+    try:
+        renderer.show_fins = False
+        renderer.background = (0.0, 0.0, 0.0)
+        renderer.step()
+        renders["model"] = renderer.render_image((view.width, view.height))
+    finally:
+        renderer.release()
+    share = {name: float((np.asarray(image)[..., 1] > np.asarray(image)[..., 0]).mean()) for name, image in renders.items()}
+    assert all(0.2 < s < 0.6 for s in share.values()), share  # tips on top of the root-coloured bottom layer
+    assert max(share.values()) - min(share.values()) < 0.03, share
+    assert all(np.asarray(image)[..., 2].max() < 1e-3 for image in renders.values())  # no skin shows through the opaque bottom layer
