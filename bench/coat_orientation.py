@@ -11,7 +11,7 @@ the judge's ratio to the floor:
 * ``free``: the stage's solve (:func:`~furfit.fit._coat.solve_colours`);
 * ``tip_no_darker``: the same quantile objective with the tip and the band no darker than
   the root in every channel (``colour = M·x``, ``x ≥ 0``: a root, and what the tip and the
-  band add to it);
+  band add to it; no hue bounds);
 * ``flat_light``: the free solve on bases drawn with ambient 1 and the direct terms a
   quarter — whether the root colour only undoes the depth shading (eq. 3.4's 1 − d floor);
 * ``comb``: the free solve with the comb re-screened (tilts × azimuths, no new type set) —
