@@ -5,6 +5,12 @@ banded one gathered into locks, ``Coat.clumping``) at the corners of (density, t
 against the targets max |z| <= 2, mean |z| <= 0.5.
 
     python bench/coat_soft_bias.py [--seeds N] [--coats NAME ...] [--json OUT.json]
+    python bench/coat_soft_bias.py --maps [--coats NAME ...]
+
+``--maps``: which of the soft maps makes the bias, at the dense point (0.9, 0.4, 0.6), seeds
+0-2: the luminance standard deviation of the GL render, of the soft render on the
+straight-through maps, on the soft maps, and on the soft maps with each one replaced by its
+straight-through twin (the same placement).
 
 Small maps (64 x 64, 300 hairs, 16 shells) so that it runs on a shared CPU in minutes.
 """
@@ -17,7 +23,7 @@ import time
 
 import jax.numpy as jnp
 
-from furfit.model import Coat, GeneratorSettings
+from furfit.model import Coat, FurParams, GeneratorSettings
 from furfit.render import PatchView
 from furfit.validate._soft_bias import bias_report, measure_bias
 
@@ -33,12 +39,44 @@ POINTS = ((0.4, 0.4, 0.3), (0.9, 0.4, 0.6), (0.4, 0.8, 0.6), (0.9, 0.8, 0.3))
 VIEW = PatchView(height=64, width=64, fur_length=30.0, comb_tilt=1.1, fur_colour=jnp.ones(3))
 
 
+def which_map(settings: GeneratorSettings, seeds: int = 3, point=(0.9, 0.4, 0.6)) -> dict:
+    """Mean over ``seeds`` of the luminance standard deviation of each render (see ``--maps``)."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    from furfit.fit._stats import LUMA
+    from furfit.model import generate_typeset, place_hairs
+    from furfit.render import create_context, render_patch_gl
+    from furfit.render._soft import render_patch_soft, soft_shell_maps
+
+    ctx, params, luma, out = create_context(), FurParams(*point), np.asarray(LUMA), {}
+    for seed in range(seeds):
+        key = jax.random.key(seed)
+        placement = jax.numpy.asarray(place_hairs(key, params, settings=settings).attempt)
+        straight = soft_shell_maps(key, params, settings=settings, mode="straight_through", placement=placement)
+        soft = soft_shell_maps(key, params, settings=settings, mode="soft", placement=placement)
+        renders = {"gl": render_patch_gl(generate_typeset(key, params, settings=settings), VIEW, ctx=ctx), "straight_through": render_patch_soft(straight, VIEW), "soft": render_patch_soft(soft, VIEW)}
+        for name in ("alpha", "variance", "dominance", "normals", "colours"):
+            renders[f"soft, straight {name}"] = render_patch_soft(dataclasses.replace(soft, **{name: getattr(straight, name)}), VIEW)
+        for name, image in renders.items():
+            out[name] = out.get(name, 0.0) + float((np.asarray(image) @ luma).std()) / seeds
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=6)
     parser.add_argument("--coats", nargs="*", choices=tuple(COATS), default=tuple(COATS))
     parser.add_argument("--json", default=None)
+    parser.add_argument("--maps", action="store_true", help="which soft map makes the bias (see the docstring)")
     args = parser.parse_args()
+    if args.maps:
+        for name in args.coats:
+            stds = which_map(GeneratorSettings(shells=16, size=64, max_hairs=300, coat=COATS[name]))
+            print(name, json.dumps({k: round(v, 5) for k, v in stds.items()}), flush=True)
+        return
     out = {"seeds": args.seeds, "points": POINTS, "coats": {}}
     for name in args.coats:
         coat = COATS[name]
