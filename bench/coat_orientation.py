@@ -1,7 +1,7 @@
 """Why the coat stage puts the darker colour at the hair tips on a crop (issue 18): what the
 photo constrains of the root → tip colours, measured on the stage's chosen coat.
 
-    python bench/coat_orientation.py [--photo chelsea-crown] [--seed 0] [--json OUT.json]
+    python bench/coat_orientation.py [--photo chelsea-crown] [--seed 0] [--json OUT.json] [--png OUT.png]
 
 The crop is fitted as ``furfit fit`` does (structure first, then :func:`fit_coat`); then,
 on the chosen coat's type set, the colours are solved again under variants and each
@@ -19,12 +19,15 @@ the judge's ratio to the floor:
 
 Also the share of the render's light that is root-coloured (bottom layer, undercoat and
 the guard hairs' lower parts). Only tuning and bundled crops (never a held-out one).
+``--png``: the photo, then the free, tip-no-darker and flat-light renders and the lowest-loss
+comb with the tip no darker than the root, each enlarged 3×, side by side.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import json
 import os
 import sys
@@ -85,6 +88,7 @@ def main() -> None:
     parser.add_argument("--photo", default="chelsea-crown")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--png", default=None)
     args = parser.parse_args()
 
     import jax
@@ -113,8 +117,10 @@ def main() -> None:
     def bases(scene):
         return _coat._bases(scene, chosen, seed=jax.random.key(args.seed), ctx=ctx, typesets=typesets, seconds=seconds, memo=memo)
 
+    renders = {}
+
     def row(label, base, colours):
-        render = np.clip(np.einsum("khwc,kc->hwc", base, colours), 0.0, 1.0)
+        render = renders[label] = np.clip(np.einsum("khwc,kc->hwc", base, colours), 0.0, 1.0)
         out = {"variant": label, "loss": _coat._loss(structural, render), "judge_ratio": _judge.texture_distance(crop, render) / floor}
         out |= {name: colours[k].tolist() for k, name in enumerate(("root_colour", "tip_colour", "band_colour"))}
         out["tip_over_root_luminance"] = float(colours[1] @ luma / max(colours[0] @ luma, 1e-9))
@@ -141,6 +147,18 @@ def main() -> None:
     print(json.dumps({k: out[k] for k in ("fit_comb", "root_share_of_hair_light", "pixels_mostly_root")}))
     if args.json:
         write_text_atomic(Path(args.json), json.dumps(out, indent=1))
+    if args.png:
+        from PIL import Image
+
+        from furfit._io import write_bytes_atomic
+
+        level = min((r for r in rows if r["variant"].startswith("comb") and r["tip_over_root_luminance"] >= 1.0), key=lambda r: r["loss"], default=rows[0])
+        panels = [crop] + [renders[name] for name in ("free", "tip_no_darker", "flat_light", level["variant"])]
+        strip = np.concatenate([np.kron(np.clip(p, 0.0, 1.0), np.ones((3, 3, 1))) for p in panels], axis=1)
+        buffer = io.BytesIO()
+        Image.fromarray((strip * 255.0 + 0.5).astype(np.uint8)).save(buffer, format="PNG")
+        write_bytes_atomic(Path(args.png), buffer.getvalue())
+        print("panels: photo, free, tip_no_darker, flat_light,", level["variant"])
 
 
 if __name__ == "__main__":
