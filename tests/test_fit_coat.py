@@ -144,12 +144,13 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     assert result.coat is not None and result.settings.coat == result.coat
     record = result.coat_fit
     assert record["loss"] == min(c["loss"] for c in record["candidates"])
-    # One candidate a change, the brightness round one a spread (the chosen one's is tried already).
-    assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else len(r) for r in _coat.ROUNDS)
+    # One candidate a change, the brightness round one a spread, the refining round eight structures.
+    rounds = _coat.ROUNDS + _coat.STRUCTURE
+    assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else 8 if r == _coat.REFINE else len(r) for r in rounds)
     assert record["chosen"] in [c["values"] for c in record["candidates"]]
     # The fit's sd is of the structural values; the record says whether the drawn ones are those.
-    assert record["drawn"] == {name: result.values[name] for name in ("density", "thickness", "fur_length")}
-    redraws = any(record["chosen"][name] != 1.0 for name in ("thickness_factor", "density_factor", "hair_cap_factor", "fur_length_factor"))
+    assert record["drawn"] == {name: result.values[name] for name in ("density", "thickness", "curliness", "fur_length")}
+    redraws = any(record["chosen"][name] != 1.0 for name in ("thickness_factor", "density_factor", "hair_cap_factor", "fur_length_factor")) or {"density", "thickness", "curliness"} & set(record["chosen"])
     assert record["sd_describes"] == ("structural" if redraws and record["drawn"] != record["structural"] else "drawn")
     summary = json.loads(json.dumps(result.as_dict()))  # JSON-able, coat and all
     assert Coat.from_dict(summary["values"]["coat"]) == result.coat
@@ -237,3 +238,53 @@ def test_the_batch_table_has_the_coat_columns(coat_fit):
     assert set(_batch.COAT_COLUMNS) <= set(columns) and set(_batch.COAT_COLUMNS) <= set(_batch.table_columns([columns]))
     bare = _batch._result_columns(dataclasses.replace(result, coat=None, coat_fit=None))
     assert not set(_batch.COAT_COLUMNS) & set(bare)
+
+
+def _wearing(result, density, thickness):
+    """``result`` (the crown's tiny fit) with its structure set to ``density`` and ``thickness``."""
+    return dataclasses.replace(result, values={**result.values, "density": density, "thickness": thickness})
+
+
+@pytest.fixture(scope="module")
+def structure_target(coat_fit, _gl_context):
+    """A target of known structure in the crown fit's own scene: the coat stage's first
+    candidate's coat (the thesis's lengths, skin cover 1, brown roots, light tips) on
+    density 0.7, thickness 0.35, drawn by the discrete generator (seed 7, not the stage's)
+    through GL; the fit's statistics re-targeted to it."""
+    from furfit.fit import gl_render
+    from furfit.fit._input import downsample
+    from furfit.render._gl import make_current
+
+    make_current(_gl_context)  # gl_ctx's context: a module fixture cannot take that function fixture
+    _, result = coat_fit
+    truth = _wearing(result, 0.7, 0.35)
+    colours = {"root_colour": (0.35, 0.25, 0.18), "tip_colour": (0.9, 0.8, 0.6), "band_colour": (0.9, 0.8, 0.6)}
+    coat = _coat._coat({**_coat.DRAWING, **_coat.START}, colours, result.problem.settings.max_hairs)
+    settings = dataclasses.replace(result.problem.settings, coat=coat)
+    scene = dataclasses.replace(result.view(), fur_colour=np.ones(3, np.float32), exposure=np.float32(1.0), fur_length=np.float32(result.values["fur_length"]))
+    image = gl_render(generate_typeset(7, truth.params, settings=settings), truth, ctx=_gl_context, view=scene)
+    target = result.statistics(downsample(image, result.fit_shape)[None, None])[0]
+    return image, dataclasses.replace(result, target=target, coat=None, coat_fit=None)
+
+
+def test_the_structure_re_screen_moves_a_wrong_structure_towards_the_truth(structure_target, gl_ctx):
+    """The structural fit chose density under the thesis's colour model; drawn afresh
+    wearing the coat, density and thickness over their ranges (``STRUCTURE``) find
+    the target's (0.7, 0.35) from a fit at (0.1, 0.85) — and the stage's loss drops."""
+    import jax
+
+    image, result = structure_target
+    start = _coat.fit_coat(_wearing(result, 0.1, 0.85), image, seed=jax.random.key(0), ctx=gl_ctx, rounds=())
+    moved = _coat.fit_coat(_wearing(result, 0.1, 0.85), image, seed=jax.random.key(0), ctx=gl_ctx, rounds=_coat.STRUCTURE)
+    drawn = moved.coat_fit["drawn"]
+    assert abs(drawn["density"] - 0.7) <= 0.2 and abs(drawn["thickness"] - 0.35) <= 0.25
+    assert moved.coat_fit["loss"] < start.coat_fit["loss"] and moved.values["density"] == drawn["density"]
+    assert moved.coat_fit["sd_describes"] == "structural" and moved.coat_fit["structural"]["density"] == 0.1
+
+
+def test_the_structure_re_screen_keeps_a_structure_that_is_right(structure_target, gl_ctx):
+    import jax
+
+    image, result = structure_target
+    kept = _coat.fit_coat(_wearing(result, 0.7, 0.35), image, seed=jax.random.key(0), ctx=gl_ctx, rounds=_coat.STRUCTURE)
+    assert (kept.values["density"], kept.values["thickness"]) == (0.7, 0.35)

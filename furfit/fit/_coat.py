@@ -33,11 +33,17 @@ skin, so beneath them finer, denser guard hairs become possible; and the fine-gu
 candidate lifts the cap itself (``Coat.guard_hairs`` = 4 × ``max_hairs``, half the
 thickness: as many texels covered by four times the hairs).
 
+Last, the structure is screened again wearing the coat so chosen (:data:`STRUCTURE`):
+the structural fit chose density and thickness under the thesis's colour model, so where
+the photo's coat is not the thesis's they are wrong; drawn density × thickness over their
+ranges, then around the best, each kept only where the stage's loss drops.
+
 The stage leaves curliness, comb, scale and lighting as the fit set them; it sets the
 fit's fur colour to the coat's gain (the renderers multiply the colour layers by it), the
 exposure to 1 (the colours carry the brightness), the fur length (the stack height)
-where a candidate rescales it, and density and thickness where a candidate draws finer
-guard hairs (``thickness_factor``, ``density_factor``, ``hair_cap_factor``); the
+where a candidate rescales it, and density and thickness where the structure re-screen
+moved them or a candidate draws finer guard hairs (``thickness_factor``,
+``density_factor``, ``hair_cap_factor``); the
 sub-shells it chose are in ``coat_fit["chosen"]`` (``gl_render`` and the fit folder's
 ``subshells`` draw them). The fit's ``sd`` is of the structural fit's values
 (``coat_fit["structural"]``); ``coat_fit["sd_describes"]`` says whether the drawn ones
@@ -100,6 +106,22 @@ ROUNDS = (
 )
 #: The brightness spreads the brightness round scores.
 SPREADS = (0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
+#: The structure re-screened wearing the coat so chosen: the structural fit chose density
+#: and thickness under the thesis's colour model (fur colour × grey variance, skin showing),
+#: so on a coat unlike it they are wrong. A grid of drawn density × thickness over their
+#: whole ranges (not around the fit's values: they trade one for the other, so jointly),
+#: then the structures half a grid step around the best (:data:`REFINE`); each type set
+#: drawn afresh by the discrete generator wearing the coat, its colours solved again, kept
+#: only where the stage's loss drops. Chosen on synthetic coat targets
+#: (``bench/coat_structure.py``; curliness re-screened too moved it away from the truth).
+DENSITIES = (0.1, 0.3, 0.5, 0.7, 0.9)
+THICKNESSES = (0.15, 0.35, 0.6, 0.85)
+STRUCTURE_GRID = tuple({"density": d, "density_factor": 1.0, "thickness": t, "thickness_factor": 1.0} for d in DENSITIES for t in THICKNESSES)
+#: Marks the round of the eight structures around the best so far: density ±
+#: ``REFINE_STEPS[0]``, thickness ± ``REFINE_STEPS[1]`` or both (clipped to [0, 1]).
+REFINE = "refine"
+REFINE_STEPS = (0.1, 0.125)
+STRUCTURE = (STRUCTURE_GRID, REFINE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,13 +140,14 @@ DRAWING = {"fur_length_factor": 1.0, "subshells": 1, "thickness_factor": 1.0, "d
 
 
 def candidate_params(result, values: dict):
-    """The fur parameters a candidate draws: the fit's, thickness and density scaled by
-    its ``thickness_factor`` and ``density_factor`` (clipped to [0, 1])."""
+    """The fur parameters a candidate draws: its ``density`` and ``thickness`` where it has
+    them (the structure rounds), else the fit's, scaled by its ``density_factor`` and
+    ``thickness_factor`` (clipped to [0, 1])."""
     from ..model import FurParams
 
     params = result.params
-    scaled = {"thickness": params.thickness * values.get("thickness_factor", 1.0), "density": params.density * values.get("density_factor", 1.0)}
-    return FurParams(**{**{name: getattr(params, name) for name in FurParams.NAMES}, **{k: float(np.clip(v, 0.0, 1.0)) for k, v in scaled.items()}})
+    drawn = {name: values.get(name, getattr(params, name)) * values.get(f"{name}_factor", 1.0) for name in FurParams.NAMES}
+    return FurParams(**{name: float(np.clip(v, 0.0, 1.0)) for name, v in drawn.items()})
 
 
 def channel_bases(result, typeset, *, fur_length: float, skin_shows: bool = True, subshells: int = 1, ctx=None) -> np.ndarray:
@@ -298,7 +321,7 @@ def _coat(values: dict, colours: dict, max_hairs: int) -> Coat:
     return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard, **locks)
 
 
-def fit_coat(result, photo, *, seed=None, ctx=None):
+def fit_coat(result, photo, *, seed=None, ctx=None, rounds=ROUNDS + STRUCTURE):
     """``result`` (a :class:`~furfit.fit.FitResult` of a one-view patch fit of ``photo``,
     the (H, W, 3) crop it fitted) with its coat fitted (see the module docstring): a new
     result whose :attr:`~furfit.fit.FitResult.coat`, ``values`` (``coat``,
@@ -306,7 +329,9 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
     ``coat_fit`` (every candidate's values and loss, the chosen one, the stage's seconds)
     say what was chosen. ``seed``: the candidates' type sets' key or integer seed
     (default: the fit's own key), the one ``write_fit`` should draw the fitted type set
-    with (``furfit fit --seed S`` passes ``jax.random.key(S)`` to both).
+    with (``furfit fit --seed S`` passes ``jax.random.key(S)`` to both). ``rounds``: the
+    rounds screened after the first candidate, in turn (default: :data:`ROUNDS`, then
+    the structure re-screened wearing the coat so chosen, :data:`STRUCTURE`).
 
     The brightness round draws one type set, at spread 1, beside the best so far (spread
     s₀): a hair's colour layer is ``colour · (1 − s·U)``, linear in s, and so is the bottom
@@ -328,12 +353,17 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
 
     tried = []
     best = tried_with(START)
-    for options in ROUNDS:
+    for options in rounds:
         centre = best
         if options == BRIGHTNESS:
-            low = centre.values["brightness_spread"]  # START's, below 1: no round before this one changes it
-            top = _bases(result, {**centre.values, "brightness_spread": 1.0}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds, memo=memo)
-            changes = [({"brightness_spread": s}, centre.bases + (s - low) / (1.0 - low) * (top - centre.bases)) for s in SPREADS if s != low]
+            low = centre.values["brightness_spread"]
+            anchor = 1.0 if low != 1.0 else SPREADS[0]  # a second spread the bases are drawn at
+            top = _bases(result, {**centre.values, "brightness_spread": anchor}, seed=seed, ctx=ctx, typesets=typesets, seconds=seconds, memo=memo)
+            changes = [({"brightness_spread": s}, centre.bases + (s - low) / (anchor - low) * (top - centre.bases)) for s in SPREADS if s != low]
+        elif options == REFINE:
+            drawn = candidate_params(result, centre.values)
+            steps = [(a * REFINE_STEPS[0], b * REFINE_STEPS[1]) for a in (-1, 0, 1) for b in (-1, 0, 1) if (a, b) != (0, 0)]
+            changes = [({"density": float(np.clip(drawn.density + a, 0.0, 1.0)), "density_factor": 1.0, "thickness": float(np.clip(drawn.thickness + b, 0.0, 1.0)), "thickness_factor": 1.0}, None) for a, b in steps]
         else:
             changes = [(change, None) for change in options]
         for change, bases in changes:
@@ -350,9 +380,9 @@ def fit_coat(result, photo, *, seed=None, ctx=None):
     fitted.update(
         fur_colour=[gain] * 3, skin_colour=[float(c) for c in np.clip(skin, 0.0, 1.0)], exposure=1.0,
         fur_length=float(result.values["fur_length"] * values["fur_length_factor"]), coat=coat.as_dict(),
-        density=params.density, thickness=params.thickness,
+        **params.as_dict(),
     )  # fmt: skip
-    structural = {name: float(result.values[name]) for name in ("density", "thickness", "fur_length")}
+    structural = {name: float(result.values[name]) for name in ("density", "thickness", "curliness", "fur_length")}
     drawn = {name: float(fitted[name]) for name in structural}
     record = {
         "loss": best.loss,
