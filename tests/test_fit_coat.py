@@ -245,35 +245,32 @@ def _wearing(result, density, thickness):
     return dataclasses.replace(result, values={**result.values, "density": density, "thickness": thickness})
 
 
-@pytest.fixture(scope="module")
-def structure_target(coat_fit, _gl_context):
+def _structure_target(result, seed, ctx):
     """A target of known structure in the crown fit's own scene: the coat stage's first
     candidate's coat (the thesis's lengths, skin cover 1, brown roots, light tips) on
-    density 0.7, thickness 0.35, drawn by the discrete generator (seed 7, not the stage's)
-    through GL; the fit's statistics re-targeted to it."""
+    density 0.7, thickness 0.35, drawn by the discrete generator (``seed``) through GL;
+    and ``result`` with its statistics re-targeted to it."""
     from furfit.fit import gl_render
     from furfit.fit._input import downsample
-    from furfit.render._gl import make_current
 
-    make_current(_gl_context)  # gl_ctx's context: a module fixture cannot take that function fixture
-    _, result = coat_fit
     truth = _wearing(result, 0.7, 0.35)
     colours = {"root_colour": (0.35, 0.25, 0.18), "tip_colour": (0.9, 0.8, 0.6), "band_colour": (0.9, 0.8, 0.6)}
     coat = _coat._coat({**_coat.DRAWING, **_coat.START}, colours, result.problem.settings.max_hairs)
     settings = dataclasses.replace(result.problem.settings, coat=coat)
     scene = dataclasses.replace(result.view(), fur_colour=np.ones(3, np.float32), exposure=np.float32(1.0), fur_length=np.float32(result.values["fur_length"]))
-    image = gl_render(generate_typeset(7, truth.params, settings=settings), truth, ctx=_gl_context, view=scene)
+    image = gl_render(generate_typeset(seed, truth.params, settings=settings), truth, ctx=ctx, view=scene)
     target = result.statistics(downsample(image, result.fit_shape)[None, None])[0]
     return image, dataclasses.replace(result, target=target, coat=None, coat_fit=None)
 
 
-def test_the_structure_re_screen_moves_a_wrong_structure_towards_the_truth(structure_target, gl_ctx):
+def test_the_structure_re_screen_moves_a_wrong_structure_towards_the_truth(coat_fit, gl_ctx):
     """The structural fit chose density under the thesis's colour model; drawn afresh
-    wearing the coat, density and thickness over their ranges (``STRUCTURE``) find
-    the target's (0.7, 0.35) from a fit at (0.1, 0.85) — and the stage's loss drops."""
+    wearing the coat, density and thickness over their ranges (``STRUCTURE``) find the
+    target's (0.7, 0.35) (another seed than the stage's) from a fit at (0.1, 0.85) — and
+    the stage's loss drops."""
     import jax
 
-    image, result = structure_target
+    image, result = _structure_target(coat_fit[1], 7, gl_ctx)
     start = _coat.fit_coat(_wearing(result, 0.1, 0.85), image, seed=jax.random.key(0), ctx=gl_ctx, rounds=())
     moved = _coat.fit_coat(_wearing(result, 0.1, 0.85), image, seed=jax.random.key(0), ctx=gl_ctx, rounds=_coat.STRUCTURE)
     drawn = moved.coat_fit["drawn"]
@@ -282,9 +279,13 @@ def test_the_structure_re_screen_moves_a_wrong_structure_towards_the_truth(struc
     assert moved.coat_fit["sd_describes"] == "structural" and moved.coat_fit["structural"]["density"] == 0.1
 
 
-def test_the_structure_re_screen_keeps_a_structure_that_is_right(structure_target, gl_ctx):
+def test_the_structure_re_screen_keeps_a_structure_that_is_right(coat_fit, gl_ctx):
+    """A structure is kept unless a candidate's loss is lower: on a target the stage's own
+    draw (seed 0) reproduces at the fit's structure, none is. (Drawn on another seed, the
+    tiny type set's seed noise moves (0.7, 0.35) by a refining step.)"""
     import jax
 
-    image, result = structure_target
+    image, result = _structure_target(coat_fit[1], jax.random.key(0), gl_ctx)
     kept = _coat.fit_coat(_wearing(result, 0.7, 0.35), image, seed=jax.random.key(0), ctx=gl_ctx, rounds=_coat.STRUCTURE)
     assert (kept.values["density"], kept.values["thickness"]) == (0.7, 0.35)
+    assert kept.coat_fit["sd_describes"] == "drawn"
