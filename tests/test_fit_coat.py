@@ -144,9 +144,8 @@ def test_a_fit_carries_its_coat_into_the_result_and_the_gl_render(coat_fit, gl_c
     assert result.coat is not None and result.settings.coat == result.coat
     record = result.coat_fit
     assert record["loss"] == min(c["loss"] for c in record["candidates"])
-    # One candidate a change, the brightness round one a spread, the refining round eight structures.
-    rounds = _coat.ROUNDS + _coat.STRUCTURE
-    assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else 8 if r == _coat.REFINE else len(r) for r in rounds)
+    # One candidate a change, the brightness round one a spread (the chosen one's is tried already).
+    assert len(record["candidates"]) == 1 + sum(len(_coat.SPREADS) - 1 if r == _coat.BRIGHTNESS else len(r) for r in _coat.ROUNDS)
     assert record["chosen"] in [c["values"] for c in record["candidates"]]
     # The fit's sd is of the structural values; the record says whether the drawn ones are those.
     assert record["drawn"] == {name: result.values[name] for name in ("density", "thickness", "curliness", "fur_length")}

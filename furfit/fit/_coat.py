@@ -33,10 +33,12 @@ skin, so beneath them finer, denser guard hairs become possible; and the fine-gu
 candidate lifts the cap itself (``Coat.guard_hairs`` = 4 × ``max_hairs``, half the
 thickness: as many texels covered by four times the hairs).
 
-Last, the structure is screened again wearing the coat so chosen (:data:`STRUCTURE`):
-the structural fit chose density and thickness under the thesis's colour model, so where
-the photo's coat is not the thesis's they are wrong; drawn density × thickness over their
-ranges, then around the best, each kept only where the stage's loss drops.
+``fit_coat(rounds=ROUNDS + STRUCTURE)`` then screens the structure again wearing the coat
+so chosen: the structural fit chose density and thickness under the thesis's colour model,
+so where the photo's coat is not the thesis's they are wrong; drawn density × thickness
+over their ranges, then around the best, each kept only where the stage's loss drops. It
+is off by default: it lowered the stage's loss but not the synthetic bench's density error
+nor the judge's ratio on the bundled crops (docs/fitting.md).
 
 The stage leaves curliness, comb, scale and lighting as the fit set them; it sets the
 fit's fur colour to the coat's gain (the renderers multiply the colour layers by it), the
@@ -114,6 +116,7 @@ SPREADS = (0.1, 0.25, 0.4, 0.55, 0.7, 0.85, 1.0)
 #: drawn afresh by the discrete generator wearing the coat, its colours solved again, kept
 #: only where the stage's loss drops. Chosen on synthetic coat targets
 #: (``bench/coat_structure.py``; curliness re-screened too moved it away from the truth).
+#: Not among the default rounds (see the module docstring).
 DENSITIES = (0.1, 0.3, 0.5, 0.7, 0.9)
 THICKNESSES = (0.15, 0.35, 0.6, 0.85)
 STRUCTURE_GRID = tuple({"density": d, "density_factor": 1.0, "thickness": t, "thickness_factor": 1.0} for d in DENSITIES for t in THICKNESSES)
@@ -321,7 +324,7 @@ def _coat(values: dict, colours: dict, max_hairs: int) -> Coat:
     return Coat(**scalars, **colours, undercoat_hairs=int(values.get("undercoat_hairs", 0)), guard_hairs=guard, **locks)
 
 
-def fit_coat(result, photo, *, seed=None, ctx=None, rounds=ROUNDS + STRUCTURE):
+def fit_coat(result, photo, *, seed=None, ctx=None, rounds=ROUNDS):
     """``result`` (a :class:`~furfit.fit.FitResult` of a one-view patch fit of ``photo``,
     the (H, W, 3) crop it fitted) with its coat fitted (see the module docstring): a new
     result whose :attr:`~furfit.fit.FitResult.coat`, ``values`` (``coat``,
@@ -330,8 +333,8 @@ def fit_coat(result, photo, *, seed=None, ctx=None, rounds=ROUNDS + STRUCTURE):
     say what was chosen. ``seed``: the candidates' type sets' key or integer seed
     (default: the fit's own key), the one ``write_fit`` should draw the fitted type set
     with (``furfit fit --seed S`` passes ``jax.random.key(S)`` to both). ``rounds``: the
-    rounds screened after the first candidate, in turn (default: :data:`ROUNDS`, then
-    the structure re-screened wearing the coat so chosen, :data:`STRUCTURE`).
+    rounds screened after the first candidate, in turn (default :data:`ROUNDS`;
+    ``ROUNDS + STRUCTURE`` also re-screens the structure wearing the coat so chosen).
 
     The brightness round draws one type set, at spread 1, beside the best so far (spread
     s₀): a hair's colour layer is ``colour · (1 − s·U)``, linear in s, and so is the bottom
