@@ -42,8 +42,9 @@ TUNING_FLOOR_SEED = 61_000
 
 
 def variants():
-    """The rounds each variant of the stage runs (names → rounds): the stage's own
-    (``_coat.ROUNDS + _coat.STRUCTURE``) and those tried beside it."""
+    """The rounds each variant of the stage runs (names → rounds): the re-screen as built
+    (``_coat.ROUNDS + _coat.STRUCTURE``; the stage's default is ``_coat.ROUNDS``) and those
+    tried beside it."""
     from furfit.fit import _coat
 
     by_density = tuple({"density": d, "density_factor": 1.0} for d in _coat.DENSITIES)
@@ -59,6 +60,7 @@ def variants():
         "coat, grid, coat": _coat.ROUNDS + grid + _coat.ROUNDS,
         "coat, grid, curliness, coat": _coat.ROUNDS + grid + (curliness,) + _coat.ROUNDS,
         "coat, grid, refine (the stage's)": _coat.ROUNDS + _coat.STRUCTURE,
+        "grid, refine, then coat": _coat.STRUCTURE + _coat.ROUNDS,
         "coat, at the true structure": _coat.ROUNDS,
     }
 
