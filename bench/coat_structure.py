@@ -3,6 +3,7 @@ structural fit's density and thickness, chosen under the thesis's colour model, 
 those the stage draws when it re-screens them wearing the chosen coat.
 
     python bench/coat_structure.py [--out bench/results/coat-structure.json] [--targets bench|tuning]
+                                   [--keep FITS.pkl] [--only VARIANT ...]
 
 ``--targets tuning`` (default): :data:`TUNING_TARGETS`, written down here before the
 re-screen's grid and rounds were chosen, on seeds apart from ``furfit bench fit``'s
@@ -13,7 +14,9 @@ its comb, length, scale and colours given), fitted once structurally (``coat=Fal
 the default fit options), then the coat stage is run on that one fit with each variant of
 its rounds (:data:`VARIANTS`). Per variant: the drawn density and thickness, the stage's
 loss beside the stage's loss of a second seed of the truth wearing its true coat (the
-floor the stage could reach), and its seconds.
+floor the stage could reach), every candidate's loss, and its seconds. ``--keep``: the
+structural fits pickled there, read back when the file exists (to run other variants on
+the same fits).
 """
 
 from __future__ import annotations
