@@ -243,7 +243,7 @@ def test_profile_fit_times_stages_and_passes_results_through(monkeypatch):
     assert _fit.refine_rounds.__name__ == "timed" and _fit.compiled_steps is _problem.compiled_steps
     problem = _problem.Problem(shape=(16, 16), free=("density",), views=(PatchView(height=16, width=16),))
     steps = _fit.compiled_steps(problem)
-    assert set(steps._fields) == {"image_stats", "screen", "placed", "refine", "residuals", "render", "samples"}
+    assert set(steps._fields) == {"image_stats", "screen", "placed", "refine", "residuals", "render", "samples", "residual_curve"}
     assert steps.image_stats.__name__ == "timed"
 
 
